@@ -1,0 +1,340 @@
+"""The ``carillon`` command line: argument wiring, and the helpers its commands share.
+
+::
+
+    carillon simulate static|sweep|free|strike --profile NAME ...
+    carillon profile list|show|validate|generate|calibrate ...
+    carillon bench dynamics ...
+
+Each command prints an aligned table, or with ``--json`` only its JSON on stdout (``inf`` and
+``nan`` become ``null``: JSON has neither). A user's mistake (unknown profile, absent bell, bad
+argument, unwritable file) prints one line ``carillon: error: ...`` on stderr and exits 2.
+
+The commands live in ``cli_simulate`` and ``cli_profile`` and are imported only when run, so
+``carillon --help`` does not pay for numba, and matplotlib loads only for ``--plot``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn
+
+if TYPE_CHECKING:
+    from profiles import Instrument
+
+PROG = "carillon"
+Handler = Callable[[argparse.Namespace], int]
+
+
+class CommandError(Exception):
+    """A mistake in what the user asked for: reported in one line, exit status 2."""
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    # argparse prints the whole usage and exits; we want one line, and main() to return.
+    def error(self, message: str) -> NoReturn:
+        raise _UsageError(f"{message} (see '{self.prog} --help')")
+
+
+# --- shared helpers -------------------------------------------------------------------------
+
+
+def open_profile(name: str) -> Instrument:
+    """A shipped profile by name, or a profile file by path."""
+    import profiles
+
+    names = profiles.shipped()
+    if name not in names and not Path(name).exists():
+        raise CommandError(f"unknown profile {name!r} (shipped: {', '.join(names)}; "
+                           "or give the path of a profile file)")
+    return profiles.load(name)
+
+
+def bell_column(instrument: Instrument, number: int) -> int:
+    """The params column of bell ``number`` (1 = bourdon)."""
+    numbers = [b.bell for b in instrument.bells]
+    if number not in numbers:
+        raise CommandError(f"profile {instrument.id!r} has no bell {number} "
+                           f"(its bells are {min(numbers)}..{max(numbers)})")
+    return instrument.bell_index(number)
+
+
+def jsonable(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays as Python ones and non-finite floats as None."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "tolist"):  # numpy array or scalar
+        return jsonable(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def print_json(value: Any) -> None:
+    print(json.dumps(jsonable(value), indent=2, allow_nan=False))
+
+
+def table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """Rows aligned under their headers: numbers to the right, text to the left. Floats should
+    arrive already formatted (as strings) when their precision matters."""
+    cells = [[str(h) for h in headers]] + [[_cell(v) for v in row] for row in rows]
+    right = [all(_is_number(r[i]) for r in rows) and bool(rows) for i in range(len(headers))]
+    widths = [max(len(c[i]) for c in cells) for i in range(len(headers))]
+    lines = []
+    for k, c in enumerate(cells):
+        parts = [c[i].rjust(widths[i]) if right[i] else c[i].ljust(widths[i])
+                 for i in range(len(headers))]
+        lines.append("  ".join(parts).rstrip())
+        if k == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def _cell(v: object) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return "inf" if math.isinf(v) else f"{v:.4g}"
+    return str(v)
+
+
+def _is_number(v: object) -> bool:
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return True
+    try:
+        float(str(v))
+    except ValueError:
+        return v is None
+    return True
+
+
+# --- argument types -------------------------------------------------------------------------
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value > 0.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def positive_floats(text: str) -> list[float]:
+    """A comma-separated list such as ``5,10,20``."""
+    items = [t for t in text.split(",") if t.strip()]
+    if not items:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated list, got {text!r}")
+    return [positive_float(t.strip()) for t in items]
+
+
+# --- wiring ---------------------------------------------------------------------------------
+
+
+def _lazy(module: str, function: str) -> Handler:
+    def run(args: argparse.Namespace) -> int:
+        handler: Handler = getattr(importlib.import_module(f"server.{module}"), function)
+        return handler(args)
+
+    return run
+
+
+def _output_options(p: argparse.ArgumentParser, plot: bool = True) -> None:
+    p.add_argument("--json", action="store_true", help="print only JSON on stdout")
+    if plot:
+        p.add_argument("--plot", metavar="FILE.png", type=Path,
+                       help="save a figure there and print 'plot: <absolute path>'")
+
+
+def _simulate_parsers(sub: Any) -> None:
+    sim = sub.add_parser("simulate", help="what one bell's action does (SI units)")
+    cmds = sim.add_subparsers(dest="what", required=True, metavar="static|sweep|free|strike")
+
+    def command(name: str, help_: str, bell_required: bool) -> argparse.ArgumentParser:
+        p: argparse.ArgumentParser = cmds.add_parser(name, help=help_, description=help_)
+        p.add_argument("--profile", required=True, metavar="NAME", help="profile name or path")
+        p.add_argument("--bell", type=int, required=bell_required, metavar="N",
+                       help="bell number, 1 = bourdon")
+        _output_options(p)
+        p.set_defaults(run=_lazy("cli_simulate", f"run_{name}"))
+        return p
+
+    command("static", "breakaway and holding forces and full-stroke travel, per bell", False)
+    p = command("sweep", "force felt while a finger moves the tip at constant speed", True)
+    p.add_argument("--speed", type=positive_float, required=True, metavar="M_PER_S",
+                   help="tip speed, m/s")
+    p = command("free", "the tip after release from full stroke; settle_s null if it never "
+                "settles within ±1 mm", True)
+    p.add_argument("--duration", type=positive_float, default=8.0, metavar="S",
+                   help="seconds to simulate (default 8)")
+    p = command("strike", "impact velocity over peak force × press time, and the threshold",
+                True)
+    p.add_argument("--forces", type=positive_floats, metavar="N,N,...",
+                   help="peak forces, N (default: 0.5–4 × the bell's holding force)")
+    p.add_argument("--press", type=positive_floats, metavar="S,S,...",
+                   help="press durations, s (default 0.05,0.1,0.2,0.4)")
+    p.add_argument("--threshold-press", type=positive_float, default=0.1, metavar="S",
+                   help="press duration for the sounding threshold (default 0.1 s)")
+
+
+def _profile_parsers(sub: Any) -> None:
+    prof = sub.add_parser("profile", help="list, inspect, validate, generate, calibrate profiles")
+    cmds = prof.add_subparsers(dest="what", required=True,
+                               metavar="list|show|validate|generate|calibrate")
+
+    p = cmds.add_parser("list", help="shipped profiles")
+    p.set_defaults(run=_lazy("cli_profile", "run_list"))
+
+    p = cmds.add_parser("show", help="an instrument's bells, or one bell's resolved parameters")
+    p.add_argument("name", metavar="NAME", help="profile name or path")
+    p.add_argument("--bell", type=int, metavar="N")
+    _output_options(p, plot=False)
+    p.set_defaults(run=_lazy("cli_profile", "run_show"))
+
+    p = cmds.add_parser("validate", help="check a profile; exit 1 if it is invalid")
+    p.add_argument("name", metavar="PATH_OR_NAME")
+    p.set_defaults(run=_lazy("cli_profile", "run_validate"))
+
+    p = cmds.add_parser("generate", help="a profile from a bell list (CSV)")
+    p.add_argument("bell_list", metavar="BELL_LIST.csv", type=Path)
+    p.add_argument("--name", required=True, help="the instrument's name")
+    p.add_argument("--place", required=True)
+    p.add_argument("--id", help="short name, e.g. 'canberra' (default: from --out's file name)")
+    p.add_argument("--transposition", type=int, required=True, metavar="SEMITONES",
+                   help="sounding minus written pitch")
+    p.add_argument("--out", required=True, type=Path, metavar="FILE.json")
+    p.add_argument("--calibrate", action="store_true", help="also fit every bell's action")
+    p.set_defaults(run=_lazy("cli_profile", "run_generate"))
+
+    p = cmds.add_parser("calibrate", help="fit every bell's action; exit 1 if any fails")
+    p.add_argument("name", metavar="NAME_OR_PATH")
+    p.add_argument("--out", required=True, type=Path, metavar="FILE.json")
+    p.set_defaults(run=_lazy("cli_profile", "run_calibrate"))
+
+
+def _bench_parsers(sub: Any) -> None:
+    bench = sub.add_parser("bench", help="timings")
+    cmds = bench.add_subparsers(dest="what", required=True, metavar="dynamics")
+    p = cmds.add_parser("dynamics", help="ns per bell-step: numba, numpy, solve_ivp")
+    p.add_argument("--profile", default="canberra", metavar="NAME")
+    p.add_argument("--seconds", type=positive_float, default=0.5, metavar="S",
+                   help="simulated seconds per run (default 0.5)")
+    p.add_argument("--repeats", type=int, default=3, metavar="K", help="runs, best kept")
+    _output_options(p, plot=False)
+    p.set_defaults(run=run_bench)
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    """``carillon bench dynamics``: ``server.bench.bench_dynamics`` on a profile's params."""
+    import profiles
+    from server.bench import bench_dynamics
+
+    if args.repeats < 1:
+        raise CommandError(f"--repeats must be >= 1, got {args.repeats}")
+    params = profiles.to_params(open_profile(args.profile))
+    result = bench_dynamics(params, seconds=args.seconds, repeats=args.repeats)
+    if args.json:
+        print_json(result)
+        return 0
+    print(f"bench dynamics: profile {args.profile}, {params.shape[1]} bells, "
+          f"{args.seconds:g} s simulated, best of {args.repeats}")
+    peers = result.get("peers", {})
+    rows: list[tuple[str, str | None, str | None]] = [
+        ("numba", _ns(result.get("ns_per_bell_step")), "1")]
+    for name, key, ratio in (("numpy", "numpy", "speedup_vs_numpy"),
+                             ("solve_ivp", "scipy_solve_ivp", "speedup_vs_solve_ivp")):
+        if key in peers:
+            speedup = result.get(ratio)
+            rows.append((name, _ns(peers[key].get("ns_per_bell_step")),
+                         None if speedup is None else f"{speedup:.1f}"))
+    print(table(["engine", "ns/bell-step", "numba is × faster"], rows))
+    budget = result.get("realtime_budget_ns_per_bell_step")
+    if budget is not None:
+        print(f"real-time budget: {budget:.0f} ns/bell-step")
+    shown = {"ns_per_bell_step", "peers", "speedup_vs_numpy", "speedup_vs_solve_ivp",
+             "realtime_budget_ns_per_bell_step", "bells", "repeats", "seconds"}
+    for key, value in _flatten({k: v for k, v in result.items() if k not in shown}):
+        print(f"{key}: {value}")
+    return 0
+
+
+def _ns(value: object) -> str | None:
+    return None if not isinstance(value, (int, float)) else f"{value:.1f}"
+
+
+def _flatten(value: Any, prefix: str = "") -> list[tuple[str, object]]:
+    if isinstance(value, dict):
+        out: list[tuple[str, object]] = []
+        for k, v in value.items():
+            out += _flatten(v, f"{prefix}{k}.")
+        return out
+    return [(prefix.rstrip("."), value)]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Haptic Carillon: simulate, inspect and calibrate "
+                     "the action of a carillon.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="simulate|profile|bench")
+    _simulate_parsers(sub)
+    _profile_parsers(sub)
+    _bench_parsers(sub)
+    return parser
+
+
+def _is_user_error(exc: BaseException) -> bool:
+    if isinstance(exc, (CommandError, OSError)):
+        return True
+    # A ProfileError can only have been raised if profiles was imported: no need to import it.
+    profiles = sys.modules.get("profiles")
+    error = getattr(profiles, "ProfileError", None)
+    return isinstance(error, type) and isinstance(exc, error)
+
+
+def _fail(message: str) -> int:
+    print(f"{PROG}: error: {message}", file=sys.stderr)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one ``carillon`` command; return its exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+    except _UsageError as exc:
+        return _fail(str(exc))
+    except SystemExit as exc:  # --help
+        return exc.code if isinstance(exc.code, int) else 0
+    try:
+        status: int = args.run(args)
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        # The reader (e.g. `| head`) has gone: stop quietly, and keep Python's exit-time flush
+        # from complaining too.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except Exception as exc:
+        if not _is_user_error(exc):
+            raise
+        return _fail(" ".join(str(exc).split()) or type(exc).__name__)
+    return status
+
+
+if __name__ == "__main__":
+    # Run through the package's module, so that the commands share its CommandError class.
+    from server.cli import main as _main  # noqa: PLW0406
+
+    raise SystemExit(_main())
