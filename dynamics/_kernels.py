@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import config, njit
 from numba.np.unsafe.ndarray import to_fixed_tuple
 
 from . import layout as L
@@ -41,6 +41,10 @@ from ._config import JIT
 
 G = L.GRAVITY_M_S2
 _N_PARAMS = L.N_PARAMS
+
+if config.DISABLE_JIT:  # pure-Python runs (coverage of the kernel bodies): a plain tuple
+    def to_fixed_tuple(array, length):  # type: ignore[no-untyped-def] # noqa: F811
+        return tuple(array[:length])
 
 
 @njit(inline="always", **JIT)
@@ -195,6 +199,7 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
         onset_flags = S[L.S_ONSET_FLAGS, b]
         reported = S[L.S_REPORTED, b]
         settled = S[L.S_SETTLED, b]
+        calm = S[L.S_CALM_TIME, b]
         fp = 0.0
         ff = 0.0
 
@@ -245,6 +250,7 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
                 onset_v = rb * rho * w2
                 onset_flags = 0.0 if settled != 0.0 else float(L.FLAG_STILL_MOVING)
                 settled = 0.0
+                calm = 0.0
             elif in_contact != 0.0:
                 t = t0 + (k + 1) * dt
                 long_contact = t - onset_t >= resting_after
@@ -265,9 +271,13 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
                         reported = 1.0
                     if not touching:
                         in_contact = 0.0
-            if settled == 0.0 and in_contact == 0.0:
+            if settled == 0.0:
                 if abs(tip * th3) < L.SETTLE_BAND_M and abs(tip * w3) < L.SETTLE_SPEED_M_S:
-                    settled = 1.0
+                    calm += dt
+                    if calm >= L.SETTLE_HOLD_S and in_contact == 0.0:
+                        settled = 1.0
+                else:
+                    calm = 0.0
 
         S[L.S_CRANK_ANGLE, b] = th2
         S[L.S_CRANK_RATE, b] = w2
@@ -281,6 +291,7 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
         S[L.S_ONSET_FLAGS, b] = onset_flags
         S[L.S_REPORTED, b] = reported
         S[L.S_SETTLED, b] = settled
+        S[L.S_CALM_TIME, b] = calm
     return status, n_events
 
 

@@ -77,6 +77,7 @@ _STATE_NAMES = (
     "ONSET_FLAGS",  # event flags captured at onset
     "REPORTED",  # 1 once the current contact has been reported (resting clapper)
     "SETTLED",  # 1 once the baton has come to rest at détente since the last strike
+    "CALM_TIME",  # s the baton has stayed at rest within the détente band, so far
 )
 
 # --- inputs -----------------------------------------------------------------------------------
@@ -151,6 +152,7 @@ S_ONSET_VELOCITY = 8
 S_ONSET_FLAGS = 9
 S_REPORTED = 10
 S_SETTLED = 11
+S_CALM_TIME = 12
 
 U_FORCE = 0
 U_FINGER_TARGET = 1
@@ -192,9 +194,10 @@ FLAG_STILL_MOVING = 1  # the baton had not settled at détente since the previou
 FLAG_RESTING = 2  # the clapper stayed on the bell: it damps the sound
 EVENT_CAPACITY = 512
 
-# The baton counts as settled inside this band around détente.
+# The baton counts as settled once it has stayed this long inside this band around détente.
 SETTLE_BAND_M = 1e-3
 SETTLE_SPEED_M_S = 1e-2
+SETTLE_HOLD_S = 0.02
 
 # kernel status codes
 OK = 0

@@ -57,7 +57,7 @@ class Reference:
     friction_growth_n: float = 0.3  # added over the full stroke
     viscous_n_s_per_m: float = 1.0
     cable_stiffness_n_per_m: float = 2.0e5  # steel wire and its fittings over the tower's drop
-    cable_damping_n_s_per_m: float = 150.0
+    cable_damping_ratio: float = 0.25  # of critical, against the crank and clapper it carries
     felt_stiffness_n_per_m: float = 1.0e5
     felt_damping_s_per_m: float = 3.0
     bell_damping_s_per_m: float = 0.3  # restitution about 0.75 at 1 m/s
@@ -125,7 +125,9 @@ def read_bell_list(path: str | Path) -> list[ListedBell]:
     ``clapper_kg``, ``spring``, and ``t60_<partial>_s`` decay times. ``ValueError`` names the
     row and column of anything malformed."""
     text = Path(path).read_text(encoding="utf-8").splitlines()
-    rows = list(csv.DictReader(line for line in text if line.strip() and not line.startswith("#")))
+    lines = [(n, line) for n, line in enumerate(text, start=1)
+             if line.strip() and not line.startswith("#")]
+    rows = list(csv.DictReader((line for _, line in lines), restval=""))
     if not rows:
         raise ValueError(f"{path}: no bells listed")
 
@@ -136,8 +138,10 @@ def read_bell_list(path: str | Path) -> list[ListedBell]:
         return None
 
     out = []
-    for n, row in enumerate(rows, start=2):
+    for (n, _), row in zip(lines[1:], rows):  # n: the row's line in the file
         try:
+            if None in row:
+                raise ValueError(f"more fields than the header names: {row[None]}")
             bell = int(row["bell"])
             note = pick(row, "note")
             if note is None:
@@ -209,8 +213,7 @@ def _defaults(ref: Reference) -> dict[str, Any]:
         "friction": dict(breakaway_n=ref.friction_breakaway_n,
                          growth_n_per_rad=ref.friction_growth_n / ref.baton_full_stroke_rad,
                          viscous_n_s_per_m=ref.viscous_n_s_per_m),
-        "cable": dict(stiffness_n_per_m=ref.cable_stiffness_n_per_m,
-                      damping_n_s_per_m=ref.cable_damping_n_s_per_m),
+        "cable": dict(stiffness_n_per_m=ref.cable_stiffness_n_per_m),
         "contacts": {"upper_felt": felt, "lower_felt": felt},
         "resting_after_s": ref.resting_after_s,
     }
@@ -235,6 +238,9 @@ def _bell_entry(row: ListedBell, n_bells: int, position: int, defaults: dict[str
     rho_b = crank["clapper_arm_m"] / clapper["cable_arm_m"]
     j = crank["inertia_kg_m2"] + rho_b**2 * i1
     m_ball = j / (rho_b * clapper["ball_arm_m"]) ** 2  # crank + clapper seen at the ball
+    m_cable = j / crank["baton_arm_m"] ** 2  # ... and at the baton cable
+    cable_damping = 2.0 * ref.cable_damping_ratio * math.sqrt(
+        ref.cable_stiffness_n_per_m * m_cable)
     tc = contact_time_s(row.weight_kg, ref)
     hertz_k = math.sqrt(2.9432**5 * m_ball**2 / tc**5)  # t_c = 2.94 (m²/(k² v))^(1/5), v = 1
     clapper_mass = sum(clapper[k] for k in ("ball_kg", "rod_kg", "flight_kg"))
@@ -242,6 +248,7 @@ def _bell_entry(row: ListedBell, n_bells: int, position: int, defaults: dict[str
         "bell": row.bell, "note": row.note, "weight_kg": row.weight_kg,
         "weight_source": "stated" if row.weight_source == "stated" else "estimate",
         "diameter_m": diameter, "crank": crank, "clapper": clapper,
+        "cable": {"damping_n_s_per_m": cable_damping},
         "spring": {"kind": row.spring or spring_by_weight(row.weight_kg)},
         "contacts": {
             "bell": dict(stiffness=hertz_k, exponent=1.5,

@@ -87,11 +87,15 @@ def print_json(value: Any) -> None:
     print(json.dumps(jsonable(value), indent=2, allow_nan=False))
 
 
-def table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
-    """Rows aligned under their headers: numbers to the right, text to the left. Floats should
-    arrive already formatted (as strings) when their precision matters."""
+def table(headers: Sequence[str], rows: Sequence[Sequence[object]],
+          right: Sequence[bool] | None = None) -> str:
+    """Rows aligned under their headers: numbers to the right, text to the left (or as ``right``
+    says, column by column). Floats should arrive already formatted (as strings) when their
+    precision matters."""
     cells = [[str(h) for h in headers]] + [[_cell(v) for v in row] for row in rows]
-    right = [all(_is_number(r[i]) for r in rows) and bool(rows) for i in range(len(headers))]
+    if right is None:
+        right = [all(_is_number(r[i]) for r in rows) and bool(rows)
+                 for i in range(len(headers))]
     widths = [max(len(c[i]) for c in cells) for i in range(len(headers))]
     lines = []
     for k, c in enumerate(cells):
@@ -181,14 +185,12 @@ def _simulate_parsers(sub: Any) -> None:
                 "settles within ±1 mm", True)
     p.add_argument("--duration", type=positive_float, default=8.0, metavar="S",
                    help="seconds to simulate (default 8)")
-    p = command("strike", "impact velocity over peak force × press time, and the threshold",
-                True)
+    p = command("strike", "impact velocity over peak force × press time, and the least peak "
+                "force that sounds the bell (threshold_force_n null if none up to 5 kN)", True)
     p.add_argument("--forces", type=positive_floats, metavar="N,N,...",
                    help="peak forces, N (default: 0.5–4 × the bell's holding force)")
     p.add_argument("--press", type=positive_floats, metavar="S,S,...",
                    help="press durations, s (default 0.05,0.1,0.2,0.4)")
-    p.add_argument("--threshold-press", type=positive_float, default=0.1, metavar="S",
-                   help="press duration for the sounding threshold (default 0.1 s)")
 
 
 def _profile_parsers(sub: Any) -> None:

@@ -170,26 +170,29 @@ def run_strike(args: argparse.Namespace) -> int:
     else:
         forces = np.asarray(args.forces)
     press = np.asarray(args.press if args.press is not None else DEFAULT_PRESS_S)
-    response = A.strike_response(params, index, forces, press,
-                                 threshold_press_s=args.threshold_press)
+    response = A.strike_response(params, index, forces, press)
     points = [{"peak_force_n": f, "press_s": p, "impact_velocity_m_s": v}
               for f, p, v in zip(response.peak_force_n.tolist(), response.press_s.tolist(),
                                  response.impact_velocity_m_s.tolist())]
     if args.json:
         print_json({"threshold_force_n": response.threshold_force_n, "points": points})
     else:
-        threshold = response.threshold_force_n
         print(f"strike response of {_title(args, instrument, index)} "
               "(impact velocity m/s of the first strike; - = silent)")
-        print(f"sounding threshold for a {response.threshold_press_s:g} s press: "
-              + (f"{threshold:.1f} N" if math.isfinite(threshold) else "none below 10 kN"))
+        print("least force that sounds it: " + _newtons(response.threshold_force_n)
+              + f" (a {response.threshold_press_s:g} s press)")
         grid = response.impact_velocity_m_s.reshape(forces.size, press.size)
         rows: list[list[str | None]] = []
         for f, velocities in zip(forces, grid):
             rows.append([f"{f:.1f}", *(f"{v:.3f}" if v > 0 else None for v in velocities)])
-        print(table(["peak N"] + [f"{p:g} s" for p in press], rows))
+        rows.append(["threshold N", *(_newtons(t, "") for t in response.thresholds_n)])
+        print(table(["peak N"] + [f"{p:g} s" for p in press], rows, [True] * (press.size + 1)))
     if args.plot is not None:
         from . import plots
 
         _report_plot(args, plots.strike(response, args.plot, _title(args, instrument, index)))
     return 0
+
+
+def _newtons(force_n: float, unit: str = " N") -> str:
+    return f"{force_n:.1f}{unit}" if math.isfinite(force_n) else "none up to 5 kN"

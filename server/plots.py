@@ -99,16 +99,21 @@ def free_motion(motion: FreeMotion, band_m: float, path: Path, title: str) -> Pa
 
 
 def strike(response: StrikeResponse, path: Path, title: str) -> Path:
-    """Impact velocity (m/s) against peak force (N), one line per press time."""
+    """Impact velocity (m/s) against peak force (N), one line per press time, each press
+    time's sounding threshold dotted and the least of them dashed."""
     fig, ax = _figure(f"{title}: first strike")
-    for press in np.unique(response.press_s):
+    for k, press in enumerate(response.press_times_s):
         on = response.press_s == press
+        threshold = response.thresholds_n[k]
+        label = f"press {press:g} s" + (f", sounds from {threshold:.1f} N"
+                                        if np.isfinite(threshold) else ", silent")
         ax.plot(response.peak_force_n[on], response.impact_velocity_m_s[on], "o-", ms=3,
-                label=f"press {press:g} s")
+                color=f"C{k}", label=label)
+        if np.isfinite(threshold):
+            ax.axvline(threshold, color=f"C{k}", ls=":", lw=1.0)
     if np.isfinite(response.threshold_force_n):
         ax.axvline(response.threshold_force_n, color="k", ls="--",
-                   label=f"threshold ({response.threshold_press_s:g} s press): "
-                         f"{response.threshold_force_n:.1f} N")
+                   label=f"least sounding force: {response.threshold_force_n:.1f} N")
     ax.set_xlabel("peak force of the press (N)")
     ax.set_ylabel("clapper impact velocity (m/s; 0 = silent)")
     ax.legend()

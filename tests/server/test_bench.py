@@ -11,24 +11,12 @@ import pytest
 from server.bench import bench_dynamics
 
 
-@pytest.fixture(scope="module")
-def three_bells() -> np.ndarray:
-    try:
-        import profiles
-
-        params = profiles.to_params(profiles.load("canberra"))
-    except (ImportError, AttributeError):
-        # TODO(lead): remove fallback once profiles.load exists
-        params = np.load("/tmp/proto/P.npy")
-    return np.ascontiguousarray(params[:, [0, 27, 54]])
-
-
 def _positive(x: object) -> bool:
     return isinstance(x, float) and math.isfinite(x) and x > 0.0
 
 
-def test_bench_dynamics_shape(three_bells: np.ndarray) -> None:
-    result = bench_dynamics(three_bells, dt_s=2e-5, seconds=0.002, repeats=1)
+def test_bench_dynamics_shape(canberra_slice: np.ndarray) -> None:
+    result = bench_dynamics(canberra_slice, dt_s=2e-5, seconds=0.002, repeats=1)
     assert result["bells"] == 3
     assert result["dt_s"] == 2e-5
     assert _positive(result["ns_per_bell_step"])
@@ -41,6 +29,6 @@ def test_bench_dynamics_shape(three_bells: np.ndarray) -> None:
 
 
 @pytest.mark.parametrize("kwargs", [{"seconds": 0.0}, {"repeats": 0}])
-def test_bench_dynamics_rejects(three_bells: np.ndarray, kwargs: dict[str, float]) -> None:
+def test_bench_dynamics_rejects(canberra_slice: np.ndarray, kwargs: dict[str, float]) -> None:
     with pytest.raises(ValueError):
-        bench_dynamics(three_bells, **kwargs)
+        bench_dynamics(canberra_slice, **kwargs)

@@ -1,22 +1,22 @@
-"""Fixtures shared by the dynamics tests: the Canberra instrument's parameters."""
+"""Fixtures shared across the suite: the shipped Canberra instrument and its parameters."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+import profiles
+
 
 @pytest.fixture(scope="session")
-def canberra_params() -> np.ndarray:
-    """``(N_PARAMS, 55)`` parameters of the Canberra carillon (read-only: copy before editing)."""
-    try:
-        import profiles
+def canberra() -> profiles.Instrument:
+    return profiles.load("canberra")
 
-        params = profiles.to_params(profiles.load("canberra"))
-    except (ImportError, AttributeError):
-        # TODO(lead): remove fallback once profiles.load exists
-        params = np.load("/tmp/proto/P.npy")
-    params = np.ascontiguousarray(params, dtype=np.float64)
+
+@pytest.fixture(scope="session")
+def canberra_params(canberra: profiles.Instrument) -> np.ndarray:
+    """``(N_PARAMS, 55)`` parameters of the Canberra carillon (read-only: copy before editing)."""
+    params = np.ascontiguousarray(profiles.to_params(canberra), dtype=np.float64)
     params.setflags(write=False)
     return params
 
