@@ -43,7 +43,7 @@ G = L.GRAVITY_M_S2
 _N_PARAMS = L.N_PARAMS
 
 if config.DISABLE_JIT:  # pure-Python runs (coverage of the kernel bodies): a plain tuple
-    def to_fixed_tuple(array, length):  # type: ignore[no-untyped-def] # noqa: F811
+    def to_fixed_tuple(array, length):  # type: ignore[no-untyped-def]
         return tuple(array[:length])
 
 

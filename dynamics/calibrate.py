@@ -29,8 +29,8 @@ _REST = (L.P_CLAPPER_REST, 0.0, math.radians(45.0), 1e-3)
 TOLERANCE_N = 1e-3
 
 
-def break_force_targets(weights_kg: np.ndarray, anchors: Sequence[tuple[float, float]]
-                        ) -> np.ndarray:
+def break_force_targets(weights_kg: np.ndarray | Sequence[float],
+                        anchors: Sequence[tuple[float, float]]) -> np.ndarray:
     """Breakaway force (N) for each bell weight (kg), log–log between (weight, force) anchors
     and constant beyond the outermost ones."""
     pts = sorted((float(w), float(f)) for w, f in anchors)
@@ -133,7 +133,8 @@ def fit_bell(params: np.ndarray, index: int, target_break_n: float, *,
     )
 
 
-def fit_instrument(params: np.ndarray, targets_n: np.ndarray, *, reference: int | None = None,
+def fit_instrument(params: np.ndarray, targets_n: np.ndarray | Sequence[float], *,
+                   reference: int | None = None,
                    forward_share: float = 0.5, forward_ratio: float = 0.4,
                    return_ratio: float = 0.5,
                    progress: Callable[[BellFit], None] | None = None) -> list[BellFit]:

@@ -39,7 +39,7 @@ def _hertz_omega(k: float, n: float, mass: float, speed: float) -> float:
 
 def stiffnesses(params: np.ndarray, dt_s: float) -> list[Stiffness]:
     """Every element's ``omega · dt`` for every bell."""
-    out = []
+    out: list[Stiffness] = []
     for b in range(params.shape[1]):
         p = params[:, b]
         rho = p[L.P_CRANK_CLAPPER_ARM] / p[L.P_CLAPPER_CABLE_ARM]

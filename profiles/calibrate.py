@@ -32,7 +32,7 @@ def calibrate(inst: Instrument, progress: Callable[[BellFit], None] | None = Non
                           forward_ratio=cal.forward_spring_ratio,
                           return_ratio=cal.return_spring_ratio, progress=progress)
     bells = []
-    for bell, fit in zip(inst.bells, fits):
+    for bell, fit in zip(inst.bells, fits, strict=True):
         update: dict[str, object] = {}
         for name, value in fit.values.items():
             update = merge(update, _nested(SOURCE[name], round(value, 9)))

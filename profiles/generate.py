@@ -138,7 +138,7 @@ def read_bell_list(path: str | Path) -> list[ListedBell]:
         return None
 
     out = []
-    for (n, _), row in zip(lines[1:], rows):  # n: the row's line in the file
+    for (n, _), row in zip(lines[1:], rows, strict=True):  # n: the row's line in the file
         try:
             if None in row:
                 raise ValueError(f"more fields than the header names: {row[None]}")

@@ -26,7 +26,7 @@ def name_of(midi: int) -> str:
 
 def frequency_hz(midi: int, a4_hz: float = 440.0) -> float:
     """Equal-tempered frequency (Hz)."""
-    return a4_hz * 2.0 ** ((midi - 69) / 12.0)
+    return float(a4_hz * 2.0 ** ((midi - 69) / 12.0))
 
 
 def is_sharp(midi: int) -> bool:

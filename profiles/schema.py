@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import math
 from functools import cache
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 
 from .notes import midi_of
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION: Literal[1] = 1
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
@@ -191,9 +191,10 @@ def partial_model(model: type[BaseModel]) -> type[BaseModel]:
         ann = info.annotation
         if isinstance(ann, type) and issubclass(ann, BaseModel):
             ann = partial_model(ann)
-        fields[name] = (ann | None, Field(None, description=info.description))
-    return create_model(  # type: ignore[call-overload,no-any-return]
+        fields[name] = (Optional[ann], Field(None, description=info.description))  # noqa: UP045
+    partial: type[BaseModel] = create_model(
         f"{model.__name__}Partial", __config__=ConfigDict(extra="forbid"), **fields)
+    return partial
 
 
 BellPartial = partial_model(Bell)
@@ -212,3 +213,9 @@ class ProfileFile(_Model):
     acoustics: Acoustics
     defaults: BellPartial  # type: ignore[valid-type]
     bells: list[BellPartial] = Field(min_length=1)  # type: ignore[valid-type]
+
+    def defaults_dict(self) -> dict[str, Any]:
+        return self.defaults.model_dump(exclude_none=True)  # type: ignore[no-any-return,attr-defined]
+
+    def bell_dicts(self) -> list[dict[str, Any]]:
+        return [b.model_dump(exclude_none=True) for b in self.bells]  # type: ignore[attr-defined]

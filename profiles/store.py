@@ -116,11 +116,10 @@ def resolve(raw: Any, source: str = "profile") -> Instrument:
         doc = ProfileFile.model_validate(raw)
     except ValidationError as e:
         raise _explain(e, raw, f"{source}: ") from None
-    defaults = doc.defaults.model_dump(exclude_none=True)
+    defaults = doc.defaults_dict()
     bells: list[Bell] = []
     seen: set[int] = set()
-    for i, entry in enumerate(doc.bells):
-        over = entry.model_dump(exclude_none=True)
+    for i, over in enumerate(doc.bell_dicts()):
         number = over.get("bell")
         if number is None:
             raise ProfileError(f"{source}: bell #{i + 1}: bell: the bell number is missing")
@@ -158,7 +157,7 @@ def _check_integrable(inst: Instrument, source: str) -> None:
 def to_document(inst: Instrument) -> dict[str, Any]:
     """The file form: defaults plus each bell's differences from them."""
     bells = [_difference(b.model_dump(), inst.defaults) for b in inst.bells]
-    for b, d in zip(inst.bells, bells):
+    for b, d in zip(inst.bells, bells, strict=True):
         d["bell"] = b.bell  # identity first and always present
     bells = [{"bell": d.pop("bell"), **d} for d in bells]
     doc = ProfileFile.model_validate({

@@ -1,4 +1,4 @@
-"""The server side of the Haptic Carillon: the app, its streams, and the ``carillon`` command line."""
+"""The server side of the Haptic Carillon: the app, its streams, the ``carillon`` command."""
 
 from __future__ import annotations
 

@@ -337,6 +337,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     # Run through the package's module, so that the commands share its CommandError class.
-    from server.cli import main as _main  # noqa: PLW0406
+    from server.cli import main as _main
 
     raise SystemExit(_main())

@@ -60,7 +60,7 @@ def _show_bell(args: argparse.Namespace, instrument: Instrument, index: int) -> 
     bell = instrument.bells[index]
     resolved = bell.model_dump(mode="json")
     column = profiles.to_params(instrument)[:, index]
-    params = {name: float(v) for name, v in zip(L.PARAM_NAMES, column)}
+    params = {name: float(v) for name, v in zip(L.PARAM_NAMES, column, strict=True)}
     if args.json:
         print_json({"profile": args.name, "bell": resolved, "params": params})
         return 0

@@ -173,7 +173,7 @@ def run_strike(args: argparse.Namespace) -> int:
     response = A.strike_response(params, index, forces, press)
     points = [{"peak_force_n": f, "press_s": p, "impact_velocity_m_s": v}
               for f, p, v in zip(response.peak_force_n.tolist(), response.press_s.tolist(),
-                                 response.impact_velocity_m_s.tolist())]
+                                 response.impact_velocity_m_s.tolist(), strict=True)]
     if args.json:
         print_json({"threshold_force_n": response.threshold_force_n, "points": points})
     else:
@@ -183,7 +183,7 @@ def run_strike(args: argparse.Namespace) -> int:
               + f" (a {response.threshold_press_s:g} s press)")
         grid = response.impact_velocity_m_s.reshape(forces.size, press.size)
         rows: list[list[str | None]] = []
-        for f, velocities in zip(forces, grid):
+        for f, velocities in zip(forces, grid, strict=True):
             rows.append([f"{f:.1f}", *(f"{v:.3f}" if v > 0 else None for v in velocities)])
         rows.append(["threshold N", *(_newtons(t, "") for t in response.thresholds_n)])
         print(table(["peak N"] + [f"{p:g} s" for p in press], rows, [True] * (press.size + 1)))

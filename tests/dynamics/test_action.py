@@ -102,7 +102,7 @@ def test_second_press_before_settling_is_flagged(canberra_params: np.ndarray) ->
         action.press(f)
         strikes += action.advance(A.TICK_S)
     by_press = [[s for s in strikes if t0 <= s.time_s < t1]
-                for t0, t1 in zip(starts, starts[1:] + (2.0,))]
+                for t0, t1 in zip(starts, starts[1:] + (2.0,), strict=False)]
     assert all(by_press), strikes
     assert not by_press[0][0].still_moving
     assert by_press[1][0].still_moving

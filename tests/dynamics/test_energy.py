@@ -50,7 +50,7 @@ def mechanical_energy(p: np.ndarray, state: np.ndarray) -> np.ndarray:
     th1 = rho * th2
     inertia = p[L.P_CRANK_INERTIA] + rho * rho * p[L.P_CLAPPER_INERTIA]
     kinetic = 0.5 * inertia * w2**2 + 0.5 * p[L.P_BATON_INERTIA] * w3**2
-    # gravity: the clapper and crank torques are -M g sin(rest + th), the baton's +M g cos(tilt - th)
+    # gravity: clapper and crank torques are -M g sin(rest + th), the baton's +M g cos(tilt - th)
     gravity = (p[L.P_CLAPPER_MOMENT] * G * (1.0 - np.cos(p[L.P_CLAPPER_REST] + th1))
                + p[L.P_CRANK_MOMENT] * G * (1.0 - np.cos(p[L.P_CRANK_REST] + th2))
                + p[L.P_BATON_MOMENT] * G * np.sin(p[L.P_BATON_TILT] - th3))

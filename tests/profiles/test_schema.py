@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import json
 from pathlib import Path
@@ -28,8 +29,7 @@ def test_schema_is_well_formed() -> None:
         assert name in props, name
     assert set(schema.get("required", [])) >= {"id", "name", "bells", "defaults"}
     if HAVE_JSONSCHEMA:  # pragma: no cover - depends on the environment
-        import jsonschema
-
+        jsonschema = importlib.import_module("jsonschema")
         jsonschema.Draft202012Validator.check_schema(schema)
 
 
@@ -37,8 +37,7 @@ def test_shipped_document_validates_against_schema() -> None:
     doc = json.loads((PROFILES_DIR / "canberra.json").read_text(encoding="utf-8"))
     schema = profiles.json_schema()
     if HAVE_JSONSCHEMA:  # pragma: no cover - depends on the environment
-        import jsonschema
-
+        jsonschema = importlib.import_module("jsonschema")
         jsonschema.Draft202012Validator(schema).validate(doc)
     else:
         # without a validator: every top-level key of the document is one the schema declares,

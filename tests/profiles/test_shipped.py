@@ -64,9 +64,9 @@ def test_loughborough_facts(loughborough: profiles.Instrument) -> None:
 def test_weights_fall_strictly_with_bell_number(id: str) -> None:
     bells = profiles.load(id).bells
     weights = [b.weight_kg for b in bells]
-    assert all(a > b for a, b in zip(weights, weights[1:])), weights
+    assert all(a > b for a, b in zip(weights, weights[1:], strict=False)), weights
     midis = [b.midi for b in bells]
-    assert all(a < b for a, b in zip(midis, midis[1:])), "pitch must rise with bell number"
+    assert all(a < b for a, b in zip(midis, midis[1:], strict=False)), "pitch rises with bell"
 
 
 @pytest.mark.parametrize("id", ["canberra", "loughborough"])
