@@ -214,8 +214,11 @@ def _defaults(ref: Reference) -> dict[str, Any]:
                          growth_n_per_rad=ref.friction_growth_n / ref.baton_full_stroke_rad,
                          viscous_n_s_per_m=ref.viscous_n_s_per_m),
         "cable": dict(stiffness_n_per_m=ref.cable_stiffness_n_per_m),
-        "contacts": {"upper_felt": felt, "lower_felt": felt},
+        "contacts": {"upper_felt": felt, "lower_felt": felt,
+                     "bell": dict(exponent=1.5, damping_s_per_m=ref.bell_damping_s_per_m),
+                     "damper": dict(exponent=1.0, damping_s_per_m=ref.damper_damping_s_per_m)},
         "resting_after_s": ref.resting_after_s,
+        "sound": {"t60_s": {}, "cents": 0.0},
     }
 
 
@@ -251,11 +254,9 @@ def _bell_entry(row: ListedBell, n_bells: int, position: int, defaults: dict[str
         "cable": {"damping_n_s_per_m": cable_damping},
         "spring": {"kind": row.spring or spring_by_weight(row.weight_kg)},
         "contacts": {
-            "bell": dict(stiffness=hertz_k, exponent=1.5,
-                         damping_s_per_m=ref.bell_damping_s_per_m),
-            "damper": dict(stiffness=ref.damper_stiffness_n_per_m * clapper_mass
-                           / ref.clapper_kg, exponent=1.0,
-                           damping_s_per_m=ref.damper_damping_s_per_m)},
+            "bell": {"stiffness": hertz_k},
+            "damper": {"stiffness": ref.damper_stiffness_n_per_m * clapper_mass
+                       / ref.clapper_kg}},
     }
     if row.t60_s:
         entry["sound"] = {"t60_s": row.t60_s}

@@ -115,7 +115,7 @@ class Sound(_Model):
 class Bell(_Model):
     """One bell, resolved: identity, mechanism and sound."""
 
-    bell: int = Field(ge=1, description="1 = the bourdon (largest)")
+    bell: int = Field(ge=1, strict=True, description="1 = the bourdon (largest)")
     note: str = Field(description="sounding strike note, e.g. 'F#3'")
     weight_kg: Positive
     weight_source: Literal["stated", "estimate"] = "estimate"
@@ -191,6 +191,8 @@ def partial_model(model: type[BaseModel]) -> type[BaseModel]:
         ann = info.annotation
         if isinstance(ann, type) and issubclass(ann, BaseModel):
             ann = partial_model(ann)
+        elif info.metadata:  # keep the field's limits (gt, ge, allow_inf_nan, ...)
+            ann = Annotated[(ann, *info.metadata)]  # type: ignore[valid-type]
         fields[name] = (Optional[ann], Field(None, description=info.description))  # noqa: UP045
     partial: type[BaseModel] = create_model(
         f"{model.__name__}Partial", __config__=ConfigDict(extra="forbid"), **fields)

@@ -134,6 +134,12 @@ def resolve(raw: Any, source: str = "profile") -> Instrument:
                 f"{err['msg']}" for err in e.errors())) from None
     if [b.bell for b in bells] != sorted(b.bell for b in bells):
         raise ProfileError(f"{source}: bells: list the bells in order, bourdon (1) first")
+    partials = {p.name for p in doc.acoustics.partials}
+    for b in bells:
+        unknown = sorted(set(b.sound.t60_s) - partials)
+        if unknown:
+            raise ProfileError(f"{source}: bell {b.bell}: sound.t60_s: no partial named "
+                               f"{', '.join(unknown)} (partials: {', '.join(sorted(partials))})")
     inst = Instrument(id=doc.id, name=doc.name, place=doc.place, keyboard=doc.keyboard,
                       notes=doc.notes, calibration=doc.calibration, acoustics=doc.acoustics,
                       defaults=defaults, bells=bells)
@@ -201,6 +207,8 @@ def load(name_or_path: str) -> Instrument:
         raw = json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as e:
         raise ProfileError(f"{path.name}: not valid JSON: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ProfileError(f"{path.name}: not UTF-8 text: {e}") from None
     return resolve(raw, source=path.stem)
 
 
