@@ -58,6 +58,15 @@ def _torques(p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray,
              w3: np.ndarray, fp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(acc2, torque3, friction_limit)``: the crank+clapper's angular acceleration (rad/s²),
     the baton's torque (N·m) without friction, and the friction limit as a torque (N·m)."""
+    f = forces(p, th2, w2, th3, w3, fp)
+    return f["acc2"], f["torque3"], f["friction_limit"]
+
+
+def forces(p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray, w3: np.ndarray,
+           fp: np.ndarray) -> dict[str, np.ndarray]:
+    """Every torque (N·m) and force (N) at one instant, by name: ``tau1`` (on the clapper),
+    ``tension`` (baton cable), ``clapper_tension``, ``f_bell``, ``f_damper``, ``f_upper``,
+    ``f_lower``, ``acc2`` (rad/s²), ``torque3`` (baton, without friction), ``friction_limit``."""
     rho = p[L.P_CRANK_CLAPPER_ARM] / p[L.P_CLAPPER_CABLE_ARM]
     inertia = p[L.P_CRANK_INERTIA] + rho * rho * p[L.P_CLAPPER_INERTIA]
     l1 = p[L.P_CLAPPER_CABLE_ARM]
@@ -100,7 +109,10 @@ def _torques(p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray,
     acc2 = (tau2 + rho * tau1 + tension * l2b) / inertia
     torque3 = tau3 + fp * tip - tension * l3
     limit = (p[L.P_FRICTION_BREAKAWAY] + p[L.P_FRICTION_GROWTH] * np.maximum(th3, 0.0)) * tip
-    return acc2, torque3, limit
+    clapper_tension = (p[L.P_CLAPPER_INERTIA] * rho * acc2 - tau1) / l1
+    return {"tau1": tau1, "tension": tension, "clapper_tension": clapper_tension,
+            "f_bell": f_bell, "f_damper": f_damper, "f_upper": f_upper, "f_lower": f_lower,
+            "acc2": acc2, "torque3": torque3, "friction_limit": limit}
 
 
 def step_numpy(params: np.ndarray, state: np.ndarray, inputs: np.ndarray, dt: float,

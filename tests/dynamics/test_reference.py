@@ -187,3 +187,54 @@ def test_rhs_matches_the_step_without_friction(canberra_slice: np.ndarray) -> No
     np.testing.assert_allclose(new[L.S_CRANK_ANGLE], state[L.S_CRANK_ANGLE] + new[
         L.S_CRANK_RATE] * dt)
     np.testing.assert_array_equal(new[L.S_FRICTION_FORCE], 0.0)
+
+
+@pytest.mark.nojit_ok
+@settings(max_examples=30, deadline=None)
+@given(data=st.data())
+def test_observe_and_static_kernels_match_the_reference(canberra_slice: np.ndarray,
+                                                        data: st.DataObject) -> None:
+    """``observe``, ``static_torques``, ``clapper_torque`` and ``friction_limit`` against the
+    reference's forces, over states that reach every contact (felt, bell, damper)."""
+    from dynamics import _kernels as K
+    from dynamics.reference import forces
+
+    p = canberra_slice
+    n = p.shape[1]
+    full = p[L.P_BATON_FULL_STROKE]
+    frac = np.array(data.draw(st.lists(st.floats(-0.05, 1.1), min_size=n, max_size=n)))
+    th3 = frac * full
+    # keep off the cable's exact natural length: there its damped pull jumps (a re-tension
+    # impact), and one rounding decides the side
+    crank_gap = np.array(data.draw(st.lists(
+        st.one_of(st.floats(-0.02, -1e-6), st.floats(1e-6, 0.05)), min_size=n, max_size=n)))
+    th2 = th3 * p[L.P_BATON_CABLE_ARM] / p[L.P_CRANK_BATON_ARM] + crank_gap
+    w2 = np.array(data.draw(st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n)))
+    w3 = np.array(data.draw(st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n)))
+    action = Action(p)
+    action.state[L.S_CRANK_ANGLE] = th2
+    action.state[L.S_CRANK_RATE] = w2
+    action.state[L.S_BATON_ANGLE] = th3
+    action.state[L.S_BATON_RATE] = w3
+    o = action.observe()
+    ref = forces(p, th2, w2, th3, w3, np.zeros(n))
+    for row, name in ((L.O_BATON_CABLE_TENSION, "tension"),
+                      (L.O_CLAPPER_CABLE_TENSION, "clapper_tension"),
+                      (L.O_BELL_FORCE, "f_bell"), (L.O_DAMPER_FORCE, "f_damper"),
+                      (L.O_UPPER_FELT_FORCE, "f_upper"), (L.O_LOWER_FELT_FORCE, "f_lower")):
+        np.testing.assert_allclose(o[row], ref[name], rtol=1e-9, atol=1e-9, err_msg=name)
+    rest = forces(p, th2, 0 * w2, th3, 0 * w3, np.zeros(n))
+    rho = p[L.P_CRANK_CLAPPER_ARM] / p[L.P_CLAPPER_CABLE_ARM]
+    inertia = p[L.P_CRANK_INERTIA] + rho * rho * p[L.P_CLAPPER_INERTIA]
+    for b in range(n):
+        net, tip_force, tension = K.static_torques(p, b, th2[b], th3[b])
+        assert net == pytest.approx(rest["acc2"][b] * inertia[b], rel=1e-9, abs=1e-9)
+        assert tip_force == pytest.approx(-rest["torque3"][b] / p[L.P_BATON_TIP_ARM, b],
+                                          rel=1e-9, abs=1e-9)
+        assert tension == pytest.approx(rest["tension"][b], rel=1e-9, abs=1e-9)
+        assert K.friction_limit(p, b, th3[b]) == pytest.approx(
+            rest["friction_limit"][b] / p[L.P_BATON_TIP_ARM, b], rel=1e-12)
+        no_contact = (p[L.P_CLAPPER_DAMPER, b] < rho[b] * th2[b] < p[L.P_CLAPPER_BELL, b])
+        if no_contact:
+            assert K.clapper_torque(p, b, rho[b] * th2[b], True) == pytest.approx(
+                rest["tau1"][b], rel=1e-9, abs=1e-9)
