@@ -57,12 +57,13 @@ class Reference:
     friction_growth_n: float = 0.3  # added over the full stroke
     viscous_n_s_per_m: float = 1.0
     cable_stiffness_n_per_m: float = 2.0e5  # steel wire and its fittings over the tower's drop
-    cable_damping_ratio: float = 0.25  # of critical, against the crank and clapper it carries
+    cable_damping_ratio: float = 0.7  # of critical, against the crank and clapper it carries
     felt_stiffness_n_per_m: float = 1.0e5
-    felt_damping_s_per_m: float = 3.0
+    felt_damping_s_per_m: float = 6.0  # détente beam: a lively return
+    lower_felt_damping_s_per_m: float = 20.0  # full-stroke beam: thick felt, hardly bouncing
     bell_damping_s_per_m: float = 0.3  # restitution about 0.75 at 1 m/s
     damper_stiffness_n_per_m: float = 5.0e4  # for the reference clapper, ∝ clapper mass
-    damper_damping_s_per_m: float = 5.0
+    damper_damping_s_per_m: float = 25.0
     contact_time_bourdon_s: float = 1.6e-3  # at 1 m/s, for a 6 t bell (SOUND.md)
     contact_time_treble_s: float = 0.25e-3  # at 1 m/s, for a 7 kg bell
     resting_after_s: float = 0.02
@@ -214,7 +215,8 @@ def _defaults(ref: Reference) -> dict[str, Any]:
                          growth_n_per_rad=ref.friction_growth_n / ref.baton_full_stroke_rad,
                          viscous_n_s_per_m=ref.viscous_n_s_per_m),
         "cable": dict(stiffness_n_per_m=ref.cable_stiffness_n_per_m),
-        "contacts": {"upper_felt": felt, "lower_felt": felt,
+        "contacts": {"upper_felt": felt,
+                     "lower_felt": {**felt, "damping_s_per_m": ref.lower_felt_damping_s_per_m},
                      "bell": dict(exponent=1.5, damping_s_per_m=ref.bell_damping_s_per_m),
                      "damper": dict(exponent=1.0, damping_s_per_m=ref.damper_damping_s_per_m)},
         "resting_after_s": ref.resting_after_s,

@@ -1,0 +1,228 @@
+"""The host's side of the haptic device: handshake, limits, commands, states, watchdog, reconnect.
+
+A reader thread blocks on the channel (short timeouts, never spinning), decodes states and
+keeps the newest force and position of every baton; the real-time loop calls ``command`` once
+a tick and reads ``forces``. The host's watchdog: no state for ``stale_after_s`` marks the
+device stale; the host then stops commanding it and reports a communication fault, and starts
+again, with a fresh handshake, once states return. A broken channel is reopened every
+``reopen_s`` without anyone restarting anything. A baton with no hand sensed contributes no
+force (a released baton is not pushed by sensor noise).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hw_bridge.channel import Channel, open_channel
+from hw_bridge.errors import ChannelError
+from hw_bridge.messages import (
+    DEVICE_MESSAGES,
+    BatonCommand,
+    BatonLimits,
+    Capabilities,
+    Command,
+    Fault,
+    Hello,
+    Limits,
+    State,
+    Status,
+)
+from hw_bridge.protocol import Decoder, SequenceTracker, encode
+
+log = logging.getLogger("carillon.device")
+
+
+@dataclass
+class DeviceHealth:
+    """What the engine reports upward about its device."""
+
+    url: str
+    connected: bool = False
+    stale: bool = True
+    name: str = ""
+    faults: int = 0
+    states: int = 0
+    lost_states: int = 0
+    reopens: int = 0
+    stale_events: int = 0
+    handshakes: int = 0
+    round_trip_ms: float = 0.0
+    decoder: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, object]:
+        d = dict(self.__dict__)
+        d["faults"] = [f.name for f in Fault if f & Fault(self.faults) and f.name]
+        return d
+
+
+class DeviceHost:
+    """Drive the batons of the device at ``url``; baton ``i`` plays bell column
+    ``columns[i]``. ``limits`` (one per baton) are sent after every handshake."""
+
+    def __init__(self, url: str, columns: list[int], limits: list[BatonLimits],
+                 watchdog_ms: int = 5, stale_after_s: float = 0.005, reopen_s: float = 0.2,
+                 hand_threshold_n: float = 0.3) -> None:
+        if len(limits) != len(columns):
+            raise ValueError("one BatonLimits per baton")
+        self.url = url
+        self.columns = np.asarray(columns, dtype=np.int64)
+        self.limits = limits
+        self.watchdog_ms = watchdog_ms
+        self.stale_after_s = stale_after_s
+        self.reopen_s = reopen_s
+        self.hand_threshold_n = hand_threshold_n
+        n = len(columns)
+        self.force_n = np.zeros(n)
+        self.position_m = np.zeros(n)
+        self.status = np.zeros(n, dtype=np.int64)
+        self.health = DeviceHealth(url)
+        self._channel: Channel | None = None
+        self._decoder = Decoder(accept=DEVICE_MESSAGES)
+        self._seqs = SequenceTracker()
+        self._seq = 0
+        self._last_state = 0.0
+        self._sent_at: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._reader = threading.Thread(target=self._read, name="device-reader", daemon=True)
+        self._lock = threading.Lock()
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        self._open()
+        self._reader.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._reader.join(2.0)
+        with self._lock:
+            if self._channel is not None:
+                self._send_disable()
+                self._channel.close()
+                self._channel = None
+
+    def _open(self) -> bool:
+        try:
+            channel = open_channel(self.url, role="host")
+        except ChannelError as e:
+            log.info("device %s not reachable: %s", self.url, e)
+            return False
+        with self._lock:
+            self._channel = channel
+        self.health.connected = True
+        self._handshake()
+        return True
+
+    def _next_seq(self) -> int:
+        self._seq = (self._seq + 1) & 0xFFFF
+        return self._seq
+
+    def _now_us(self) -> int:
+        return int(time.monotonic() * 1e6) & 0xFFFFFFFF
+
+    def _send(self, frame: bytes) -> None:
+        ch = self._channel
+        if ch is None:
+            return
+        try:
+            ch.send(frame)
+        except ChannelError:
+            self._lose()
+
+    def _handshake(self) -> None:
+        self.health.handshakes += 1
+        self._send(encode(Hello(self._next_seq(), self._now_us(), self.watchdog_ms)))
+        self._send(encode(Limits(self._next_seq(), self._now_us(), tuple(self.limits))))
+
+    def _send_disable(self) -> None:
+        batons = tuple(BatonCommand(i, False, 0.0) for i in range(len(self.columns)))
+        self._send(encode(Command(self._next_seq(), self._now_us(), batons)))
+
+    def _lose(self) -> None:
+        with self._lock:
+            ch, self._channel = self._channel, None
+        if ch is not None:
+            ch.close()
+        self.health.connected = False
+        self.health.stale = True
+
+    # -- the reader thread -------------------------------------------------------------------
+    def _read(self) -> None:
+        last_try = 0.0
+        while not self._stop.is_set():
+            ch = self._channel
+            if ch is None:
+                now = time.monotonic()
+                if now - last_try >= self.reopen_s:
+                    last_try = now
+                    if self._open():
+                        self.health.reopens += 1
+                else:
+                    self._stop.wait(self.reopen_s / 4)
+                continue
+            try:
+                data = ch.recv(0.05)
+            except ChannelError:
+                self._lose()
+                continue
+            if data:
+                for msg in self._decoder.feed(data):
+                    self._take(msg)
+            self._check_stale()
+
+    def _take(self, msg: object) -> None:
+        now = time.monotonic()
+        if isinstance(msg, State):
+            self.health.lost_states += self._seqs.observe(msg.seq)
+            for b in msg.batons:
+                if 0 <= b.index < self.force_n.size:
+                    hand = bool(b.status & Status.HAND) or b.force_n > self.hand_threshold_n
+                    self.force_n[b.index] = b.force_n if hand else 0.0
+                    self.position_m[b.index] = b.position_m
+                    self.status[b.index] = int(b.status)
+                    self.health.faults |= int(b.faults)
+            sent = self._sent_at.pop(msg.echo_seq, None)
+            if sent is not None:
+                self.health.round_trip_ms = (now - sent) * 1e3
+            self.health.states += 1
+            was_stale = self.health.stale
+            self._last_state = now
+            self.health.stale = False
+            if was_stale and self.health.states > 1:
+                self._handshake()  # clear the device's latched communication fault
+                self.health.faults &= ~int(Fault.COMMUNICATION)
+        elif isinstance(msg, Capabilities):
+            self.health.name = msg.name
+        s = self._decoder.stats
+        self.health.decoder = {"frames": s.frames, "dropped": s.dropped}
+
+    def _check_stale(self) -> None:
+        if not self.health.stale and time.monotonic() - self._last_state > self.stale_after_s:
+            self.health.stale = True
+            self.health.stale_events += 1
+            self.health.faults |= int(Fault.COMMUNICATION)
+            self.force_n[:] = 0.0
+
+    # -- the real-time loop's calls ----------------------------------------------------------
+    def command(self, positions_m: np.ndarray, velocities_m_s: np.ndarray) -> bool:
+        """Send one tick's set-points (m, m/s; one per baton). Not sent while stale: the host
+        stops commanding a device it cannot hear. Returns whether it was sent."""
+        self._check_stale()
+        if self.health.stale or self._channel is None:
+            return False
+        seq = self._next_seq()
+        batons = tuple(BatonCommand(i, True, float(positions_m[i]), float(velocities_m_s[i]))
+                       for i in range(positions_m.size))
+        self._sent_at[seq] = time.monotonic()
+        if len(self._sent_at) > 64:
+            self._sent_at.pop(next(iter(self._sent_at)))
+        self._send(encode(Command(seq, self._now_us(), batons)))
+        return True
+
+    def forces(self) -> np.ndarray:
+        """The newest player force (N) per baton (zero while stale or without a hand)."""
+        return self.force_n

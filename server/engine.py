@@ -1,0 +1,358 @@
+"""The engine: the action model of one instrument played in real time.
+
+One OS process per instrument. It joins ``dynamics`` (which knows nothing of devices) and
+``hw_bridge`` (which knows nothing of carillons). Each 1 ms tick it gathers the player's force on
+every baton from every input at once (the haptic device's measured force, the server's force
+commands, MIDI strokes, a scripted performance, cue pulses), advances the model 50 sub-steps,
+numbers the strikes and sends them on at once, commands the device's batons to where the model
+says they are, and every ~16 ticks publishes a state frame; every 0.5 s its health.
+
+Nothing compiles inside the loop (``warm_up`` runs the kernels first; Numba's cache makes the
+next start fast) and the tick itself allocates no arrays.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+import profiles
+from dynamics import Action
+from dynamics import layout as L
+from dynamics.analysis import equilibrium, static_curve
+from hw_bridge.messages import BatonLimits, Fault
+
+from .inputs import HeldForces, Performance, Pulses
+from .link_protocol import (
+    CueCommand,
+    ForceCommand,
+    LinkError,
+    StrokeCommand,
+    encode_state,
+    hello_message,
+    parse_command,
+    strike_message,
+)
+from .rtloop import FixedRateLoop, Summary
+
+if TYPE_CHECKING:
+    from .device_host import DeviceHost
+
+log = logging.getLogger("carillon.engine")
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    tick_s: float = 1e-3
+    substeps: int = 50  # 20 µs physics steps
+    state_hz: float = 60.0
+    health_s: float = 0.5
+    realtime: bool = True
+    inbox_per_tick: int = 64  # commands taken per tick, at most (a flood waits its turn)
+    cue_pulse_n: float = 0.6  # the haptic tick a cue renders on the device's batons
+    cue_pulse_s: float = 0.03
+
+
+@dataclass(frozen=True)
+class MidiMapping:
+    """How a MIDI note-on becomes a stroke: a half-sine press lasting ``press_s`` whose peak is
+    the bell's full-stroke holding force × (``min_factor`` + (``max_factor`` − ``min_factor``)
+    · (velocity / 127) ^ ``gamma``). The factors are chosen so that velocity 1 still sounds every
+    Canberra bell (its sounding threshold for a 0.2 s press is 1.9–2.1 × its holding force).
+    The press stops at the strike, as a carillonneur's stroke does (pressing on into the
+    clapper's kick-back would strike twice). With ``hold_factor`` > 0 the baton is then held
+    down with that × its holding force until the note-off releases it (0: a note-off has
+    nothing left to release)."""
+
+    press_s: float = 0.2
+    hold_factor: float = 0.0
+    min_factor: float = 2.5
+    max_factor: float = 6.0
+    gamma: float = 1.0
+
+    def peak_n(self, velocity: int, hold_force_n: float) -> float:
+        v = min(max(velocity, 1), 127) / 127.0
+        return hold_force_n * (self.min_factor + (self.max_factor - self.min_factor)
+                               * v**self.gamma)
+
+
+class Engine:
+    """The real-time composition. ``strike_listeners`` hear each strike message (in-process
+    uses: tests, recorders); ``link`` (a ``LinkClient``) carries everything to the server."""
+
+    def __init__(self, instrument: profiles.Instrument, config: EngineConfig = EngineConfig(),
+                 device: DeviceHost | None = None, device_bells: list[int] | None = None,
+                 midi: MidiMapping = MidiMapping()) -> None:
+        self.instrument = instrument
+        self.config = config
+        params = instrument.params()
+        self.action = Action(params, config.tick_s / config.substeps)
+        self.n = self.action.n_bells
+        self.bells = [b.bell for b in instrument.bells]
+        self.column = {b: i for i, b in enumerate(self.bells)}
+        keys = profiles.keyboard(instrument)
+        self.column_of_key = {k["key_midi"]: i for i, k in enumerate(keys)}
+        self.hold_force_n = np.array([static_curve(params, b, n_points=2).hold_force_n
+                                      for b in range(self.n)])
+        self.midi = midi
+        self.pulses = Pulses(self.n)
+        self.held = HeldForces(self.n)
+        self.performance: Performance | None = None
+        self.force = np.zeros(self.n)
+        self.device = device
+        self.device_columns = np.array([self.column[b] for b in (device_bells or [])],
+                                       dtype=np.int64)
+        self._device_cols = [int(c) for c in self.device_columns]
+        self._device_tips = [float(params[L.P_BATON_TIP_ARM, c]) for c in self._device_cols]
+        self._dev_pos = np.zeros(self.device_columns.size)
+        self._dev_vel = np.zeros(self.device_columns.size)
+        self._cue_until = -1.0
+        self._metronome_s = 0.0
+        self._metronome_next = math.inf
+        self.inbox: queue.SimpleQueue[dict[str, Any] | tuple[str, int, int]] = (
+            queue.SimpleQueue())
+        self.strike_listeners: list[Callable[[dict[str, Any]], None]] = []
+        self.event_listeners: list[Callable[[dict[str, Any]], None]] = []
+        self.link: Any = None  # a LinkClient, or anything with publish_* methods
+        self.tick_count = 0
+        self.strike_seq = 0
+        self.errors = 0
+        self._frame_seq = 0
+        self._state_every = max(1, round(1.0 / (config.state_hz * config.tick_s)))
+        self._health_every = max(1, round(config.health_s / config.tick_s))
+        self._faults_seen = 0
+        self.loop = FixedRateLoop(config.tick_s, realtime=config.realtime)
+        self.summary: Summary | None = None
+        self.wall_start = 0.0
+        self._stop = threading.Event()
+        self._rest()
+
+    # -- set-up ------------------------------------------------------------------------------
+    def _rest(self) -> None:
+        for b in range(self.n):
+            self.action.place(b, equilibrium(self.action.params, b, 0.0).crank_rad, 0.0)
+
+    @staticmethod
+    def limits_for(instrument: profiles.Instrument, bells: list[int], max_force_n: float,
+                   max_velocity_m_s: float) -> list[BatonLimits]:
+        """Per-baton limits from the profile (travel: détente to a little past full stroke)
+        and the device's declared capabilities."""
+        out = []
+        for i, number in enumerate(bells):
+            bell = instrument.bells[instrument.bell_index(number)]
+            stroke = bell.baton.tip_arm_m * bell.baton.full_stroke_rad
+            out.append(BatonLimits(i, max_force_n, max_velocity_m_s, -0.003, stroke + 0.005))
+        return out
+
+    def warm_up(self) -> None:
+        """Compile (or load from cache) every kernel and take one tick's path once."""
+        saved = self.action.state.copy()
+        self.action.step_into(1)
+        self.action.observe()
+        self._publish_state()
+        self.action.state[...] = saved
+        self.strike_seq = 0
+        self._frame_seq = 0
+
+    @property
+    def time_s(self) -> float:
+        """Engine time (s): ticks since the start."""
+        return self.tick_count * self.config.tick_s
+
+    # -- running -----------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None) -> Summary:
+        """Run the fixed-rate loop on this thread until ``stop()`` or ``duration_s``."""
+        self.warm_up()
+        self.wall_start = time.monotonic()
+        self.summary = self.loop.run(self._tick, self._stop, duration_s)
+        return self.summary
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _tick(self, due: int) -> None:
+        for _ in range(due):
+            self.tick()
+
+    def tick(self) -> None:
+        """One control tick: inputs, model, strikes, device, state, health."""
+        cfg = self.config
+        t = self.time_s
+        self._drain()
+        if self.performance is not None:
+            self.performance.due(t, self.pulses)
+        if t >= self._metronome_next:
+            self._cue(t)
+            self._metronome_next += self._metronome_s
+        f = self.force
+        f[:] = 0.0
+        self.pulses.value(t, f)
+        self.held.value(cfg.tick_s, f)
+        dev = self.device
+        cols = self._device_cols
+        if dev is not None:
+            measured = dev.forces()
+            for i, c in enumerate(cols):
+                f[c] += measured[i]
+        a = self.action
+        a.inputs[L.U_FORCE] = f
+        n = a.step_into(cfg.substeps)
+        for k in range(n):
+            self._strike(k)
+        if dev is not None:
+            s, tips = a.state, self._device_tips
+            nudge = 0.0015 if t < self._cue_until else 0.0  # the teacher's tick on the batons
+            for i, c in enumerate(cols):
+                self._dev_pos[i] = s[L.S_BATON_ANGLE, c] * tips[i] + nudge
+                self._dev_vel[i] = s[L.S_BATON_RATE, c] * tips[i]
+            dev.command(self._dev_pos, self._dev_vel)
+            if dev.health.faults != self._faults_seen:
+                self._report_faults(dev.health.faults)
+        self.tick_count += 1
+        if self.tick_count % self._state_every == 0:
+            self._publish_state()
+        if self.tick_count % self._health_every == 0:
+            self._publish(self.health())
+
+    def _strike(self, k: int) -> None:
+        a = self.action
+        self.strike_seq += 1
+        col = int(a.events_i[k, L.EV_BELL])
+        flags = int(a.events_i[k, L.EV_FLAGS])
+        self.pulses.struck(col)
+        msg = strike_message(self.strike_seq, self.bells[col],
+                             float(a.events_f[k, L.EV_TIME]),
+                             float(a.events_f[k, L.EV_VELOCITY]),
+                             float(a.events_f[k, L.EV_DURATION]),
+                             bool(flags & L.FLAG_STILL_MOVING), bool(flags & L.FLAG_RESTING))
+        if self.link is not None:
+            self.link.publish_strike(msg)
+        for listener in self.strike_listeners:
+            listener(msg)
+
+    def _publish(self, msg: dict[str, Any]) -> None:
+        if self.link is not None:
+            self.link.publish(msg)
+        for listener in self.event_listeners:
+            listener(msg)
+
+    def _publish_state(self) -> None:
+        if self.link is None:
+            return
+        o = self.action.observe()
+        self._frame_seq += 1
+        flags = (o[L.O_RESTING] * L.FLAG_RESTING).astype(np.uint8)
+        self.link.publish_state(encode_state(
+            self._frame_seq, self.time_s, o[L.O_BATON_ANGLE], o[L.O_CRANK_ANGLE],
+            o[L.O_CLAPPER_ANGLE], o[L.O_PLAYER_FORCE], flags))
+
+    def _report_faults(self, faults: int) -> None:
+        new = Fault(faults & ~self._faults_seen)
+        cleared = Fault(self._faults_seen & ~faults)
+        self._faults_seen = faults
+        self._publish({"type": "fault", "t": self.time_s,
+                       "raised": [f.name for f in Fault if f & new and f.name],
+                       "cleared": [f.name for f in Fault if f & cleared and f.name],
+                       "device": self.device.health.as_dict() if self.device else None})
+
+    def health(self) -> dict[str, Any]:
+        st = self.loop.stats.summary(self.loop.sched)
+        return {"type": "health", "t": self.time_s, "loop": st.as_dict(),
+                "strikes": self.strike_seq, "errors": self.errors,
+                "overflows": self.action.overflows,
+                "device": self.device.health.as_dict() if self.device else None}
+
+    # -- commands ----------------------------------------------------------------------------
+    def submit(self, msg: dict[str, Any]) -> None:
+        """Queue a server command (thread-safe); it takes effect at the next tick."""
+        self.inbox.put(msg)
+
+    def note_on(self, key: int, velocity: int) -> None:
+        """A MIDI note-on (thread-safe): the key is the written key of the clavier."""
+        self.inbox.put(("note_on", key, velocity))
+
+    def note_off(self, key: int) -> None:
+        self.inbox.put(("note_off", key, 0))
+
+    def _drain(self) -> None:
+        for _ in range(self.config.inbox_per_tick):
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                if isinstance(item, tuple):
+                    self._midi(*item)
+                else:
+                    self._command(item)
+            except (LinkError, profiles.ProfileError, ValueError) as e:
+                self.errors += 1
+                self._publish({"type": "error", "message": str(e),
+                               "command": item.get("type") if isinstance(item, dict) else
+                               item[0]})
+
+    def _midi(self, kind: str, key: int, velocity: int) -> None:
+        col = self.column_of_key.get(key)
+        if col is None:
+            raise ValueError(f"MIDI key {key} is not on this clavier")
+        hold = float(self.hold_force_n[col])
+        if kind == "note_on" and velocity > 0:
+            self.pulses.stroke(col, self.midi.peak_n(velocity, hold), self.midi.press_s,
+                               self.time_s, self.midi.hold_factor * hold, until_strike=True)
+        else:
+            self.pulses.release(col)
+
+    def _command(self, msg: dict[str, Any]) -> None:
+        kind = msg.get("type")
+        if kind == "ping":
+            self._publish({"type": "pong", "id": msg.get("id"), "t": self.time_s})
+            return
+        if kind == "profile":
+            self._apply_profile(msg.get("profile"))
+            return
+        cmd = parse_command(msg)
+        if isinstance(cmd, ForceCommand):
+            col = self._column(cmd.bell)
+            getattr(self.held, cmd.action)(col, *(
+                (cmd.force_n,) if cmd.action in ("press", "drag") else ()))
+        elif isinstance(cmd, StrokeCommand):
+            self.pulses.stroke(self._column(cmd.bell), cmd.peak_n, cmd.press_s, self.time_s)
+        elif isinstance(cmd, CueCommand):
+            if cmd.kind == "tick":
+                self._cue(self.time_s)
+            elif cmd.kind == "metronome":
+                self._metronome_s = 60.0 / cmd.bpm
+                self._metronome_next = self.time_s
+            else:
+                self._metronome_next = math.inf
+
+    def _cue(self, t: float) -> None:
+        self._cue_until = t + self.config.cue_pulse_s
+        self._publish({"type": "cue", "t": t})
+
+    def _column(self, bell: int) -> int:
+        col = self.column.get(bell)
+        if col is None:
+            raise ValueError(f"there is no bell {bell} on {self.instrument.id}")
+        return col
+
+    def _apply_profile(self, document: Any) -> None:
+        inst = profiles.resolve(document, source="link")
+        if [b.bell for b in inst.bells] != self.bells:
+            raise ValueError("a new profile must keep the instrument's bells")
+        self.action.set_params(inst.params())
+        self.instrument = inst
+        self._publish({"type": "profile_applied", "t": self.time_s, "profile": inst.id})
+
+
+def make_hello(engine: Engine, token: str, engine_id: str) -> dict[str, Any]:
+    return hello_message(token, engine_id, engine.instrument.id, engine.bells,
+                         engine.config.tick_s, engine.action.dt_s, engine.loop.sched)

@@ -1,0 +1,167 @@
+"""The fixed-rate control loop: absolute deadlines, real-time priority where allowed, counters.
+
+Like a sound card's callback contract: the loop calls ``tick()`` once per period, at deadlines
+``t0 + k·period`` on the monotonic clock. It sleeps to ``spin_s`` before each deadline and spins
+only that last fraction (a sleep alone wakes tens to hundreds of µs late). A tick that starts more
+than a period late is a missed tick: the loop counts it and calls ``tick(n_due)`` with the number
+of periods that have elapsed, so simulated time stays locked to the wall clock. Lateness (wake-up
+minus deadline) and step time go into preallocated rings; ``summary()`` gives p50/p99/p99.9/max.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger("carillon.engine")
+
+RING = 65536  # ticks of history for percentiles (about a minute at 1 kHz)
+
+
+def request_fifo(priority: int = 50) -> str:
+    """Ask for SCHED_FIFO for the calling thread. Returns ``"fifo"`` or ``"other"``; says once,
+    in the log, why it was refused."""
+    if not hasattr(os, "sched_setscheduler"):
+        log.warning("SCHED_FIFO unavailable on this OS: running under the normal scheduler")
+        return "other"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as e:
+        log.warning("SCHED_FIFO refused (%s): running under the normal scheduler", e)
+        return "other"
+    return "fifo"
+
+
+def drop_fifo() -> None:
+    """Back to the normal scheduler (the thread is leaving real-time work)."""
+    if hasattr(os, "sched_setscheduler"):
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+
+
+@dataclass
+class Summary:
+    """Loop figures: lateness in µs, counts, step time in µs."""
+
+    ticks: int
+    missed_ticks: int
+    lateness_us: dict[str, float]
+    step_us: dict[str, float]
+    sched: str
+
+    def as_dict(self) -> dict[str, object]:
+        return {"ticks": self.ticks, "missed_ticks": self.missed_ticks,
+                "lateness_us": self.lateness_us, "step_us": self.step_us, "sched": self.sched}
+
+
+def _percentiles(values: np.ndarray) -> dict[str, float]:
+    if values.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
+    p50, p99, p999 = np.percentile(values, [50.0, 99.0, 99.9])
+    return {"p50": float(p50), "p99": float(p99), "p999": float(p999),
+            "max": float(values.max())}
+
+
+class TickStats:
+    """Preallocated rings of lateness and step time (µs), and counters."""
+
+    def __init__(self, ring: int = RING) -> None:
+        self.lateness_us = np.zeros(ring)
+        self.step_us = np.zeros(ring)
+        self.ticks = 0
+        self.missed = 0
+        self.max_lateness_us = 0.0
+
+    def record(self, lateness_us: float, step_us: float) -> None:
+        k = self.ticks % self.lateness_us.size
+        self.lateness_us[k] = lateness_us
+        self.step_us[k] = step_us
+        self.ticks += 1
+        if lateness_us > self.max_lateness_us:
+            self.max_lateness_us = lateness_us
+
+    def reset(self) -> None:
+        self.ticks = 0
+        self.missed = 0
+        self.max_lateness_us = 0.0
+
+    def summary(self, sched: str) -> Summary:
+        n = min(self.ticks, self.lateness_us.size)
+        late = _percentiles(self.lateness_us[:n])
+        late["max"] = max(late["max"], self.max_lateness_us)
+        return Summary(self.ticks, self.missed, late, _percentiles(self.step_us[:n]), sched)
+
+
+class FixedRateLoop:
+    """Calls ``tick(n_due)`` every ``period_s`` until ``stop`` is set (or ``duration_s``).
+
+    ``realtime`` asks for SCHED_FIFO for the loop's thread (and drops it at the end). While it
+    runs, the cyclic garbage collector is off (reference counting still frees everything else);
+    a young-generation collection runs every ``gc_every`` ticks right after a tick's work, where
+    the slack is largest, and its cost shows in the step time.
+    """
+
+    def __init__(self, period_s: float = 1e-3, spin_s: float = 2e-4, realtime: bool = True,
+                 gc_every: int = 2000) -> None:
+        if not 1e-4 <= period_s <= 0.1:
+            raise ValueError(f"period_s must be within [1e-4, 0.1] s, got {period_s}")
+        self.period_s = period_s
+        self.spin_s = min(spin_s, period_s / 2)
+        self.realtime = realtime
+        self.gc_every = gc_every
+        self.stats = TickStats()
+        self.sched = "other"
+
+    def run(self, tick: Callable[[int], None], stop: threading.Event,
+            duration_s: float | None = None) -> Summary:
+        """Run on the calling thread; returns the loop's summary."""
+        self.sched = request_fifo() if self.realtime else "other"
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(1e-4)  # the loop gets the GIL back within 0.1 ms of waking
+        gc_was = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        period = self.period_s
+        clock = time.perf_counter
+        start = clock()
+        deadline = start + period
+        end = start + duration_s if duration_s is not None else float("inf")
+        k = 0
+        try:
+            while not stop.is_set() and deadline <= end:
+                remaining = deadline - clock() - self.spin_s
+                if remaining > 0:
+                    time.sleep(remaining)
+                while clock() < deadline:
+                    pass
+                woke = clock()
+                late = woke - deadline
+                due = 1 + int(late // period)
+                if due > 1:
+                    self.stats.missed += due - 1
+                tick(due)
+                done = clock()
+                self.stats.record(late * 1e6, (done - woke) * 1e6)
+                deadline += due * period
+                k += 1
+                if self.gc_every and k % self.gc_every == 0:
+                    gc.collect(0)
+        finally:
+            sys.setswitchinterval(old_switch)
+            gc.unfreeze()
+            if gc_was:
+                gc.enable()
+            if self.sched == "fifo":
+                drop_fifo()
+        return self.stats.summary(self.sched)
