@@ -11,9 +11,10 @@ The model, per internal step:
 * the amplifier delivers it, clipped by the current limit and by what the supply can drive
   against the back-EMF (``|R i + Ke v| <= V``); the winding's inductance is neglected (its time
   constant is far below the internal step);
-* the moving mass (rod + baton handle) obeys ``m a = finger + Kt i + end stops``, the end stops
-  being stiff spring-dampers at the ends of the travel. Gravity is left out: the rod is
-  counterbalanced and the baton's own weight belongs to the host's model.
+* the moving mass (rod + baton handle) obeys ``m a = finger + Kt i − c v + end stops``, with a
+  little viscous friction ``c`` in the rod's bearings and the end stops stiff spring-dampers at
+  the ends of the travel. Gravity is left out: the rod is counterbalanced and the baton's own
+  weight belongs to the host's model.
 
 The device does not know the finger's force: ``force_estimate_n()`` reconstructs it from the
 current it drives and the acceleration it measures, as the Wollongong prototype did from its
@@ -53,7 +54,8 @@ class ActuatorSpec:
     position_gain_n_per_m: float = _MASS_KG * (_TWO_PI * _LOOP_HZ) ** 2
     velocity_gain_n_s_per_m: float = 2.0 * _MASS_KG * _TWO_PI * _LOOP_HZ
     end_stop_stiffness_n_per_m: float = 1.0e6
-    end_stop_damping_n_s_per_m: float = 200.0
+    end_stop_damping_n_s_per_m: float = 600.0  # felt-like: about half of critical
+    viscous_damping_n_s_per_m: float = 2.0  # the rod's bearings; calibrated out of the estimate
     encoder_resolution_m: float = 1.0e-7  # measured position is quantised to this
     velocity_filter_s: float = 2.0e-4  # low-pass time constant of the servo's velocity estimate
     acceleration_filter_s: float = 1.0e-3  # low-pass time constant of the force estimate
@@ -147,8 +149,9 @@ class Actuator:
         return status
 
     def force_estimate_n(self) -> float:
-        """The player's force as the device sees it (N, down +): ``m a − Kt i``, with ``a``
-        the second difference of the measured position, through a light low-pass.
+        """The player's force as the device sees it (N, down +): ``m a − Kt i`` (plus the
+        calibrated bearing friction ``c v``), with ``a`` the second difference of the measured
+        position, through a light low-pass.
 
         The motor's force goes through the same low-pass as the acceleration (a disturbance
         observer), so it cancels even while the servo accelerates the baton hard; filtering
@@ -224,7 +227,8 @@ class Actuator:
                  finger_n: float) -> None:
         spec = self.spec
         self._i = self._drive_current(x_ref, v_ref, a_ff) if self._enabled else 0.0
-        force = finger_n + spec.force_constant_n_per_a * self._i + self._end_stop_n()
+        force = (finger_n + spec.force_constant_n_per_a * self._i
+                 - spec.viscous_damping_n_s_per_m * self._v + self._end_stop_n())
         # Semi-implicit Euler: stable for the stiff end stops at this step.
         self._v += force / spec.mass_kg * h
         self._x += self._v * h
@@ -234,7 +238,8 @@ class Actuator:
         a_diff = (v_diff - self._v_diff) / h
         self._x_meas, self._v_diff = x_meas, v_diff
         self._v_meas += (v_diff - self._v_meas) * _blend(h, spec.velocity_filter_s)
-        f_raw = spec.mass_kg * a_diff - spec.force_constant_n_per_a * self._i
+        f_raw = (spec.mass_kg * a_diff - spec.force_constant_n_per_a * self._i
+                 + spec.viscous_damping_n_s_per_m * v_diff)
         self._f_est += (f_raw - self._f_est) * _blend(h, spec.acceleration_filter_s)
 
     def _end_stop_n(self) -> float:

@@ -356,7 +356,8 @@ class SimulatedDevice:
                                                     lim.max_velocity_m_s, lo, hi)
 
     def _check_watchdog(self, now: float) -> None:
-        if self._last_command is None or now - self._last_command <= self._watchdog_s:
+        # 1 µs of slack: the clocks' float sums must not trip it a tick early
+        if self._last_command is None or now - self._last_command <= self._watchdog_s + 1e-6:
             return
         self._last_command = None  # re-armed by the next Command
         self._counts["watchdog_trips"] += 1

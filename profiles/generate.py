@@ -57,13 +57,13 @@ class Reference:
     friction_growth_n: float = 0.3  # added over the full stroke
     viscous_n_s_per_m: float = 1.0
     cable_stiffness_n_per_m: float = 2.0e5  # steel wire and its fittings over the tower's drop
-    cable_damping_ratio: float = 0.7  # of critical, against the crank and clapper it carries
+    cable_damping_ratio: float = 0.25  # of critical, against the crank and clapper it carries
     felt_stiffness_n_per_m: float = 1.0e5
     felt_damping_s_per_m: float = 6.0  # détente beam: a lively return
     lower_felt_damping_s_per_m: float = 20.0  # full-stroke beam: thick felt, hardly bouncing
     bell_damping_s_per_m: float = 0.3  # restitution about 0.75 at 1 m/s
     damper_stiffness_n_per_m: float = 5.0e4  # for the reference clapper, ∝ clapper mass
-    damper_damping_s_per_m: float = 25.0
+    damper_damping_s_per_m: float = 10.0
     contact_time_bourdon_s: float = 1.6e-3  # at 1 m/s, for a 6 t bell (SOUND.md)
     contact_time_treble_s: float = 0.25e-3  # at 1 m/s, for a 7 kg bell
     resting_after_s: float = 0.02

@@ -67,9 +67,8 @@ class LinkClient:
         self._poke()
 
     def _poke(self) -> None:
-        loop, wake = self._loop, self._wake
-        if loop is not None and wake is not None and self.connected.is_set():
-            loop.call_soon_threadsafe(wake.set)
+        if self.connected.is_set():
+            self._poke_stop()
 
     @property
     def unacked(self) -> int:
@@ -87,10 +86,16 @@ class LinkClient:
     def _poke_stop(self) -> None:
         loop, wake = self._loop, self._wake
         if loop is not None and wake is not None:
-            loop.call_soon_threadsafe(wake.set)
+            try:
+                loop.call_soon_threadsafe(wake.set)
+            except RuntimeError:  # the loop has just finished
+                pass
 
     def _run(self) -> None:
-        asyncio.run(self._main())
+        try:
+            asyncio.run(self._main())
+        finally:
+            self._loop = None
 
     async def _main(self) -> None:
         self._loop = asyncio.get_running_loop()

@@ -80,6 +80,11 @@ class LinkServer:
     def engine_connected(self) -> bool:
         return self._engine is not None
 
+    async def drop_engine(self) -> None:
+        """Close the engine's connection (as a network fault would); it will dial again."""
+        if self._engine is not None:
+            await self._engine.close(1012, "dropped")
+
     async def send(self, message: dict[str, Any]) -> bool:
         """Send a command to the engine; False if none is connected."""
         ws = self._engine
@@ -214,6 +219,9 @@ class ThreadedLinkServer:
 
     def send(self, message: dict[str, Any]) -> bool:
         return asyncio.run_coroutine_threadsafe(self.link.send(message), self._loop).result(5.0)
+
+    def drop_engine(self) -> None:
+        asyncio.run_coroutine_threadsafe(self.link.drop_engine(), self._loop).result(5.0)
 
     def wait_for(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
         """Block until ``predicate()`` holds (re-checked on every arrival) or the timeout."""

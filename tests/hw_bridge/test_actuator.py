@@ -115,7 +115,10 @@ def test_limp_leaves_the_baton_to_the_finger() -> None:
         act.step(TICK_S, 0.0, 0.0, force)  # the set-point is ignored
         assert act.current_a == 0.0
     t = 50 * TICK_S
-    assert act.true_position_m == pytest.approx(0.5 * force / act.spec.mass_kg * t**2, rel=0.02)
+    c = act.spec.viscous_damping_n_s_per_m
+    tau = act.spec.mass_kg / c
+    free_fall = force / c * (t - tau * (1.0 - math.exp(-t / tau)))  # only bearing friction
+    assert act.true_position_m == pytest.approx(free_fall, rel=0.01)
     assert act.force_estimate_n() == pytest.approx(force, rel=0.05)
     # on to the lower end stop, which holds it there
     for _ in range(500):
@@ -142,3 +145,12 @@ def test_upper_end_stop_holds_a_baton_driven_past_it() -> None:
     assert act.true_position_m < act.spec.min_position_m
     assert act.true_position_m > act.spec.min_position_m - 0.5e-3
     assert abs(act.motor_force_n) <= act.spec.max_force_n
+
+
+def test_no_phantom_finger_while_the_servo_accelerates_hard() -> None:
+    act = Actuator()
+    worst = 0.0
+    for k in range(50):
+        act.step(TICK_S, 0.03 if k else 0.0, 0.0, 0.0)  # a 30 mm step: current-limited
+        worst = max(worst, abs(act.force_estimate_n()))
+    assert worst < 0.5  # below the device's HAND threshold

@@ -1,0 +1,241 @@
+"""The engine in real time, without a device: commands, MIDI, scripted performances, the link."""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import mido
+import numpy as np
+import pytest
+
+import profiles
+from server.engine import Engine, EngineConfig, make_hello
+from server.inputs import Performance, ScriptedStroke, load_performance
+from server.link_client import LinkClient
+from server.link_protocol import decode_state
+from server.link_server import ThreadedLinkServer
+from server.midi_input import MidiFilePlayer, note_ons
+
+TOKEN = "test-token"
+
+
+class Running:
+    """An engine on a thread, its strikes and events collected."""
+
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+        self.strikes: list[dict[str, Any]] = []
+        self.events: list[dict[str, Any]] = []
+        self.changed = threading.Condition()
+        engine.strike_listeners.append(self._strike)
+        engine.event_listeners.append(self._event)
+        self.thread = threading.Thread(target=engine.run, daemon=True)
+
+    def _strike(self, msg: dict[str, Any]) -> None:
+        with self.changed:
+            self.strikes.append(msg)
+            self.changed.notify_all()
+
+    def _event(self, msg: dict[str, Any]) -> None:
+        with self.changed:
+            self.events.append(msg)
+            self.changed.notify_all()
+
+    def wait_for(self, predicate: Any, timeout_s: float = 10.0) -> bool:
+        with self.changed:
+            return self.changed.wait_for(predicate, timeout_s)
+
+
+@pytest.fixture
+def running(canberra: profiles.Instrument) -> Iterator[Running]:
+    r = Running(Engine(canberra, EngineConfig(realtime=False)))
+    r.thread.start()
+    yield r
+    r.engine.stop()
+    r.thread.join(5.0)
+    assert not r.thread.is_alive()
+
+
+def test_strokes_and_forces_sound_their_bells(running: Running) -> None:
+    e = running.engine
+    e.submit({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
+    assert running.wait_for(lambda: any(s["bell"] == 28 for s in running.strikes))
+    e.submit({"type": "force", "bell": 10, "action": "press", "force_n": 60.0})
+    assert running.wait_for(lambda: any(s["bell"] == 10 for s in running.strikes))
+    e.submit({"type": "force", "bell": 10, "action": "release"})
+    strikes = list(running.strikes)
+    assert [s["seq"] for s in strikes] == list(range(1, len(strikes) + 1))
+    first = strikes[0]
+    assert first["velocity_m_s"] > 0 and first["contact_s"] > 0 and not first["resting"]
+
+
+def test_bad_commands_get_an_error_and_change_nothing(running: Running) -> None:
+    e = running.engine
+    bad: list[dict[str, Any]] = [
+        {"type": "stroke", "bell": 99, "peak_n": 10, "press_s": 0.1},
+        {"type": "stroke", "bell": 4, "peak_n": float("nan"), "press_s": 0.1},
+        {"type": "force", "bell": 4, "action": "shove", "force_n": 10},
+        {"type": "force", "bell": 4, "action": "press", "force_n": 1e6},
+        {"type": "cue", "kind": "metronome", "bpm": 5000},
+        {"type": "profile", "profile": {"id": "broken"}},
+        {"type": "nonsense"},
+    ]
+    for msg in bad:
+        e.submit(msg)
+    assert running.wait_for(lambda: sum(ev["type"] == "error" for ev in running.events)
+                            == len(bad))
+    errors = [ev["message"] for ev in running.events if ev["type"] == "error"]
+    assert "no bell 99" in errors[0]
+    assert "peak_n" in errors[1] and "action" in errors[2] and "force_n" in errors[3]
+    assert "bpm" in errors[4] and "Field required" in errors[5] and "nonsense" in errors[6]
+    # still playing
+    e.submit({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
+    assert running.wait_for(lambda: any(s["bell"] == 28 for s in running.strikes))
+    assert not running.strikes[:-1] or all(s["bell"] == 28 for s in running.strikes)
+
+
+def test_a_profile_change_applies_without_a_restart(running: Running,
+                                                    canberra: profiles.Instrument) -> None:
+    doc = json.loads(profiles.dump_json(canberra))
+    doc["defaults"]["friction"]["breakaway_n"] = 0.5
+    running.engine.submit({"type": "profile", "profile": doc})
+    assert running.wait_for(lambda: any(ev["type"] == "profile_applied"
+                                        for ev in running.events))
+    assert running.engine.action.params[:, 0].tolist() != canberra.params()[:, 0].tolist()
+
+
+def _midi_file(path: Path, keys: list[int], velocities: list[int], gap_s: float) -> None:
+    mid = mido.MidiFile()
+    track = mido.MidiTrack()
+    mid.tracks.append(track)
+    track.append(mido.MetaMessage("set_tempo", tempo=500_000))  # 0.5 s a beat
+    ticks = int(mid.ticks_per_beat * gap_s / 0.5)
+    for key, v in zip(keys, velocities, strict=True):
+        track.append(mido.Message("note_on", note=key, velocity=v, time=ticks // 2))
+        track.append(mido.Message("note_off", note=key, velocity=0, time=ticks - ticks // 2))
+    mid.save(path)
+
+
+def test_a_midi_file_gives_one_strike_per_note_on_in_order(
+        running: Running, canberra: profiles.Instrument, tmp_path: Path) -> None:
+    keys = profiles.keyboard(canberra)
+    rng = np.random.default_rng(4)
+    chosen = [keys[i] for i in (0, 54, 3, 27, 40, 12, 33, 1, 20, 50, 8, 30)]
+    velocities = [1, 127, *rng.integers(1, 128, len(chosen) - 2).tolist()]
+    path = tmp_path / "piece.mid"
+    _midi_file(path, [k["key_midi"] for k in chosen], velocities, gap_s=0.35)
+    assert [n[1] for n in note_ons(path)] == [k["key_midi"] for k in chosen]
+    player = MidiFilePlayer(path, running.engine).start()
+    assert player.done.wait(10.0)
+    expected = [k["bell"] for k in chosen]
+    assert running.wait_for(lambda: len(running.strikes) >= len(expected), 5.0)
+    # and no stray second strike after the last one has had time to come
+    running.wait_for(lambda: len(running.strikes) > len(expected), 0.6)
+    assert [s["bell"] for s in running.strikes] == expected
+
+
+def test_a_scripted_performance_plays(canberra: profiles.Instrument, tmp_path: Path) -> None:
+    path = tmp_path / "perf.json"
+    path.write_text(json.dumps({"strokes": [
+        {"t": 0.05, "bell": 28, "peak_n": 12, "press_s": 0.1},
+        {"t": 0.30, "bell": 55, "peak_n": 8, "press_s": 0.08},
+        {"t": 0.50, "bell": 4, "peak_n": 110, "press_s": 0.25}]}))
+    engine = Engine(canberra, EngineConfig(realtime=False))
+    engine.performance = Performance(load_performance(path), engine.column)
+    r = Running(engine)
+    r.thread.start()
+    try:
+        assert r.wait_for(lambda: {28, 55, 4} <= {s["bell"] for s in r.strikes})
+    finally:
+        engine.stop()
+        r.thread.join(5.0)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"strokes": [{"t": 0.1, "bell": 4}]}))
+    with pytest.raises(ValueError, match="stroke 0"):
+        load_performance(bad)
+    with pytest.raises(ValueError, match="lacks"):
+        Performance([ScriptedStroke(0.1, 99, 10.0, 0.1)], engine.column)
+
+
+@pytest.fixture
+def linked(canberra: profiles.Instrument) -> Iterator[tuple[Running, ThreadedLinkServer,
+                                                               LinkClient]]:
+    server = ThreadedLinkServer(TOKEN).start()
+    engine = Engine(canberra, EngineConfig(realtime=False))
+    client = LinkClient(server.url, make_hello(engine, TOKEN, "test-engine"), engine.submit)
+    engine.link = client
+    r = Running(engine)
+    client.start()
+    r.thread.start()
+    yield r, server, client
+    engine.stop()
+    r.thread.join(5.0)
+    client.stop()
+    server.stop()
+
+
+def test_strikes_states_and_commands_cross_the_link(
+        linked: tuple[Running, ThreadedLinkServer, LinkClient]) -> None:
+    r, server, client = linked
+    assert client.connected.wait(5.0)
+    assert server.send({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
+    assert server.wait_for(lambda: len(server.strikes) >= 1, 5.0)
+    msg, _t = server.strikes[0]
+    assert msg["bell"] == 28 and msg["seq"] == 1
+    assert server.wait_for(lambda: server.latest_state is not None, 5.0)
+    state = server.latest_state
+    assert state is not None and state.baton_rad.size == 55
+    assert server.wait_for(lambda: any(m["type"] == "health" for m, _ in server.messages), 5.0)
+    health = next(m for m, _ in server.messages if m["type"] == "health")
+    assert set(health["loop"]["lateness_us"]) == {"p50", "p99", "p999", "max"}
+    assert server.send({"type": "ping", "id": 7})
+    assert server.wait_for(lambda: any(m["type"] == "pong" and m["id"] == 7
+                                       for m, _ in server.messages), 5.0)
+    assert server.wait_for(lambda: client.unacked == 0, 5.0) or client.unacked == 0
+
+
+def test_a_dropped_link_loses_no_strike(
+        linked: tuple[Running, ThreadedLinkServer, LinkClient]) -> None:
+    r, server, client = linked
+    assert client.connected.wait(5.0)
+    for k in range(6):
+        if k == 2:
+            server.drop_engine()  # mid-performance
+        r.engine.submit({"type": "stroke", "bell": 28 + k, "peak_n": 14.0, "press_s": 0.1})
+        assert r.wait_for(lambda k=k: len(r.strikes) > k, 5.0)
+    assert server.wait_for(lambda: server.link.counters.strikes >= len(r.strikes), 10.0)
+    seqs = [m["seq"] for m, _ in server.strikes]
+    assert seqs == list(range(1, len(r.strikes) + 1))
+    assert server.link.counters.gaps == 0
+    assert server.link.counters.connections >= 2
+
+
+def test_a_wrong_token_is_refused(canberra: profiles.Instrument) -> None:
+    with ThreadedLinkServer(TOKEN) as server:
+        engine = Engine(canberra, EngineConfig(realtime=False))
+        client = LinkClient(server.url, make_hello(engine, "forged", "x"), engine.submit)
+        client.start()
+        client._thread.join(5.0)
+        assert client.refused == "bad token"
+        assert server.link.counters.refused == 1 and server.link.counters.connections == 0
+        client.stop()
+
+
+def test_state_frames_round_trip() -> None:
+    from server.link_protocol import LinkError, encode_state
+
+    n = 5
+    a = np.linspace(0, 0.2, n)
+    frame = encode_state(3, 1.25, a, 2 * a, a / 10, a * 100, np.array([0, 1, 0, 2, 3]))
+    back = decode_state(frame)
+    assert back.seq == 3 and back.time_s == 1.25
+    np.testing.assert_allclose(back.crank_rad, 2 * a, rtol=1e-6)
+    assert back.flags.tolist() == [0, 1, 0, 2, 3]
+    with pytest.raises(LinkError):
+        decode_state(frame[:-1])
+    with pytest.raises(LinkError):
+        decode_state(b"XX" + frame[2:])
