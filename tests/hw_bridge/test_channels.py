@@ -130,11 +130,15 @@ class BackToBack:
     def test_a_large_burst_is_all_received(self, ends: Ends) -> None:
         host, device = ends
         frames = [command(seq % 65536) for seq in range(1000)]
+        # UDP has no flow control: where the kernel grants a small receive buffer
+        # (net.core.rmem_max), send the burst in bursts that the buffer can hold
         buffer = getattr(device, "receive_buffer_bytes", None)
-        if buffer is not None and buffer < 1024 * len(frames):
-            pytest.skip(f"the kernel grants a {buffer}-byte receive buffer (net.core.rmem_max)")
-        with sending(host, frames):
-            got = receive(device, len(frames))
+        batch = len(frames) if buffer is None else max(1, min(len(frames), buffer // 1024))
+        got = []
+        for start in range(0, len(frames), batch):
+            chunk = frames[start:start + batch]
+            with sending(host, chunk):
+                got += receive(device, len(chunk))
         assert len(got) == len(frames)
         assert got == frames
 

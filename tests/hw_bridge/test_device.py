@@ -3,10 +3,18 @@ its real-time loop in a thread over ``sim://``, watched through the States' own 
 
 from __future__ import annotations
 
+import argparse
+import io
 import itertools
+import json
+import os
+import re
+import signal
 import statistics
 import threading
+import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -29,6 +37,8 @@ from hw_bridge.messages import (
     Status,
 )
 from hw_bridge.protocol import Decoder, encode
+from server import cli_device
+from server.cli import CommandError
 
 _names = itertools.count()
 TICK = 1e-3
@@ -399,3 +409,109 @@ def test_run_returns_when_its_channel_closes(ends: tuple[Channel, Channel]) -> N
     stop.set()
     thread.join(2.0)
     assert not alive
+
+
+# --- the command line (run in-process: ``carillon device-sim`` is wired by server.cli) --------
+
+
+class Lines(io.StringIO):
+    """Output that signals when ``ready`` has been printed."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ready = threading.Event()
+
+    def write(self, text: str) -> int:
+        n = super().write(text)
+        if "ready\n" in self.getvalue():
+            self.ready.set()
+        return n
+
+
+def device_sim_args(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    cli_device.add_parser(parser.add_subparsers())
+    return parser.parse_args(["device-sim", *argv])
+
+
+def serve_in_thread(args: argparse.Namespace) -> tuple[threading.Thread, Lines, list[int]]:
+    out, status = Lines(), []
+    thread = threading.Thread(target=lambda: status.append(cli_device.run(args, out=out)))
+    thread.start()
+    assert out.ready.wait(5.0), out.getvalue()
+    return thread, out, status
+
+
+def handshake(host: Channel) -> list[State]:
+    h = Host(host)
+    h.send(Hello, 5)
+    caps = h.next_message()
+    assert isinstance(caps, Capabilities) and caps.n_batons == 2
+    return list(h.states(20, command=True))
+
+
+def test_device_sim_over_udp() -> None:
+    args = device_sim_args("--udp", "0", "--seconds", "1", "--batons", "2", "--drop", "0.05")
+    thread, out, status = serve_in_thread(args)
+    try:
+        match = re.fullmatch(r"udp: 127\.0\.0\.1:(\d+)\nready\n", out.getvalue())
+        assert match, out.getvalue()
+        with open_channel(f"udp://127.0.0.1:{match[1]}", role="host") as host:
+            states = handshake(host)
+        assert all(bs.status & Status.ENABLED for bs in states[-1].batons)
+    finally:
+        thread.join(5.0)
+    assert status == [0]
+    assert re.search(r"^stopped: \d+ states sent, \d+ commands received", out.getvalue(), re.M)
+
+
+def test_device_sim_on_a_new_pty(tmp_path: Path) -> None:
+    script = tmp_path / "press.json"
+    script.write_text(json.dumps([{"baton": 1, "start_s": 0.0, "peak_n": 5, "press_s": 2}]))
+    args = device_sim_args("--serial", "new", "--seconds", "1", "--batons", "2",
+                           "--script", str(script))
+    thread, out, status = serve_in_thread(args)
+    try:
+        match = re.fullmatch(r"serial: (/\S+)\nready\n", out.getvalue())
+        assert match, out.getvalue()
+        with open_channel(f"serial://{match[1]}", role="host") as host:
+            states = handshake(host)
+        assert states[-1].batons[1].status & Status.HAND
+        assert not states[-1].batons[0].status & Status.HAND
+    finally:
+        thread.join(5.0)
+    assert status == [0]
+
+
+def test_device_sim_stops_cleanly_on_sigint() -> None:
+    args = device_sim_args("--udp", "0", "--seconds", "30")
+    out = Lines()
+
+    def interrupt() -> None:
+        if out.ready.wait(5.0):
+            os.kill(os.getpid(), signal.SIGINT)
+
+    killer = threading.Thread(target=interrupt)
+    killer.start()
+    started = time.monotonic()
+    try:
+        assert cli_device.run(args, out=out) == 0  # here, in the main thread: it takes signals
+    finally:
+        killer.join(5.0)
+    assert time.monotonic() - started < 10.0
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [(["--cut-at", "1"], "go together"), (["--script", "{missing}"], "No such file"),
+     (["--script", "{bad}"], "stroke 0: missing key 'press_s'"),
+     (["--script", "{far}", "--batons", "2"], "plays baton 3")],
+)
+def test_device_sim_refuses_bad_requests(tmp_path: Path, argv: list[str], match: str) -> None:
+    (tmp_path / "bad.json").write_text('[{"baton": 0, "start_s": 0, "peak_n": 1}]')
+    (tmp_path / "far.json").write_text('[{"baton": 3, "start_s": 0, "peak_n": 1, "press_s": 1}]')
+    files = {k: str(tmp_path / f"{k}.json") for k in ("missing", "bad", "far")}
+    args = device_sim_args("--udp", "0", *(a.format(**files) for a in argv))
+    with pytest.raises((CommandError, OSError), match=match):
+        cli_device.run(args, out=io.StringIO())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
@@ -78,16 +79,17 @@ def test_corrupt_rate_is_roughly_as_set_and_the_crc_catches_it(
     faulty.close()
 
 
-def test_the_same_seed_repeats_the_same_faults(ends: tuple[Channel, Channel]) -> None:
-    device, host = ends
+def test_the_same_seed_repeats_the_same_faults() -> None:
     runs = []
     for _ in range(2):
-        faulty = FaultyChannel(device, drop=0.3, corrupt=0.1, seed=7)
-        for seq in range(200):
-            faulty.send(frame(seq))
-        runs.append(host.recv(0.0))
-        faulty.inner = open_channel("sim://unused-end", role="device")  # keep `device` open
-        faulty.close()
+        name = f"sim://faults-test-{next(_names)}"
+        with open_channel(name, role="host") as host:
+            faulty = FaultyChannel(open_channel(name, role="device"), drop=0.3, corrupt=0.1,
+                                   seed=7)
+            with faulty:
+                for seq in range(200):
+                    faulty.send(frame(seq))
+                runs.append(host.recv(0.0))
     assert runs[0] == runs[1] and runs[0]
 
 
@@ -100,7 +102,7 @@ def test_latency_holds_frames_until_due_in_order(ends: tuple[Channel, Channel]) 
         clock.t += 0.0001
     assert received_seqs(host) == []
     assert faulty.counters.queued == 20
-    clock.t += 0.0028  # 2.9 ms after the last send, 4.9 ms after the first: none due
+    clock.t += 0.0009  # 2.9 ms after the first send: none due (the least delay is 3 ms)
     assert faulty.recv(0.0) == b""
     assert received_seqs(host) == []
     clock.t += 0.0100  # all are due
@@ -157,9 +159,8 @@ def test_it_is_a_channel_and_closes_like_one(ends: tuple[Channel, Channel]) -> N
 
 
 def test_a_udp_inner_channel_is_a_datagram_channel() -> None:
-    with open_channel("udp://127.0.0.1:0", role="device") as udp:
-        with FaultyChannel(udp) as faulty:
-            assert faulty.datagram is True
+    with open_channel("udp://127.0.0.1:0", role="device") as udp, FaultyChannel(udp) as faulty:
+        assert faulty.datagram is True
 
 
 @pytest.mark.parametrize(
@@ -167,7 +168,7 @@ def test_a_udp_inner_channel_is_a_datagram_channel() -> None:
     [({"drop": 1.5}, "drop"), ({"corrupt": -0.1}, "corrupt"), ({"latency_s": -1.0}, "latency"),
      ({"jitter_s": float("nan")}, "jitter")],
 )
-def test_bad_settings_are_refused(ends: tuple[Channel, Channel], kwargs: dict[str, float],
+def test_bad_settings_are_refused(ends: tuple[Channel, Channel], kwargs: dict[str, Any],
                                   match: str) -> None:
     with pytest.raises(ValueError, match=match):
         FaultyChannel(ends[0], **kwargs)

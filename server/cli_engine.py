@@ -1,0 +1,143 @@
+"""``carillon engine``: run one instrument's engine in this process.
+
+    carillon engine --profile canberra [--device URL] [--device-bells 1,4,28,55]
+                    [--server ws://HOST:PORT/engine --token T] [--midi-file F] [--midi-in PORT]
+                    [--performance F.json] [--seconds S] [--no-realtime] [--strikes]
+
+``--device sim://NAME`` starts a simulated actuator in this process on that in-process link
+(``--finger F.json`` gives it a virtual finger script); ``serial://`` and ``udp://`` reach a real
+(or ``carillon device-sim``) device. Prints ``engine: ...`` and ``ready``, then with
+``--strikes`` one JSON line per strike, and on exit the loop's figures as one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import threading
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import profiles
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("engine", help="run an instrument's real-time engine")
+    p.add_argument("--profile", default="canberra", help="shipped name or profile file")
+    p.add_argument("--device", help="sim://NAME, serial:///dev/ttyACM0?baud=N, udp://HOST:PORT")
+    p.add_argument("--device-bells", default="1,4,28,55",
+                   help="the bells the device's batons play, in baton order")
+    p.add_argument("--finger", help="virtual finger script for a sim:// device (JSON)")
+    p.add_argument("--server", help="the server's engine link, ws://HOST:PORT/engine")
+    p.add_argument("--token", default=os.environ.get("CARILLON_LINK_TOKEN", ""),
+                   help="link token (default: $CARILLON_LINK_TOKEN)")
+    p.add_argument("--midi-file", help="play a MIDI file into the engine")
+    p.add_argument("--midi-in", help="a live MIDI input port ('' for the first)")
+    p.add_argument("--performance", help="a scripted performance (JSON strokes)")
+    p.add_argument("--seconds", type=float, help="stop after this long")
+    p.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO")
+    p.add_argument("--strikes", action="store_true", help="print each strike as a JSON line")
+    p.set_defaults(run=run)
+
+
+def _bells(text: str, inst: profiles.Instrument) -> list[int]:
+    from .cli import CommandError
+
+    try:
+        bells = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise CommandError(f"--device-bells: not a list of bell numbers: {text!r}") from None
+    for b in bells:
+        inst.bell_index(b)
+    return bells
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the engine until a signal or ``--seconds``."""
+    import profiles
+
+    from .cli import CommandError
+    from .device_host import DeviceHost
+    from .engine import Engine, EngineConfig, make_hello
+    from .inputs import Performance, load_performance
+    from .link_client import LinkClient
+
+    inst = profiles.load(args.profile)
+    device = sim = None
+    bells: list[int] = []
+    if args.device:
+        bells = _bells(args.device_bells, inst)
+        if args.device.startswith("sim://"):
+            sim = _start_sim(args.device, len(bells), args.finger)
+        limits = Engine.limits_for(inst, bells, max_force_n=120.0, max_velocity_m_s=2.0)
+        device = DeviceHost(args.device, list(range(len(bells))), limits)
+    config = EngineConfig(realtime=not args.no_realtime)
+    engine = Engine(inst, config, device=device, device_bells=bells)
+    if args.performance:
+        try:
+            engine.performance = Performance(load_performance(args.performance), engine.column)
+        except ValueError as e:
+            raise CommandError(str(e)) from None
+    out_lock = threading.Lock()
+    if args.strikes:
+        def show(msg: dict[str, Any]) -> None:
+            with out_lock:
+                print(json.dumps(msg), flush=True)
+        engine.strike_listeners.append(show)
+    link = None
+    if args.server:
+        link = LinkClient(args.server, make_hello(engine, args.token, f"engine-{os.getpid()}"),
+                          engine.submit)
+        engine.link = link
+    players: list[Any] = []
+    try:
+        if device is not None:
+            device.start()
+        if link is not None:
+            link.start()
+        engine.warm_up()
+        if args.midi_file:
+            from .midi_input import MidiFilePlayer
+            players.append(MidiFilePlayer(args.midi_file, engine))
+        if args.midi_in is not None:
+            from .midi_input import MidiPortInput
+            players.append(MidiPortInput(args.midi_in or None, engine))
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda *_: engine.stop())
+        print(f"engine: {inst.id}, {engine.n} bells, device {args.device or 'none'}, "
+              f"server {args.server or 'none'}", flush=True)
+        print("ready", flush=True)
+        for p in players:
+            if hasattr(p, "start"):
+                p.start()
+        summary = engine.run(args.seconds)
+    finally:
+        for p in players:
+            (p.stop if hasattr(p, "stop") else p.close)()
+        if link is not None:
+            link.stop()
+        if device is not None:
+            device.stop()
+        if sim is not None:
+            sim.stop()
+    with out_lock:
+        print(json.dumps({"type": "summary", **summary.as_dict(),
+                          "strikes": engine.strike_seq}), flush=True)
+    return 0
+
+
+def _start_sim(url: str, n_batons: int, finger_path: str | None) -> Any:
+    from hw_bridge.channel import open_channel
+    from hw_bridge.device import SimulatedDevice
+    from hw_bridge.finger import Finger, load_script
+
+    finger = None
+    if finger_path:
+        with open(finger_path, encoding="utf-8") as f:
+            finger = Finger(load_script(f.read()))
+    device = SimulatedDevice(open_channel(url, role="device"), n_batons=n_batons, finger=finger)
+    device.start()
+    return device
+
