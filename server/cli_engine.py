@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         bells = _bells(args.device_bells, inst)
         if args.device.startswith("sim://"):
             sim = _start_sim(args.device, len(bells), args.finger)
-        limits = Engine.limits_for(inst, bells, max_force_n=120.0, max_velocity_m_s=2.0)
+        limits = Engine.limits_for(inst, bells, max_force_n=120.0, max_velocity_m_s=3.5)
         device = DeviceHost(args.device, list(range(len(bells))), limits)
     config = EngineConfig(realtime=not args.no_realtime)
     engine = Engine(inst, config, device=device, device_bells=bells)

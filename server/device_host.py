@@ -36,6 +36,8 @@ from hw_bridge.protocol import Decoder, SequenceTracker, encode
 
 log = logging.getLogger("carillon.device")
 
+RESET_S = 0.1
+
 
 @dataclass
 class DeviceHealth:
@@ -90,6 +92,8 @@ class DeviceHost:
         self._stop = threading.Event()
         self._reader = threading.Thread(target=self._read, name="device-reader", daemon=True)
         self._lock = threading.Lock()
+        self._reset: set[int] = set()
+        self._last_reset = 0.0
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -178,13 +182,18 @@ class DeviceHost:
         now = time.monotonic()
         if isinstance(msg, State):
             self.health.lost_states += self._seqs.observe(msg.seq)
+            faults = 0
             for b in msg.batons:
                 if 0 <= b.index < self.force_n.size:
                     hand = bool(b.status & Status.HAND) or b.force_n > self.hand_threshold_n
                     self.force_n[b.index] = b.force_n if hand else 0.0
                     self.position_m[b.index] = b.position_m
                     self.status[b.index] = int(b.status)
-                    self.health.faults |= int(b.faults)
+                    faults |= int(b.faults)
+                    latched = int(b.faults) & ~int(Fault.COMMUNICATION | Fault.TIMER)
+                    if latched and b.status & Status.LIMP:
+                        self._reset.add(b.index)  # re-arm once the cause has gone
+            self.health.faults = faults
             sent = self._sent_at.pop(msg.echo_seq, None)
             if sent is not None:
                 self.health.round_trip_ms = (now - sent) * 1e3
@@ -193,9 +202,9 @@ class DeviceHost:
             self._last_state = now
             self.health.stale = False
             if was_stale and self.health.states > 1:
-                self._handshake()  # clear the device's latched communication fault
-                self.health.faults &= ~int(Fault.COMMUNICATION)
+                self._handshake()  # a fresh session after a gap
         elif isinstance(msg, Capabilities):
+            self._seqs.observe(msg.seq)  # one sequence across all the device's messages
             self.health.name = msg.name
         s = self._decoder.stats
         self.health.decoder = {"frames": s.frames, "dropped": s.dropped}
@@ -204,7 +213,7 @@ class DeviceHost:
         if not self.health.stale and time.monotonic() - self._last_state > self.stale_after_s:
             self.health.stale = True
             self.health.stale_events += 1
-            self.health.faults |= int(Fault.COMMUNICATION)
+            self.health.faults = int(Fault.COMMUNICATION)
             self.force_n[:] = 0.0
 
     # -- the real-time loop's calls ----------------------------------------------------------
@@ -215,7 +224,15 @@ class DeviceHost:
         if self.health.stale or self._channel is None:
             return False
         seq = self._next_seq()
-        batons = tuple(BatonCommand(i, True, float(positions_m[i]), float(velocities_m_s[i]))
+        now = time.monotonic()
+        # a baton the device made safe after a fault gets enable off, then on again next tick
+        # (the device's reset), at most every RESET_S
+        reset = self._reset if now - self._last_reset >= RESET_S else set()
+        if reset:
+            self._reset = set()
+            self._last_reset = now
+        batons = tuple(BatonCommand(i, i not in reset, float(positions_m[i]),
+                                    float(velocities_m_s[i]))
                        for i in range(positions_m.size))
         self._sent_at[seq] = time.monotonic()
         if len(self._sent_at) > 64:

@@ -13,6 +13,7 @@ next start fast) and the tick itself allocates no arrays.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import queue
@@ -133,6 +134,7 @@ class Engine:
         self.summary: Summary | None = None
         self.wall_start = 0.0
         self._stop = threading.Event()
+        self._warm = False
         self._rest()
 
     # -- set-up ------------------------------------------------------------------------------
@@ -153,7 +155,11 @@ class Engine:
         return out
 
     def warm_up(self) -> None:
-        """Compile (or load from cache) every kernel and take one tick's path once."""
+        """Compile (or load from cache) every kernel and take one tick's path once; then a
+        full garbage collection. Done once: ``run`` calls it if nobody has."""
+        if self._warm:
+            return
+        self._warm = True
         saved = self.action.state.copy()
         self.action.step_into(1)
         self.action.observe()
@@ -161,6 +167,7 @@ class Engine:
         self.action.state[...] = saved
         self.strike_seq = 0
         self._frame_seq = 0
+        gc.collect()  # now, not inside the loop
 
     @property
     def time_s(self) -> float:

@@ -129,8 +129,7 @@ class FixedRateLoop:
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(1e-4)  # the loop gets the GIL back within 0.1 ms of waking
         gc_was = gc.isenabled()
-        gc.collect()
-        gc.freeze()
+        gc.freeze()  # (the caller's warm-up did the full collection, outside real time)
         gc.disable()
         period = self.period_s
         clock = time.perf_counter

@@ -1,0 +1,177 @@
+"""Faults between the engine and its device: a cut cable, bad frames, a stalled host.
+
+Each runs the real engine loop against the simulated actuator over an in-process link whose
+device end is a ``FaultyChannel``, with the engine linked to a link server that checks strike
+numbers. The device must go safe, the engine must say so, and both must recover by themselves.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import pytest
+
+import profiles
+from hw_bridge.channel import open_channel
+from hw_bridge.device import SimulatedDevice
+from hw_bridge.faults import FaultyChannel
+from hw_bridge.finger import Finger, repeated
+from hw_bridge.messages import Fault, Status
+from server.device_host import DeviceHost
+from server.engine import Engine, EngineConfig, make_hello
+from server.link_client import LinkClient
+from server.link_server import ThreadedLinkServer
+
+BELLS = [28, 35]
+TOKEN = "t"
+
+
+@dataclass
+class Rig:
+    engine: Engine
+    host: DeviceHost
+    device: SimulatedDevice
+    wire: FaultyChannel
+    server: ThreadedLinkServer
+    link: LinkClient
+    events: list[dict[str, Any]]
+    thread: threading.Thread
+    changed: threading.Condition
+
+    def wait(self, predicate: Any, timeout_s: float = 5.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self.changed:
+            while not predicate():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.changed.wait(min(left, 0.01))  # device state is polled, not signalled
+            return True
+
+
+def _rig(canberra: profiles.Instrument, name: str, finger: Finger | None = None,
+         **faults: float) -> Rig:
+    url = f"sim://faults-{name}"
+    wire = FaultyChannel(open_channel(url, role="device"), **faults)
+    device = SimulatedDevice(wire, n_batons=len(BELLS), finger=finger)
+    limits = Engine.limits_for(canberra, BELLS, max_force_n=120.0, max_velocity_m_s=3.5)
+    host = DeviceHost(url, list(range(len(BELLS))), limits)
+    engine = Engine(canberra, EngineConfig(realtime=False), device=host, device_bells=BELLS)
+    server = ThreadedLinkServer(TOKEN).start()
+    link = LinkClient(server.url, make_hello(engine, TOKEN, name), engine.submit)
+    engine.link = link
+    changed = threading.Condition()
+    events: list[dict[str, Any]] = []
+
+    def on_event(msg: dict[str, Any]) -> None:
+        with changed:
+            events.append(msg)
+            changed.notify_all()
+
+    engine.event_listeners.append(on_event)
+    engine.warm_up()
+    host.start()
+    device.start()
+    link.start()
+    thread = threading.Thread(target=engine.run, daemon=True)
+    thread.start()
+    return Rig(engine, host, device, wire, server, link, events, thread, changed)
+
+
+@pytest.fixture
+def rigs() -> Iterator[list[Rig]]:
+    made: list[Rig] = []
+    yield made
+    for r in made:
+        r.engine.stop()
+        r.thread.join(5.0)
+        r.link.stop()
+        r.server.stop()
+        r.host.stop()
+        r.device.stop()
+        r.wire.close()
+
+
+def _raised(rig: Rig, fault: str) -> bool:
+    return any(e["type"] == "fault" and fault in e["raised"] for e in rig.events)
+
+
+def _cleared(rig: Rig, fault: str) -> bool:
+    return any(e["type"] == "fault" and fault in e["cleared"] for e in rig.events)
+
+
+def _seqs(rig: Rig) -> list[int]:
+    return [m["seq"] for m, _ in rig.server.strikes]
+
+
+def test_a_cut_cable_goes_safe_is_reported_and_recovers(canberra: profiles.Instrument,
+                                                        rigs: list[Rig]) -> None:
+    finger = Finger(repeated(0, 0.3, 12, 0.4, 14.0, 0.1))  # a stroke every 0.4 s on bell 28
+    rig = _rig(canberra, "cut", finger)
+    rigs.append(rig)
+    assert rig.wait(lambda: len(rig.server.strikes) >= 2)
+    rig.wire.cut()
+    # the device's watchdog makes every baton safe; the host stops commanding and says why
+    assert rig.wait(lambda: rig.device.counters.watchdog_trips >= 1)
+    assert rig.wait(lambda: _raised(rig, "COMMUNICATION"))
+    assert rig.host.health.stale
+    assert all(a.current_a == 0.0 for a in rig.device.actuators)  # limp: no current
+    # meanwhile the instrument plays on from other inputs, still numbered without gaps
+    rig.engine.submit({"type": "stroke", "bell": 40, "peak_n": 12.0, "press_s": 0.08})
+    assert rig.server.wait_for(lambda: any(m["bell"] == 40 for m, _ in rig.server.strikes), 5)
+    cut_for = time.monotonic()
+    rig.wire.restore()
+    assert rig.wait(lambda: not rig.host.health.stale and _cleared(rig, "COMMUNICATION"))
+    assert time.monotonic() - cut_for < 2.0
+    strikes_before = len(rig.server.strikes)
+    assert rig.wait(lambda: len(rig.server.strikes) >= strikes_before + 2)  # the finger again
+    assert rig.wait(lambda: bool(rig.host.status[0] & Status.ENABLED))
+    assert _seqs(rig) == list(range(1, len(_seqs(rig)) + 1))
+    assert rig.server.link.counters.gaps == 0
+
+
+def test_dropped_and_corrupted_frames_are_counted_and_survived(canberra: profiles.Instrument,
+                                                               rigs: list[Rig]) -> None:
+    finger = Finger(repeated(0, 0.3, 6, 0.4, 14.0, 0.1))
+    rig = _rig(canberra, "noise", finger, drop=0.03, corrupt=0.03, seed=5)
+    rigs.append(rig)
+    assert rig.wait(lambda: len(rig.server.strikes) >= 5, 10.0)
+    assert rig.wait(lambda: rig.wire.counters.corrupted > 20 and rig.wire.counters.dropped > 20)
+    stats = rig.host._decoder.stats
+    assert stats.dropped > 0  # corrupted states refused by CRC, not believed
+    assert rig.host.health.lost_states > 0  # dropped ones seen as sequence gaps
+    # a lost frame now and then is not a disconnection
+    assert not rig.host.health.stale
+    assert _seqs(rig) == list(range(1, len(_seqs(rig)) + 1))
+
+
+def test_a_stalled_host_leaves_the_device_safe_then_recovers(canberra: profiles.Instrument,
+                                                             rigs: list[Rig],
+                                                             monkeypatch: pytest.MonkeyPatch
+                                                             ) -> None:
+    rig = _rig(canberra, "stall")
+    rigs.append(rig)
+    assert rig.wait(lambda: bool(rig.host.status[0] & Status.ENABLED))
+    stalled = threading.Event()
+    real_tick = rig.engine.tick
+
+    def stalling_tick() -> None:
+        if not stalled.is_set():
+            stalled.set()
+            time.sleep(0.05)  # the fault under test: the host's loop stops for 50 ms
+        real_tick()
+
+    monkeypatch.setattr(rig.engine, "tick", stalling_tick)
+    assert rig.wait(lambda: rig.device.counters.watchdog_trips >= 1)
+    assert rig.wait(lambda: bool(rig.host.status[0] & Status.ENABLED))  # commanding again
+    assert rig.engine.loop.stats.missed >= 40  # the lost ticks are counted ...
+    # ... and caught up: engine time keeps to the wall clock
+    assert rig.wait(lambda: abs(rig.engine.time_s - (time.monotonic() - rig.engine.wall_start))
+                    < 0.01)
+    rig.engine.submit({"type": "stroke", "bell": 28, "peak_n": 14.0, "press_s": 0.1})
+    assert rig.server.wait_for(lambda: len(rig.server.strikes) >= 1, 5.0)
+    assert Fault.COMMUNICATION not in Fault(rig.host.health.faults)
