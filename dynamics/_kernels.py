@@ -189,6 +189,13 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
     n_events = 0
     status = L.OK
     for b in range(n_bells):
+        untouched = U[L.U_FORCE, b] == 0.0 and U[L.U_FINGER_STIFFNESS, b] <= 0.0
+        if S[L.S_ASLEEP, b] != 0.0:
+            if untouched:
+                continue  # at rest on its felt, nothing pushing: nothing to integrate
+            S[L.S_ASLEEP, b] = 0.0
+            S[L.S_QUIET_TIME, b] = 0.0
+        quiet = S[L.S_QUIET_TIME, b]
         th2 = S[L.S_CRANK_ANGLE, b]
         w2 = S[L.S_CRANK_RATE, b]
         th3 = S[L.S_BATON_ANGLE, b]
@@ -271,6 +278,12 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
                         reported = 1.0
                     if not touching:
                         in_contact = 0.0
+            if untouched:
+                if (abs(tip * w3) < L.SLEEP_SPEED_M_S
+                        and abs(rb * rho * w2) < L.SLEEP_SPEED_M_S and in_contact == 0.0):
+                    quiet += dt
+                else:
+                    quiet = 0.0
             if settled == 0.0:
                 if abs(tip * th3) < L.SETTLE_BAND_M and abs(tip * w3) < L.SETTLE_SPEED_M_S:
                     calm += dt
@@ -292,6 +305,11 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
         S[L.S_REPORTED, b] = reported
         S[L.S_SETTLED, b] = settled
         S[L.S_CALM_TIME, b] = calm
+        S[L.S_QUIET_TIME, b] = quiet if untouched else 0.0
+        if untouched and quiet >= L.SLEEP_AFTER_S and settled != 0.0:
+            S[L.S_ASLEEP, b] = 1.0
+            S[L.S_CRANK_RATE, b] = 0.0
+            S[L.S_BATON_RATE, b] = 0.0
     return status, n_events
 
 

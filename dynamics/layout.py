@@ -78,6 +78,8 @@ _STATE_NAMES = (
     "REPORTED",  # 1 once the current contact has been reported (resting clapper)
     "SETTLED",  # 1 once the baton has come to rest at détente since the last strike
     "CALM_TIME",  # s the baton has stayed at rest within the détente band, so far
+    "QUIET_TIME",  # s every body has been (almost) still with no force on the baton
+    "ASLEEP",  # 1 while the bell rests untouched: the kernel skips it until a force comes
 )
 
 # --- inputs -----------------------------------------------------------------------------------
@@ -153,6 +155,8 @@ S_ONSET_FLAGS = 9
 S_REPORTED = 10
 S_SETTLED = 11
 S_CALM_TIME = 12
+S_QUIET_TIME = 13
+S_ASLEEP = 14
 
 U_FORCE = 0
 U_FINGER_TARGET = 1
@@ -198,6 +202,11 @@ EVENT_CAPACITY = 512
 SETTLE_BAND_M = 1e-3
 SETTLE_SPEED_M_S = 1e-2
 SETTLE_HOLD_S = 0.02
+
+# A bell falls asleep (is no longer integrated) once untouched and this still for this long; any
+# force on its baton wakes it. Most bells of an instrument are asleep most of the time.
+SLEEP_SPEED_M_S = 1e-5
+SLEEP_AFTER_S = 0.05
 
 # kernel status codes
 OK = 0

@@ -192,7 +192,7 @@ def partial_model(model: type[BaseModel]) -> type[BaseModel]:
         if isinstance(ann, type) and issubclass(ann, BaseModel):
             ann = partial_model(ann)
         elif info.metadata:  # keep the field's limits (gt, ge, allow_inf_nan, ...)
-            ann = Annotated[(ann, *info.metadata)]  # type: ignore[valid-type]
+            ann = Annotated[(ann, *info.metadata)]  # type: ignore[assignment]
         fields[name] = (Optional[ann], Field(None, description=info.description))  # noqa: UP045
     partial: type[BaseModel] = create_model(
         f"{model.__name__}Partial", __config__=ConfigDict(extra="forbid"), **fields)

@@ -230,7 +230,7 @@ def _profile_parsers(sub: Any) -> None:
 
 def _bench_parsers(sub: Any) -> None:
     bench = sub.add_parser("bench", help="timings")
-    cmds = bench.add_subparsers(dest="what", required=True, metavar="dynamics")
+    cmds = bench.add_subparsers(dest="what", required=True, metavar="dynamics|loop")
     p = cmds.add_parser("dynamics", help="ns per bell-step: numba, numpy, solve_ivp")
     p.add_argument("--profile", default="canberra", metavar="NAME")
     p.add_argument("--seconds", type=positive_float, default=0.5, metavar="S",
@@ -238,6 +238,36 @@ def _bench_parsers(sub: Any) -> None:
     p.add_argument("--repeats", type=int, default=3, metavar="K", help="runs, best kept")
     _output_options(p, plot=False)
     p.set_defaults(run=run_bench)
+    p = cmds.add_parser("loop", help="engine tick lateness and strike latency, idle and loaded")
+    p.add_argument("--seconds", type=positive_float, default=10.0, metavar="S",
+                   help="length of each of the four runs (default 10)")
+    p.add_argument("--clients", type=int, default=200, metavar="N",
+                   help="WebSocket clients of the load (default 200)")
+    _output_options(p, plot=False)
+    p.set_defaults(run=run_bench_loop)
+
+
+def run_bench_loop(args: argparse.Namespace) -> int:
+    """``carillon bench loop``: ``server.bench_loop.bench_loop``."""
+    from server.bench_loop import bench_loop
+
+    if not 1 <= args.clients <= 2000:
+        raise CommandError(f"--clients must be within 1..2000, got {args.clients}")
+    result = bench_loop(args.seconds, args.clients)
+    if args.json:
+        print_json(result)
+        return 0
+    rows = []
+    for r in result["runs"]:
+        late, lat = r["lateness_us"], r["strike_latency_ms"]
+        rows.append((r["sched"], "yes" if r["load_clients"] else "no", f"{late['p50']:.1f}",
+                     f"{late['p99']:.1f}", f"{late['p999']:.1f}", f"{late['max']:.0f}",
+                     str(r["missed_ticks"]), f"{lat['p50']:.2f}", f"{lat['p99']:.2f}",
+                     f"{r['strikes']}/{r['strokes']}"))
+    print(f"bench loop: 4 runs of {args.seconds:g} s, load {args.clients} WebSocket clients")
+    print(table(["sched", "load", "late p50 µs", "p99", "p99.9", "max", "missed",
+                 "strike ms p50", "p99", "strikes"], rows))
+    return 0
 
 
 def run_bench(args: argparse.Namespace) -> int:

@@ -7,7 +7,7 @@
                         [--cut-at S --cut-for S] [--seconds S]
 
 It prints where the host should connect (``serial: <slave path>`` or ``udp: 127.0.0.1:<port>``),
-then ``ready``, and serves until SIGINT/SIGTERM (exit 0) or ``--seconds``; then one line of
+then ``origin: <monotonic s>`` (the virtual finger's time zero) and ``ready``, and serves until SIGINT/SIGTERM (exit 0) or ``--seconds``; then one line of
 counters. The faults (``hw_bridge.faults``) apply to what the device sends; ``--cut-at`` and
 ``--cut-for`` (seconds from ``ready``) cut the cable both ways.
 
@@ -159,6 +159,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         with _stopped_by_signals(stop):
             device.start()
             try:
+                # the finger's time zero on the monotonic clock, shared by every process here
+                print(f"origin: {device.finger_origin_s:.6f}", file=out, flush=True)
                 print("ready", file=out, flush=True)
                 _serve(stop, faulty, args)
             finally:

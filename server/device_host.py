@@ -1,8 +1,7 @@
 """The host's side of the haptic device: handshake, limits, commands, states, watchdog, reconnect.
 
-A reader thread blocks on the channel (short timeouts, never spinning), decodes states and
-keeps the newest force and position of every baton; the real-time loop calls ``command`` once
-a tick and reads ``forces``. The host's watchdog: no state for ``stale_after_s`` marks the
+The real-time loop calls ``poll`` once a tick (non-blocking reads: the newest force and position
+of every baton), then reads ``forces`` and sends ``command``. The host's watchdog: no state for ``stale_after_s`` marks the
 device stale; the host then stops commanding it and reports a communication fault, and starts
 again, with a fresh handshake, once states return. A broken channel is reopened every
 ``reopen_s`` without anyone restarting anything. A baton with no hand sensed contributes no
@@ -90,19 +89,22 @@ class DeviceHost:
         self._last_state = 0.0
         self._sent_at: dict[int, float] = {}
         self._stop = threading.Event()
-        self._reader = threading.Thread(target=self._read, name="device-reader", daemon=True)
+        self._reopener = threading.Thread(target=self._reopen_loop, name="device-reopen",
+                                          daemon=True)
+        self._last_open = 0.0
         self._lock = threading.Lock()
         self._reset: set[int] = set()
         self._last_reset = 0.0
 
     # -- lifecycle ---------------------------------------------------------------------------
     def start(self) -> None:
+        self._last_open = time.monotonic()
         self._open()
-        self._reader.start()
+        self._reopener.start()
 
     def stop(self) -> None:
         self._stop.set()
-        self._reader.join(2.0)
+        self._reopener.join(2.0)
         with self._lock:
             if self._channel is not None:
                 self._send_disable()
@@ -154,29 +156,34 @@ class DeviceHost:
         self.health.connected = False
         self.health.stale = True
 
-    # -- the reader thread -------------------------------------------------------------------
-    def _read(self) -> None:
-        last_try = 0.0
-        while not self._stop.is_set():
-            ch = self._channel
-            if ch is None:
-                now = time.monotonic()
-                if now - last_try >= self.reopen_s:
-                    last_try = now
-                    if self._open():
-                        self.health.reopens += 1
-                else:
-                    self._stop.wait(self.reopen_s / 4)
-                continue
-            try:
-                data = ch.recv(0.05)
-            except ChannelError:
-                self._lose()
-                continue
-            if data:
+    # -- reconnecting ------------------------------------------------------------------------
+    def _reopen_loop(self) -> None:
+        """While the channel is lost, try to open it again every ``reopen_s``."""
+        while not self._stop.wait(self.reopen_s / 4):
+            if self._channel is None and time.monotonic() - self._last_open >= self.reopen_s:
+                self._last_open = time.monotonic()
+                if self._open():
+                    self.health.reopens += 1
+
+    # -- the real-time loop's calls ----------------------------------------------------------
+    def poll(self, max_reads: int = 32) -> None:
+        """Take whatever the device has sent (non-blocking reads), then check the watchdog.
+        Called by the real-time loop once a tick: reading on that thread, rather than on a
+        reader thread of its own, keeps the loop from waiting for the interpreter lock held by
+        a thread the OS has not scheduled."""
+        ch = self._channel
+        if ch is not None:
+            for _ in range(max_reads):
+                try:
+                    data = ch.recv(0.0)
+                except ChannelError:
+                    self._lose()
+                    break
+                if not data:
+                    break
                 for msg in self._decoder.feed(data):
                     self._take(msg)
-            self._check_stale()
+        self._check_stale()
 
     def _take(self, msg: object) -> None:
         now = time.monotonic()
@@ -216,11 +223,9 @@ class DeviceHost:
             self.health.faults = int(Fault.COMMUNICATION)
             self.force_n[:] = 0.0
 
-    # -- the real-time loop's calls ----------------------------------------------------------
     def command(self, positions_m: np.ndarray, velocities_m_s: np.ndarray) -> bool:
         """Send one tick's set-points (m, m/s; one per baton). Not sent while stale: the host
         stops commanding a device it cannot hear. Returns whether it was sent."""
-        self._check_stale()
         if self.health.stale or self._channel is None:
             return False
         seq = self._next_seq()

@@ -81,8 +81,8 @@ class MidiMapping:
 
     def peak_n(self, velocity: int, hold_force_n: float) -> float:
         v = min(max(velocity, 1), 127) / 127.0
-        return hold_force_n * (self.min_factor + (self.max_factor - self.min_factor)
-                               * v**self.gamma)
+        return float(hold_force_n * (self.min_factor + (self.max_factor - self.min_factor)
+                                     * v**self.gamma))
 
 
 class Engine:
@@ -206,6 +206,7 @@ class Engine:
         dev = self.device
         cols = self._device_cols
         if dev is not None:
+            dev.poll()
             measured = dev.forces()
             for i, c in enumerate(cols):
                 f[c] += measured[i]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import logging
 import threading
 from collections.abc import Callable
@@ -86,10 +87,8 @@ class LinkClient:
     def _poke_stop(self) -> None:
         loop, wake = self._loop, self._wake
         if loop is not None and wake is not None:
-            try:
+            with contextlib.suppress(RuntimeError):  # the loop may just have finished
                 loop.call_soon_threadsafe(wake.set)
-            except RuntimeError:  # the loop has just finished
-                pass
 
     def _run(self) -> None:
         try:
@@ -116,10 +115,8 @@ class LinkClient:
                 break
             delay = BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)]
             attempt += 1
-            try:
+            with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), delay)
-            except TimeoutError:
-                pass
             self._wake.clear()
 
     async def _session(self, ws: ClientConnection) -> None:

@@ -10,6 +10,7 @@ minus deadline) and step time go into preallocated rings; ``summary()`` gives p5
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import os
@@ -43,10 +44,8 @@ def request_fifo(priority: int = 50) -> str:
 def drop_fifo() -> None:
     """Back to the normal scheduler (the thread is leaving real-time work)."""
     if hasattr(os, "sched_setscheduler"):
-        try:
+        with contextlib.suppress(OSError):
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            pass
 
 
 @dataclass

@@ -454,7 +454,7 @@ def test_device_sim_over_udp() -> None:
     args = device_sim_args("--udp", "0", "--seconds", "1", "--batons", "2", "--drop", "0.05")
     thread, out, status = serve_in_thread(args)
     try:
-        match = re.fullmatch(r"udp: 127\.0\.0\.1:(\d+)\nready\n", out.getvalue())
+        match = re.fullmatch(r"udp: 127\.0\.0\.1:(\d+)\norigin: [0-9.]+\nready\n", out.getvalue())
         assert match, out.getvalue()
         with open_channel(f"udp://127.0.0.1:{match[1]}", role="host") as host:
             states = handshake(host)
@@ -472,7 +472,7 @@ def test_device_sim_on_a_new_pty(tmp_path: Path) -> None:
                            "--script", str(script))
     thread, out, status = serve_in_thread(args)
     try:
-        match = re.fullmatch(r"serial: (/\S+)\nready\n", out.getvalue())
+        match = re.fullmatch(r"serial: (/\S+)\norigin: [0-9.]+\nready\n", out.getvalue())
         assert match, out.getvalue()
         with open_channel(f"serial://{match[1]}", role="host") as host:
             states = handshake(host)

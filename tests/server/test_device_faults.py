@@ -96,12 +96,12 @@ def rigs() -> Iterator[list[Rig]]:
         r.wire.close()
 
 
-def _raised(rig: Rig, fault: str) -> bool:
-    return any(e["type"] == "fault" and fault in e["raised"] for e in rig.events)
+def _raised(rig: Rig, fault: str, since: int = 0) -> bool:
+    return any(e["type"] == "fault" and fault in e["raised"] for e in rig.events[since:])
 
 
-def _cleared(rig: Rig, fault: str) -> bool:
-    return any(e["type"] == "fault" and fault in e["cleared"] for e in rig.events)
+def _cleared(rig: Rig, fault: str, since: int = 0) -> bool:
+    return any(e["type"] == "fault" and fault in e["cleared"] for e in rig.events[since:])
 
 
 def _seqs(rig: Rig) -> list[int]:
@@ -114,10 +114,11 @@ def test_a_cut_cable_goes_safe_is_reported_and_recovers(canberra: profiles.Instr
     rig = _rig(canberra, "cut", finger)
     rigs.append(rig)
     assert rig.wait(lambda: len(rig.server.strikes) >= 2)
+    trips, seen = rig.device.counters.watchdog_trips, len(rig.events)
     rig.wire.cut()
     # the device's watchdog makes every baton safe; the host stops commanding and says why
-    assert rig.wait(lambda: rig.device.counters.watchdog_trips >= 1)
-    assert rig.wait(lambda: _raised(rig, "COMMUNICATION"))
+    assert rig.wait(lambda: rig.device.counters.watchdog_trips > trips)
+    assert rig.wait(lambda: _raised(rig, "COMMUNICATION", seen))
     assert rig.host.health.stale
     assert all(a.current_a == 0.0 for a in rig.device.actuators)  # limp: no current
     # meanwhile the instrument plays on from other inputs, still numbered without gaps
@@ -125,7 +126,7 @@ def test_a_cut_cable_goes_safe_is_reported_and_recovers(canberra: profiles.Instr
     assert rig.server.wait_for(lambda: any(m["bell"] == 40 for m, _ in rig.server.strikes), 5)
     cut_for = time.monotonic()
     rig.wire.restore()
-    assert rig.wait(lambda: not rig.host.health.stale and _cleared(rig, "COMMUNICATION"))
+    assert rig.wait(lambda: not rig.host.health.stale and _cleared(rig, "COMMUNICATION", seen))
     assert time.monotonic() - cut_for < 2.0
     strikes_before = len(rig.server.strikes)
     assert rig.wait(lambda: len(rig.server.strikes) >= strikes_before + 2)  # the finger again
@@ -165,10 +166,11 @@ def test_a_stalled_host_leaves_the_device_safe_then_recovers(canberra: profiles.
             time.sleep(0.05)  # the fault under test: the host's loop stops for 50 ms
         real_tick()
 
+    trips = rig.device.counters.watchdog_trips
     monkeypatch.setattr(rig.engine, "tick", stalling_tick)
-    assert rig.wait(lambda: rig.device.counters.watchdog_trips >= 1)
+    assert rig.wait(lambda: stalled.is_set() and rig.device.counters.watchdog_trips > trips)
+    assert rig.wait(lambda: rig.engine.loop.stats.missed >= 40)  # the lost ticks counted ...
     assert rig.wait(lambda: bool(rig.host.status[0] & Status.ENABLED))  # commanding again
-    assert rig.engine.loop.stats.missed >= 40  # the lost ticks are counted ...
     # ... and caught up: engine time keeps to the wall clock
     assert rig.wait(lambda: abs(rig.engine.time_s - (time.monotonic() - rig.engine.wall_start))
                     < 0.01)

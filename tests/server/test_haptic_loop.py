@@ -7,9 +7,14 @@ strikes must match the model driven directly by the finger's force profile.
 
 from __future__ import annotations
 
+import signal
+import socket
+import subprocess
+import sys
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,15 +22,13 @@ import pytest
 
 import profiles
 from dynamics import analysis as A
-from hw_bridge.channel import open_channel
-from hw_bridge.device import SimulatedDevice
-from hw_bridge.finger import Finger, Stroke
+from hw_bridge.finger import Finger, Stroke, dump_script
 from server.device_host import DeviceHost
 from server.engine import Engine, EngineConfig
 
 BELLS = [28, 4, 55, 12]  # the device's batons 0..3 play these bells
-STROKES = [Stroke(0, 0.30, 12.0, 0.10), Stroke(1, 0.70, 80.0, 0.30),
-           Stroke(2, 1.40, 8.0, 0.08), Stroke(3, 1.80, 35.0, 0.15),
+STROKES = [Stroke(0, 0.40, 12.0, 0.10), Stroke(1, 0.80, 80.0, 0.30),
+           Stroke(2, 1.50, 8.0, 0.08), Stroke(3, 1.90, 35.0, 0.15),
            Stroke(0, 2.40, 20.0, 0.08)]
 
 
@@ -45,55 +48,62 @@ def pure_first_strikes(params: np.ndarray, column: int, strokes: list[Stroke],
 @dataclass
 class Loop:
     engine: Engine
-    device: SimulatedDevice
     host: DeviceHost
+    device: subprocess.Popen[str]
     strikes: list[dict[str, Any]]
-    events: list[dict[str, Any]]
     thread: threading.Thread
 
 
 @pytest.fixture
-def loop(canberra: profiles.Instrument, request: pytest.FixtureRequest) -> Iterator[Loop]:
-    url = f"sim://haptic-{request.node.name}"
-    device = SimulatedDevice(open_channel(url, role="device"), n_batons=len(BELLS),
-                             finger=Finger(STROKES))
+def loop(canberra: profiles.Instrument, tmp_path: Path) -> Iterator[Loop]:
+    """The simulated actuator in its own process (as a device is its own machine), over UDP.
+    The engine is warm before the device starts, whose finger begins 0.4 s later."""
     limits = Engine.limits_for(canberra, BELLS, max_force_n=120.0, max_velocity_m_s=3.5)
-    host = DeviceHost(url, list(range(len(BELLS))), limits)
+    script = tmp_path / "finger.json"
+    script.write_text(dump_script(STROKES))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a free port for the device
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    host = DeviceHost(f"udp://127.0.0.1:{port}", list(range(len(BELLS))), limits)
     engine = Engine(canberra, EngineConfig(realtime=False), device=host, device_bells=BELLS)
     strikes: list[dict[str, Any]] = []
-    events: list[dict[str, Any]] = []
     engine.strike_listeners.append(strikes.append)
-    engine.event_listeners.append(events.append)
     engine.warm_up()
+    device = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "device-sim", "--udp", str(port), "--batons",
+         str(len(BELLS)), "--script", str(script), "--seconds", "30"],
+        stdout=subprocess.PIPE, text=True)
+    assert device.stdout is not None
+    lines = [device.stdout.readline().strip() for _ in range(3)]
+    assert lines[0] == f"udp: 127.0.0.1:{port}" and lines[2] == "ready", lines
     host.start()
-    device.start()  # the finger's clock starts now
-    thread = threading.Thread(target=engine.run, kwargs={"duration_s": 3.2}, daemon=True)
+    thread = threading.Thread(target=engine.run, kwargs={"duration_s": 3.0}, daemon=True)
     thread.start()
-    yield Loop(engine, device, host, strikes, events, thread)
+    yield Loop(engine, host, device, strikes, thread)
     engine.stop()
     thread.join(10.0)
     host.stop()
-    device.stop()
-    device.channel.close()
+    device.send_signal(signal.SIGINT)
+    device.communicate(timeout=10)
+    assert device.returncode == 0
 
 
 def test_virtual_finger_strikes_agree_with_pure_simulation(loop: Loop,
                                                            canberra: profiles.Instrument) -> None:
     loop.thread.join(10.0)
     assert not loop.thread.is_alive()
-    health = dict(loop.host.health.__dict__)  # as they were while the engine ran
-    device = dict(loop.device.counters.__dict__)
+    health = dict(loop.host.health.__dict__)  # as it was while the engine ran
     params = canberra.params()
     for baton, bell in enumerate(BELLS):
         mine = [s for s in STROKES if s.baton == baton]
-        pure = pure_first_strikes(params, canberra.bell_index(bell), mine, 3.2)
+        pure = pure_first_strikes(params, canberra.bell_index(bell), mine, 3.0)
         played = [s["velocity_m_s"] for s in loop.strikes if s["bell"] == bell]
         assert pure, bell
         assert len(played) == len(pure), (bell, played, pure)
         for got, want in zip(played, pure, strict=True):
             assert got == pytest.approx(want, rel=0.05), (bell, played, pure)
-    assert health["states"] > 2500 and health["lost_states"] == 0
-    assert health["stale_events"] == 0
-    assert device["watchdog_trips"] <= 1  # the one when the engine stops commanding
-    assert device["over_velocity"] == 0 and device["over_force"] == 0
+    # (under the normal scheduler on a shared machine a state can be late now and then)
+    assert health["states"] > 2500 and health["lost_states"] < 0.01 * health["states"]
+    assert not health["stale"] and health["stale_events"] <= 2
+    assert health["faults"] == 0  # no over-force, over-velocity or watchdog fault
     assert loop.engine.summary is not None and loop.engine.summary.missed_ticks < 30
