@@ -58,7 +58,7 @@ class ActuatorSpec:
     viscous_damping_n_s_per_m: float = 2.0  # the rod's bearings; calibrated out of the estimate
     encoder_resolution_m: float = 1.0e-7  # measured position is quantised to this
     velocity_filter_s: float = 2.0e-4  # low-pass time constant of the servo's velocity estimate
-    acceleration_filter_s: float = 1.0e-3  # low-pass time constant of the force estimate
+    acceleration_filter_s: float = 5.0e-4  # low-pass time constant of the force estimate
     internal_step_s: float = 2.0e-4
 
     def __post_init__(self) -> None:

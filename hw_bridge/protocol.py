@@ -133,6 +133,9 @@ def crc16(data: bytes) -> int:
     return binascii.crc_hqx(data, 0xFFFF)
 
 
+_CODE = [bytes((n + 1,)) for n in range(254)]
+
+
 def cobs_encode(data: bytes) -> bytes:
     """Consistent Overhead Byte Stuffing: ``data`` with every 0x00 removed.
 
@@ -140,8 +143,10 @@ def cobs_encode(data: bytes) -> bytes:
     below 0xFF also stands for the 0x00 that followed the run (except at the very end). The
     result is 1 byte longer than ``data`` per 254 bytes, plus one, and contains no 0x00.
     """
-    out = bytearray()
     parts = bytes(data).split(b"\x00")
+    if all(len(p) < 254 for p in parts):  # every short frame: one code byte per zero
+        return b"".join([_CODE[len(p)] + p for p in parts])
+    out = bytearray()
     last = len(parts) - 1
     for i, part in enumerate(parts):
         pos = 0

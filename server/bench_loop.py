@@ -17,6 +17,7 @@ import argparse
 import asyncio
 import json
 import os
+import socket
 import subprocess
 import sys
 import tempfile
@@ -96,31 +97,36 @@ def run_once(seconds: float, realtime: bool, clients: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp, ThreadedLinkServer(token) as server:
         script = Path(tmp) / "finger.json"
         script.write_text(json.dumps(strokes))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
         try:
-            dev = subprocess.Popen(_cli("device-sim", "--udp", "0", "--batons", str(len(BELLS)),
-                                        "--script", str(script), "--seconds",
-                                        str(seconds + 10)),
-                                   stdout=subprocess.PIPE, text=True)
-            procs.append(dev)
-            lines = _read_until(dev, "ready", 30.0)
-            port = next(x.split(":")[-1] for x in lines if x.startswith("udp:"))
-            origin = float(next(x.split()[1] for x in lines if x.startswith("origin:")))
             if clients:
                 load = subprocess.Popen([sys.executable, "-m", "server.bench_loop", "--load",
-                                         str(clients), "--seconds", str(seconds + 5)],
+                                         str(clients), "--seconds", str(seconds + 20)],
                                         stdout=subprocess.PIPE, text=True)
                 procs.append(load)
                 _read_until(load, "ready", 30.0)
             engine_args = ["engine", "--profile", "canberra", "--device",
                            f"udp://127.0.0.1:{port}", "--device-bells",
                            ",".join(str(b) for b in BELLS), "--server", server.url,
-                           "--seconds", str(seconds)]
+                           "--seconds", str(seconds + 1.0)]
             if not realtime:
                 engine_args.append("--no-realtime")
             env = dict(os.environ, CARILLON_LINK_TOKEN=token)
+            # the engine first (it says hello until the device answers), then the device,
+            # whose finger starts playing half a second after it is up
             eng = subprocess.Popen(_cli(*engine_args), stdout=subprocess.PIPE, text=True,
                                    env=env)
             procs.append(eng)
+            _read_until(eng, "ready", 60.0)
+            dev = subprocess.Popen(_cli("device-sim", "--udp", str(port), "--batons",
+                                        str(len(BELLS)), "--script", str(script), "--seconds",
+                                        str(seconds + 10)),
+                                   stdout=subprocess.PIPE, text=True)
+            procs.append(dev)
+            lines = _read_until(dev, "ready", 30.0)
+            origin = float(next(x.split()[1] for x in lines if x.startswith("origin:")))
             out, _ = eng.communicate(timeout=seconds + 60)
         finally:
             for p in procs:
@@ -128,9 +134,10 @@ def run_once(seconds: float, realtime: bool, clients: int) -> dict[str, Any]:
                     p.terminate()
             for p in procs:
                 try:
-                    p.wait(10)
+                    p.communicate(timeout=10)
                 except subprocess.TimeoutExpired:
                     p.kill()
+                    p.communicate()
         summary = next(json.loads(x) for x in out.splitlines() if x.startswith('{"type": "summ'))
         latencies = _latencies(server.strikes, strokes, origin, delay)
     return {
@@ -169,9 +176,22 @@ def _pcts(values: np.ndarray) -> dict[str, float]:
             "n": int(values.size)}
 
 
+def bare_loop(seconds: float) -> dict[str, Any]:
+    """The peer: the same fixed-rate loop with an empty tick, SCHED_FIFO where allowed. Its
+    lateness is the machine's own scheduling noise (a shared VM's vCPU can be descheduled)."""
+    import threading
+
+    from .rtloop import FixedRateLoop
+
+    summary = FixedRateLoop(1e-3, realtime=True).run(lambda n: None, threading.Event(), seconds)
+    return {"sched": summary.sched, "lateness_us": summary.lateness_us,
+            "missed_ticks": summary.missed_ticks}
+
+
 def bench_loop(seconds: float = 10.0, clients: int = 200) -> dict[str, Any]:
-    """The four runs; the top-level figures are those of the loaded run with SCHED_FIFO (or
-    with the normal scheduler, where FIFO is refused)."""
+    """The four runs and the bare-loop peer; the top-level figures are those of the loaded run
+    with SCHED_FIFO (or with the normal scheduler, where FIFO is refused)."""
+    bare = bare_loop(seconds)
     runs = []
     for realtime in (True, False):
         for load in (0, clients):
@@ -180,6 +200,7 @@ def bench_loop(seconds: float = 10.0, clients: int = 200) -> dict[str, Any]:
     return {"lateness_us": main["lateness_us"], "missed_ticks": main["missed_ticks"],
             "strike_latency_ms": {k: main["strike_latency_ms"][k] for k in ("p50", "p99")},
             "sched": main["sched"], "seconds": seconds, "runs": runs,
+            "peers": {"bare_loop": bare},
             "machine": f"{os.cpu_count()} cpu; {os.uname().release}"}
 
 

@@ -264,7 +264,13 @@ def run_bench_loop(args: argparse.Namespace) -> int:
                      f"{late['p99']:.1f}", f"{late['p999']:.1f}", f"{late['max']:.0f}",
                      str(r["missed_ticks"]), f"{lat['p50']:.2f}", f"{lat['p99']:.2f}",
                      f"{r['strikes']}/{r['strokes']}"))
-    print(f"bench loop: 4 runs of {args.seconds:g} s, load {args.clients} WebSocket clients")
+    bare = result["peers"]["bare_loop"]
+    late = bare["lateness_us"]
+    rows.append((f"{bare['sched']} (bare loop)", "no", f"{late['p50']:.1f}", f"{late['p99']:.1f}",
+                 f"{late['p999']:.1f}", f"{late['max']:.0f}", str(bare["missed_ticks"]), "-",
+                 "-", "-"))
+    print(f"bench loop: 4 runs of {args.seconds:g} s, load {args.clients} WebSocket clients; "
+          f"the bare loop (an empty tick) is the machine's own noise")
     print(table(["sched", "load", "late p50 µs", "p99", "p99.9", "max", "missed",
                  "strike ms p50", "p99", "strikes"], rows))
     return 0

@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -36,6 +36,7 @@ from hw_bridge.protocol import Decoder, SequenceTracker, encode
 log = logging.getLogger("carillon.device")
 
 RESET_S = 0.1
+HELLO_RETRY_S = 0.2
 
 
 @dataclass
@@ -92,6 +93,7 @@ class DeviceHost:
         self._reopener = threading.Thread(target=self._reopen_loop, name="device-reopen",
                                           daemon=True)
         self._last_open = 0.0
+        self._last_hello = 0.0
         self._lock = threading.Lock()
         self._reset: set[int] = set()
         self._last_reset = 0.0
@@ -140,6 +142,7 @@ class DeviceHost:
             self._lose()
 
     def _handshake(self) -> None:
+        self._last_hello = time.monotonic()
         self.health.handshakes += 1
         self._send(encode(Hello(self._next_seq(), self._now_us(), self.watchdog_ms)))
         self._send(encode(Limits(self._next_seq(), self._now_us(), tuple(self.limits))))
@@ -183,6 +186,11 @@ class DeviceHost:
                     break
                 for msg in self._decoder.feed(data):
                     self._take(msg)
+            # a device that has not answered (not there yet, restarted, lost our hello):
+            # say hello again, every HELLO_RETRY_S
+            now = time.monotonic()
+            if self.health.stale and now - self._last_hello >= HELLO_RETRY_S:
+                self._handshake()
         self._check_stale()
 
     def _take(self, msg: object) -> None:
@@ -213,8 +221,20 @@ class DeviceHost:
         elif isinstance(msg, Capabilities):
             self._seqs.observe(msg.seq)  # one sequence across all the device's messages
             self.health.name = msg.name
+            self._fit_limits(msg)
         s = self._decoder.stats
         self.health.decoder = {"frames": s.frames, "dropped": s.dropped}
+
+    def _fit_limits(self, caps: Capabilities) -> None:
+        """Never ask more of a device than it declares it can do: clamp the profile's limits
+        to its capabilities and send them again if that changed them."""
+        fitted = [replace(lim, max_force_n=min(lim.max_force_n, caps.max_force_n),
+                          max_velocity_m_s=min(lim.max_velocity_m_s, caps.max_velocity_m_s),
+                          max_position_m=min(lim.max_position_m, caps.travel_m))
+                  for lim in self.limits]
+        if fitted != self.limits:
+            self.limits = fitted
+            self._send(encode(Limits(self._next_seq(), self._now_us(), tuple(fitted))))
 
     def _check_stale(self) -> None:
         if not self.health.stale and time.monotonic() - self._last_state > self.stale_after_s:

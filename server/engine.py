@@ -33,6 +33,8 @@ from hw_bridge.messages import BatonLimits, Fault
 
 from .inputs import HeldForces, Performance, Pulses
 from .link_protocol import (
+    STATE_FLAG_CONTACT,
+    STATE_FLAG_RESTING,
     CueCommand,
     ForceCommand,
     LinkError,
@@ -130,6 +132,7 @@ class Engine:
         self._state_every = max(1, round(1.0 / (config.state_hz * config.tick_s)))
         self._health_every = max(1, round(config.health_s / config.tick_s))
         self._faults_seen = 0
+        self._missed_reported = 0
         self.loop = FixedRateLoop(config.tick_s, realtime=config.realtime)
         self.summary: Summary | None = None
         self.wall_start = 0.0
@@ -228,6 +231,11 @@ class Engine:
         if self.tick_count % self._state_every == 0:
             self._publish_state()
         if self.tick_count % self._health_every == 0:
+            missed = self.loop.stats.missed
+            if missed != self._missed_reported:  # the loop itself overran: a timer fault
+                self._publish({"type": "fault", "t": t, "raised": ["TIMER"], "cleared": [],
+                               "missed_ticks": missed - self._missed_reported})
+                self._missed_reported = missed
             self._publish(self.health())
 
     def _strike(self, k: int) -> None:
@@ -257,7 +265,8 @@ class Engine:
             return
         o = self.action.observe()
         self._frame_seq += 1
-        flags = (o[L.O_RESTING] * L.FLAG_RESTING).astype(np.uint8)
+        flags = ((o[L.O_RESTING] != 0.0) * STATE_FLAG_RESTING
+                 + (o[L.O_BELL_FORCE] > 0.0) * STATE_FLAG_CONTACT).astype(np.uint8)
         self.link.publish_state(encode_state(
             self._frame_seq, self.time_s, o[L.O_BATON_ANGLE], o[L.O_CRANK_ANGLE],
             o[L.O_CLAPPER_ANGLE], o[L.O_PLAYER_FORCE], flags))
@@ -272,7 +281,7 @@ class Engine:
                        "device": self.device.health.as_dict() if self.device else None})
 
     def health(self) -> dict[str, Any]:
-        st = self.loop.stats.summary(self.loop.sched)
+        st = self.loop.stats.live(self.loop.sched)
         return {"type": "health", "t": self.time_s, "loop": st.as_dict(),
                 "strikes": self.strike_seq, "errors": self.errors,
                 "overflows": self.action.overflows,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import logging
+import math
 import os
 import sys
 import threading
@@ -63,6 +64,18 @@ class Summary:
                 "lateness_us": self.lateness_us, "step_us": self.step_us, "sched": self.sched}
 
 
+def _hist_percentiles(hist: np.ndarray, top: float) -> dict[str, float]:
+    total = int(hist.sum())
+    if total == 0:
+        return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
+    cum = np.cumsum(hist)
+    out = {}
+    for name, q in (("p50", 0.5), ("p99", 0.99), ("p999", 0.999)):
+        out[name] = min(_bin_value(int(np.searchsorted(cum, q * total))), top)
+    out["max"] = top
+    return out
+
+
 def _percentiles(values: np.ndarray) -> dict[str, float]:
     if values.size == 0:
         return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
@@ -71,28 +84,54 @@ def _percentiles(values: np.ndarray) -> dict[str, float]:
             "max": float(values.max())}
 
 
+_BINS_PER_DECADE = 40
+_BINS = 7 * _BINS_PER_DECADE  # 0.1 µs .. 1 s
+
+
+def _bin(us: float) -> int:
+    if us <= 0.1:
+        return 0
+    return min(_BINS - 1, int(math.log10(us * 10.0) * _BINS_PER_DECADE))
+
+
+def _bin_value(k: int) -> float:
+    """The upper edge (µs) of histogram bin ``k``."""
+    return float(10.0 ** ((k + 1) / _BINS_PER_DECADE) / 10.0)
+
+
 class TickStats:
-    """Preallocated rings of lateness and step time (µs), and counters."""
+    """Preallocated rings of lateness and step time (µs), log-spaced histograms of every tick
+    since the start (cheap percentiles while running: ``live``), and counters."""
 
     def __init__(self, ring: int = RING) -> None:
         self.lateness_us = np.zeros(ring)
         self.step_us = np.zeros(ring)
+        self.late_hist = np.zeros(_BINS, dtype=np.int64)
+        self.step_hist = np.zeros(_BINS, dtype=np.int64)
         self.ticks = 0
         self.missed = 0
         self.max_lateness_us = 0.0
+        self.max_step_us = 0.0
 
     def record(self, lateness_us: float, step_us: float) -> None:
         k = self.ticks % self.lateness_us.size
         self.lateness_us[k] = lateness_us
         self.step_us[k] = step_us
+        self.late_hist[_bin(lateness_us)] += 1
+        self.step_hist[_bin(step_us)] += 1
         self.ticks += 1
         if lateness_us > self.max_lateness_us:
             self.max_lateness_us = lateness_us
+        if step_us > self.max_step_us:
+            self.max_step_us = step_us
 
-    def reset(self) -> None:
-        self.ticks = 0
-        self.missed = 0
-        self.max_lateness_us = 0.0
+    def live(self, sched: str) -> Summary:
+        """The summary from the histograms (percentiles to the bin: about 6 %), cheap enough to
+        compute on the loop's own thread."""
+        return Summary(self.ticks, self.missed,
+                       _hist_percentiles(self.late_hist, self.max_lateness_us),
+                       _hist_percentiles(self.step_hist, self.max_step_us), sched)
+
 
     def summary(self, sched: str) -> Summary:
         n = min(self.ticks, self.lateness_us.size)

@@ -239,3 +239,28 @@ def test_state_frames_round_trip() -> None:
         decode_state(frame[:-1])
     with pytest.raises(LinkError):
         decode_state(b"XX" + frame[2:])
+
+
+def test_the_engine_command_runs_and_reports(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    perf = tmp_path / "perf.json"
+    perf.write_text(json.dumps({"strokes": [{"t": 0.2, "bell": 28, "peak_n": 12,
+                                             "press_s": 0.1}]}))
+    out = subprocess.run(
+        [sys.executable, "-m", "server.cli", "engine", "--profile", "canberra", "--seconds",
+         "1", "--no-realtime", "--strikes", "--performance", str(perf)],
+        capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[1] == "ready"
+    strikes = [json.loads(x) for x in lines if x.startswith('{"type": "strike"')]
+    assert [s["bell"] for s in strikes] == [28]
+    summary = json.loads(lines[-1])
+    assert summary["type"] == "summary" and summary["strikes"] == 1
+    assert summary["ticks"] >= 900 and summary["sched"] == "other"
+    bad = subprocess.run([sys.executable, "-m", "server.cli", "engine", "--device",
+                          "sim://x", "--device-bells", "1,99", "--seconds", "1"],
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert bad.returncode == 2 and "no bell 99" in bad.stderr

@@ -1,0 +1,65 @@
+"""The fixed-rate loop: counts, catch-up, percentiles, the scheduler it got."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from server.rtloop import FixedRateLoop, TickStats, _hist_percentiles
+
+
+def test_runs_for_its_duration_and_catches_up_missed_ticks() -> None:
+    calls: list[int] = []
+    slow = threading.Event()
+
+    def tick(due: int) -> None:
+        calls.append(due)
+        if len(calls) == 50 and not slow.is_set():
+            slow.set()
+            time.sleep(0.02)  # the fault under test: one tick overruns by 20 periods
+
+    loop = FixedRateLoop(1e-3, realtime=False)
+    summary = loop.run(tick, threading.Event(), duration_s=0.3)
+    assert summary.sched == "other"
+    assert summary.missed_ticks >= 18
+    assert max(calls) >= 19  # the overrun's periods were handed on, not lost
+    assert sum(calls) == pytest.approx(300, abs=3)  # simulated time kept to the wall clock
+    assert summary.ticks == len(calls)
+    assert set(summary.lateness_us) == {"p50", "p99", "p999", "max"}
+    assert summary.lateness_us["max"] >= 15000
+
+
+def test_stop_ends_the_loop() -> None:
+    stop = threading.Event()
+    n = 0
+
+    def tick(due: int) -> None:
+        nonlocal n
+        n += due
+        if n >= 20:
+            stop.set()
+
+    FixedRateLoop(1e-3, realtime=False).run(tick, stop)
+    assert 20 <= n < 25
+
+
+def test_live_percentiles_agree_with_exact_ones() -> None:
+    stats = TickStats(ring=4096)
+    rng = np.random.default_rng(1)
+    late = rng.lognormal(3.0, 1.0, 4000)
+    for x in late:
+        stats.record(float(x), 100.0)
+    live = stats.live("other").lateness_us
+    exact = stats.summary("other").lateness_us
+    for key in ("p50", "p99", "p999"):
+        assert live[key] == pytest.approx(exact[key], rel=0.08), key
+    assert live["max"] == exact["max"]
+    assert _hist_percentiles(np.zeros(10, dtype=np.int64), 0.0)["p99"] == 0.0
+
+
+def test_refuses_a_silly_period() -> None:
+    with pytest.raises(ValueError, match="period_s"):
+        FixedRateLoop(1.0)
