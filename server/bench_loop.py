@@ -74,8 +74,7 @@ def _read_until(proc: subprocess.Popen[str], word: str, timeout_s: float) -> lis
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
         if not line:
-            raise RuntimeError(f"{proc.args[3] if len(proc.args) > 3 else proc.args}: exited "
-                               f"before '{word}': {''.join(lines)}")
+            raise RuntimeError(f"{proc.args!r}: exited before '{word}': {' / '.join(lines)}")
         lines.append(line.strip())
         if line.strip() == word:
             return lines

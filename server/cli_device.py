@@ -7,12 +7,12 @@
                         [--cut-at S --cut-for S] [--seconds S]
 
 It prints where the host should connect (``serial: <slave path>`` or ``udp: 127.0.0.1:<port>``),
-then ``origin: <monotonic s>`` (the virtual finger's time zero) and ``ready``, and serves until SIGINT/SIGTERM (exit 0) or ``--seconds``; then one line of
-counters. The faults (``hw_bridge.faults``) apply to what the device sends; ``--cut-at`` and
-``--cut-for`` (seconds from ``ready``) cut the cable both ways.
+then ``origin: <monotonic s>`` (the virtual finger's time zero) and ``ready``, and serves until
+SIGINT/SIGTERM (exit 0) or ``--seconds``; then one line of counters. The faults
+(``hw_bridge.faults``) apply to what the device sends; ``--cut-at`` and ``--cut-for`` (seconds
+from ``ready``) cut the cable both ways.
 
-``server.cli`` wires it: ``cli_device.add_parser(sub)``; ``run`` is the handler.
-"""
+``server.cli`` wires it: ``cli_device.add_parser(sub)``; ``run`` is the handler."""
 
 from __future__ import annotations
 

@@ -1,12 +1,11 @@
 """The host's side of the haptic device: handshake, limits, commands, states, watchdog, reconnect.
 
 The real-time loop calls ``poll`` once a tick (non-blocking reads: the newest force and position
-of every baton), then reads ``forces`` and sends ``command``. The host's watchdog: no state for ``stale_after_s`` marks the
-device stale; the host then stops commanding it and reports a communication fault, and starts
-again, with a fresh handshake, once states return. A broken channel is reopened every
-``reopen_s`` without anyone restarting anything. A baton with no hand sensed contributes no
-force (a released baton is not pushed by sensor noise).
-"""
+of every baton), then reads ``forces`` and sends ``command``. The host's watchdog: no state for
+``stale_after_s`` marks the device stale; the host then stops commanding it and reports a
+communication fault, and starts again, with a fresh handshake, once states return. A broken
+channel is reopened every ``reopen_s`` without anyone restarting anything. A baton with no hand
+sensed contributes no force (a released baton is not pushed by sensor noise)."""
 
 from __future__ import annotations
 
