@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
     link = None
     if args.server:
         link = LinkClient(args.server, make_hello(engine, args.token, f"engine-{os.getpid()}"),
-                          engine.submit)
+                          engine.submit, fifo_priority=None if args.no_realtime else 40)
         engine.link = link
     players: list[Any] = []
     try:

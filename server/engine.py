@@ -218,6 +218,8 @@ class Engine:
         n = a.step_into(cfg.substeps)
         for k in range(n):
             self._strike(k)
+        if n and self.link is not None:
+            time.sleep(0)  # hand the interpreter to the link's thread: the strike goes out now
         if dev is not None:
             s, tips = a.state, self._device_tips
             nudge = 0.0015 if t < self._cue_until else 0.0  # the teacher's tick on the batons

@@ -32,8 +32,13 @@ class LinkClient:
     """Dial ``url`` and keep the link up. ``hello`` is sent first on every connection."""
 
     def __init__(self, url: str, hello: dict[str, Any],
-                 on_command: Callable[[dict[str, Any]], None]) -> None:
+                 on_command: Callable[[dict[str, Any]], None],
+                 fifo_priority: int | None = None) -> None:
+        """``fifo_priority``: run the link's thread under SCHED_FIFO at this priority (below
+        the loop's), so that a strike leaves at once even when other processes fill the other
+        core; refused quietly where the OS does not allow it."""
         self.url = url
+        self.fifo_priority = fifo_priority
         self.hello = hello
         self.on_command = on_command
         self._unacked: collections.deque[dict[str, Any]] = collections.deque()
@@ -91,6 +96,10 @@ class LinkClient:
                 loop.call_soon_threadsafe(wake.set)
 
     def _run(self) -> None:
+        if self.fifo_priority is not None:
+            from .rtloop import request_fifo
+
+            request_fifo(self.fifo_priority)
         try:
             asyncio.run(self._main())
         finally:
