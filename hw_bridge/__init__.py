@@ -2,12 +2,20 @@
 simulated device, safety.
 
 ``protocol`` is the sans-I/O wire format (``encode``, ``Decoder``); ``messages`` the typed
-messages in SI units; ``errors`` the exception tree. ``docs/hardware.md`` is the device's side.
+messages in SI units; ``errors`` the exception tree; ``channel`` the transports chosen by URL
+(``sim://``, ``serial://``, ``udp://``); ``actuator``, ``finger`` and ``device`` the simulated
+actuator that speaks the same bytes; ``faults`` the fault injection. ``docs/hardware.md`` is the
+device's side.
 """
 
 from __future__ import annotations
 
+from .actuator import Actuator, ActuatorSpec
+from .channel import Channel, PtyMasterChannel, make_pty, open_channel, open_channels
+from .device import SimulatedDevice
 from .errors import BridgeError, ChannelClosed, ChannelError, SafetyError
+from .faults import FaultyChannel
+from .finger import Finger, Stroke, load_script
 from .messages import (
     DEVICE_MESSAGES,
     HOST_MESSAGES,
@@ -28,6 +36,18 @@ from .messages import (
 from .protocol import Decoder, DecoderStats, SequenceTracker, encode
 
 __all__ = [
+    "Actuator",
+    "ActuatorSpec",
+    "Channel",
+    "FaultyChannel",
+    "Finger",
+    "PtyMasterChannel",
+    "SimulatedDevice",
+    "Stroke",
+    "load_script",
+    "make_pty",
+    "open_channel",
+    "open_channels",
     "DEVICE_MESSAGES",
     "HOST_MESSAGES",
     "MAX_BATONS",

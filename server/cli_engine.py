@@ -103,7 +103,10 @@ def run(args: argparse.Namespace) -> int:
             players.append(MidiFilePlayer(args.midi_file, engine))
         if args.midi_in is not None:
             from .midi_input import MidiPortInput
-            players.append(MidiPortInput(args.midi_in or None, engine))
+            try:
+                players.append(MidiPortInput(args.midi_in or None, engine))
+            except ValueError as e:
+                raise CommandError(str(e)) from None
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: engine.stop())
         print(f"engine: {inst.id}, {engine.n} bells, device {args.device or 'none'}, "

@@ -76,7 +76,10 @@ class MidiPortInput:
     """A live MIDI input port; ``name`` None opens the first one there is."""
 
     def __init__(self, name: str | None, sink: NoteSink) -> None:
-        names = mido.get_input_names()
+        try:
+            names = mido.get_input_names()
+        except Exception as e:  # rtmidi raises SystemError where there is no MIDI system
+            raise ValueError(f"no MIDI input is available here: {e}") from None
         if name is None and not names:
             raise ValueError("no MIDI input port is present")
         if name is not None and name not in names:

@@ -264,3 +264,10 @@ def test_the_engine_command_runs_and_reports(tmp_path: Path) -> None:
                           "sim://x", "--device-bells", "1,99", "--seconds", "1"],
                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert bad.returncode == 2 and "no bell 99" in bad.stderr
+
+
+def test_a_live_midi_port_that_is_not_there_is_a_clear_error(running: Running) -> None:
+    from server.midi_input import MidiPortInput
+
+    with pytest.raises(ValueError, match="MIDI"):
+        MidiPortInput("No Such Clavier", running.engine)
