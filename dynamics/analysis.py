@@ -121,9 +121,10 @@ def spring_share(params: np.ndarray, index: int) -> float:
     return float((without - with_spring) / without) if without != 0.0 else 0.0
 
 
-def _at_rest(params: np.ndarray, baton_rad: float = 0.0, dt_s: float = REALTIME_STEP_S,
+def at_rest(params: np.ndarray, baton_rad: float = 0.0, dt_s: float = REALTIME_STEP_S,
              columns: int = 1) -> Action:
-    """An ``Action`` of ``columns`` copies of a one-bell ``params``, each placed at equilibrium."""
+    """An ``Action`` of ``columns`` copies of a one-bell ``params``, each at rest at
+    ``baton_rad`` (held there by whatever force balances it)."""
     wide = np.repeat(params, columns, axis=1)
     action = Action(wide, dt_s)
     eq = equilibrium(params, 0, baton_rad)
@@ -162,7 +163,7 @@ def sweep(params: np.ndarray, index: int, speed_m_s: float, dt_s: float = REALTI
     p = _column(params, index)
     stroke_m = float(p[L.P_BATON_FULL_STROKE, 0] * p[L.P_BATON_TIP_ARM, 0])
     damping = 2.0 * float(np.sqrt(FINGER_STIFFNESS_N_M * tip_mass_kg(p, 0)))
-    action = _at_rest(p, dt_s=dt_s)
+    action = at_rest(p, dt_s=dt_s)
     ease = 0.1 * stroke_m / speed_m_s
     duration = stroke_m / speed_m_s + 0.5 * ease  # the ease-in loses half its span
     chunk = max(duration / n_points, action.dt_s)
@@ -202,7 +203,7 @@ def free_motion(params: np.ndarray, index: int, duration_s: float = 8.0,
     if not duration_s > 0.0:
         raise ValueError(f"duration_s must be > 0, got {duration_s}")
     p = _column(params, index)
-    action = _at_rest(p, baton_rad=float(p[L.P_BATON_FULL_STROKE, 0]), dt_s=dt_s)
+    action = at_rest(p, baton_rad=float(p[L.P_BATON_FULL_STROKE, 0]), dt_s=dt_s)
     action.press(0.0)
     n = int(round(duration_s / sample_s))
     t = np.arange(1, n + 1) * sample_s
@@ -248,7 +249,7 @@ def first_impacts(params: np.ndarray, index: int, peak_n: np.ndarray, press_s: n
     p = _column(params, index)
     peak = np.asarray(peak_n, dtype=np.float64).ravel()
     press = np.broadcast_to(np.asarray(press_s, dtype=np.float64), peak.shape).copy()
-    action = _at_rest(p, dt_s=dt_s, columns=peak.size)
+    action = at_rest(p, dt_s=dt_s, columns=peak.size)
     velocity = np.zeros(peak.size)
     struck = np.zeros(peak.size, dtype=bool)
     end = float(press.max()) + settle_s

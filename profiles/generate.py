@@ -20,7 +20,7 @@ from dynamics.layout import GRAVITY_M_S2
 
 from .notes import midi_of, name_of
 from .params import clapper_inertia
-from .schema import SCHEMA_VERSION, Clapper
+from .schema import SCHEMA_VERSION
 from .store import Instrument, resolve
 
 _DEG = math.pi / 180.0
@@ -187,16 +187,12 @@ def _clapper(weight: float, clapper_kg: float | None, diameter: float, ref: Refe
                 cable_arm_m=r * (1.0 + ref.flight_fraction))
 
 
-def _moment(c: dict[str, float]) -> float:
-    r, f = c["ball_arm_m"], c["cable_arm_m"] - c["ball_arm_m"]
-    return c["ball_kg"] * r + c["rod_kg"] * r / 2 + c["flight_kg"] * (r + f / 2)
-
-
 def reference_rest_rad(ref: Reference = REFERENCE) -> float:
     """The clapper's rest angle from vertical that makes holding the reference clapper on its
     bell take ``clapper_hold_n`` at the cable without a spring (MODEL §4: 155 N)."""
     c = _clapper(ref.weight_kg, ref.clapper_kg, ref.diameter_m, ref)
-    s = ref.clapper_hold_n * c["cable_arm_m"] / (_moment(c) * GRAVITY_M_S2)
+    _inertia, moment = clapper_inertia(**c)
+    s = ref.clapper_hold_n * c["cable_arm_m"] / (moment * GRAVITY_M_S2)
     return math.asin(s) - ref.clapper_travel_rad
 
 
@@ -224,8 +220,8 @@ def _defaults(ref: Reference) -> dict[str, Any]:
     }
 
 
-def _bell_entry(row: ListedBell, n_bells: int, position: int, defaults: dict[str, Any],
-                ref: Reference) -> dict[str, Any]:
+def _bell_entry(row: ListedBell, n_bells: int, position: int, ref: Reference
+                ) -> dict[str, Any]:
     diameter = row.diameter_m or ref.diameter_m * (row.weight_kg / ref.weight_kg
                                                     ) ** ref.diameter_exponent
     clapper = _clapper(row.weight_kg, row.clapper_kg, diameter, ref)
@@ -237,9 +233,7 @@ def _bell_entry(row: ListedBell, n_bells: int, position: int, defaults: dict[str
     crank = dict(baton_arm_m=baton_arm * scale, clapper_arm_m=clapper_arm * scale,
                  inertia_kg_m2=crank_mass * ((baton_arm * scale) ** 2
                                              + (clapper_arm * scale) ** 2) / 3.0)
-    i1, _moment1 = clapper_inertia(Clapper.model_validate(
-        {**clapper, **{k: defaults["clapper"][k] for k in ("rest_rad", "bell_rad",
-                                                             "damper_rad")}}))
+    i1, _moment = clapper_inertia(**clapper)
     rho_b = crank["clapper_arm_m"] / clapper["cable_arm_m"]
     j = crank["inertia_kg_m2"] + rho_b**2 * i1
     m_ball = j / (rho_b * clapper["ball_arm_m"]) ** 2  # crank + clapper seen at the ball
@@ -271,7 +265,7 @@ def generate(bell_list: str | Path | list[ListedBell], *, id: str, name: str, pl
     """An uncalibrated instrument from a bell list (a CSV path or rows)."""
     rows = read_bell_list(bell_list) if isinstance(bell_list, str | Path) else bell_list
     defaults = _defaults(ref)
-    bells = [_bell_entry(r, len(rows), i, defaults, ref) for i, r in enumerate(rows)]
+    bells = [_bell_entry(r, len(rows), i, ref) for i, r in enumerate(rows)]
     doc = {
         "schema_version": SCHEMA_VERSION, "id": id, "name": name, "place": place,
         "keyboard": {"transposition_semitones": transposition_semitones},

@@ -8,7 +8,7 @@ import numpy as np
 
 from dynamics import layout as L
 
-from .schema import Bell, Clapper
+from .schema import Bell
 
 _SENSE = {"forward": 1.0, "return": -1.0, "none": 0.0}
 
@@ -26,14 +26,14 @@ SOURCE = {
 }
 
 
-def clapper_inertia(cl: Clapper) -> tuple[float, float]:
+def clapper_inertia(ball_kg: float, rod_kg: float, flight_kg: float, ball_arm_m: float,
+                    cable_arm_m: float) -> tuple[float, float]:
     """Moment of inertia (kg·m²) and first moment (kg·m) of a clapper about its pivot: the ball
-    a point mass, the rod and the flight uniform."""
-    r = cl.ball_arm_m
-    f = max(cl.cable_arm_m - r, 0.0)
-    inertia = (cl.ball_kg * r * r + cl.rod_kg * r * r / 3.0
-               + cl.flight_kg * (r * r + r * f + f * f / 3.0))
-    moment = cl.ball_kg * r + cl.rod_kg * r / 2.0 + cl.flight_kg * (r + f / 2.0)
+    a point mass, the rod (pivot to ball) and the flight (ball to cable) uniform."""
+    r = ball_arm_m
+    f = max(cable_arm_m - r, 0.0)
+    inertia = ball_kg * r * r + rod_kg * r * r / 3.0 + flight_kg * (r * r + r * f + f * f / 3.0)
+    moment = ball_kg * r + rod_kg * r / 2.0 + flight_kg * (r + f / 2.0)
     return inertia, moment
 
 
@@ -54,7 +54,8 @@ def column(bell: Bell) -> np.ndarray:
     p[L.P_CRANK_REST] = k.rest_rad
     p[L.P_CLAPPER_CABLE_ARM] = c.cable_arm_m
     p[L.P_CLAPPER_BALL_ARM] = c.ball_arm_m
-    p[L.P_CLAPPER_INERTIA], p[L.P_CLAPPER_MOMENT] = clapper_inertia(c)
+    p[L.P_CLAPPER_INERTIA], p[L.P_CLAPPER_MOMENT] = clapper_inertia(
+        c.ball_kg, c.rod_kg, c.flight_kg, c.ball_arm_m, c.cable_arm_m)
     p[L.P_CLAPPER_REST] = c.rest_rad
     p[L.P_CLAPPER_BELL] = c.bell_rad
     p[L.P_CLAPPER_DAMPER] = c.damper_rad

@@ -54,7 +54,7 @@ def _model_delay_s(params: np.ndarray, column: int, peak: float, press: float) -
     from hw_bridge.finger import Finger, Stroke
 
     finger = Finger([Stroke(0, 0.0, peak, press)])
-    action = A._at_rest(np.ascontiguousarray(params[:, column:column + 1]))
+    action = A.at_rest(np.ascontiguousarray(params[:, column:column + 1]))
     for k in range(int(1.0 / A.TICK_S)):
         action.press(finger.force_n(0, (k + 0.5) * A.TICK_S))
         strikes = action.advance(A.TICK_S)

@@ -18,7 +18,7 @@ def _stroke(params: np.ndarray, peak_n: float, press_s: float, dt_s: float,
             duration_s: float = 0.6, trace: bool = False
             ) -> tuple[list[Strike], list[np.ndarray]]:
     """A half-sine press on a one-bell action from rest, force updated each 1 ms tick."""
-    action = A._at_rest(params, dt_s=dt_s)
+    action = A.at_rest(params, dt_s=dt_s)
     strikes: list[Strike] = []
     frames = []
     for k in range(int(round(duration_s / A.TICK_S))):
@@ -91,7 +91,7 @@ def test_threshold_separates_silence_from_sound(canberra_params: np.ndarray) -> 
 
 def test_second_press_before_settling_is_flagged(canberra_params: np.ndarray) -> None:
     p = _one(canberra_params, 28)
-    action = A._at_rest(p)
+    action = A.at_rest(p)
     strikes: list[Strike] = []
     # presses starting at 0, 0.12 s (the baton is still on its way back) and 1.0 s (settled)
     starts = (0.0, 0.12, 1.0)
@@ -114,7 +114,7 @@ def test_a_clapper_left_on_the_bell_is_reported_as_damping(canberra_params: np.n
     p = _one(canberra_params, 28).copy()
     # a mis-set lower felt lets the held baton keep the clapper on the bell
     p[L.P_BATON_FULL_STROKE, 0] *= 1.3
-    action = A._at_rest(p)
+    action = A.at_rest(p)
     action.press(15.0)
     strikes = action.advance(0.5)
     resting = [s for s in strikes if s.resting]

@@ -37,7 +37,7 @@ def pure_first_strikes(params: np.ndarray, column: int, strokes: list[Stroke],
     """The model alone, driven tick by tick by the finger's force on one baton."""
     finger = Finger(strokes)
     baton = strokes[0].baton
-    action = A._at_rest(np.ascontiguousarray(params[:, column:column + 1]))
+    action = A.at_rest(np.ascontiguousarray(params[:, column:column + 1]))
     velocities = []
     for k in range(int(duration_s / A.TICK_S)):
         action.press(finger.force_n(baton, (k + 0.5) * A.TICK_S))
