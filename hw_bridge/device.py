@@ -107,17 +107,26 @@ class _Baton:
         self.clipped = False  # AT_LIMIT since the last State
 
     def command(self, enable: bool, x: float, v: float, now: float) -> None:
+        """A set-point. Faults are latched: only an enable 0 → 1 edge clears them (hardware.md
+        §7), and a baton with any fault stays limp whatever the commands say."""
         if enable:
             if not self.host_enable:
-                self.faults &= ~_RELEASE_FAULTS
-            self.faults &= ~Fault.COMMUNICATION
+                self.faults &= ~(_RELEASE_FAULTS | Fault.COMMUNICATION)
             self.set_x, self.set_v, self.set_t = x, v, now
-            if not self.actuator.enabled and not self.faults & Fault.OVER_VELOCITY:
+            if not self.actuator.enabled and not self.faults:
                 self.actuator.engage()
                 self.ref_x, self.ref_dt = self.actuator.position_m, TICK_S
         else:
             self.actuator.limp()
         self.host_enable = enable
+
+    def reset(self, spec: ActuatorSpec) -> None:
+        """A new session (Hello): limp, faults cleared, the device's own limits."""
+        self.actuator.limp()
+        self.host_enable = False
+        self.faults = Fault(0)
+        self.limits = BatonLimits(self.index, spec.max_force_n, spec.max_velocity_m_s,
+                                  spec.min_position_m, spec.max_position_m)
 
     def advance(self, t0: float, dt: float, finger_n: float, counters: dict[str, int],
                 velocity_margin: float) -> None:
@@ -143,6 +152,8 @@ class _Baton:
         if abs(act.force_estimate_n()) > lim.max_force_n and not self.faults & Fault.OVER_FORCE:
             self.faults |= Fault.OVER_FORCE
             counters["over_force"] += 1
+            act.limp()
+            return
         if abs(act.velocity_m_s) > vmax * velocity_margin:
             self.faults |= Fault.OVER_VELOCITY
             counters["over_velocity"] += 1
@@ -334,7 +345,7 @@ class SimulatedDevice:
         self._watchdog_s = (msg.watchdog_ms or DEFAULT_WATCHDOG_MS) / 1e3
         self._last_command = None
         for b in self.batons:
-            b.faults = Fault(0)
+            b.reset(self.spec)
         spec = self.spec
         caps = Capabilities(self._next_seq(), _micros(now), self.n_batons, spec.max_force_n,
                             spec.max_velocity_m_s, spec.travel_m, self.name)

@@ -204,9 +204,9 @@ class DeviceHost:
                     self.position_m[b.index] = b.position_m
                     self.status[b.index] = int(b.status)
                     faults |= int(b.faults)
-                    latched = int(b.faults) & ~int(Fault.COMMUNICATION | Fault.TIMER)
+                    latched = int(b.faults) & ~int(Fault.TIMER)
                     if latched and b.status & Status.LIMP:
-                        self._reset.add(b.index)  # re-arm once the cause has gone
+                        self._reset.add(b.index)  # an enable 0 → 1 edge re-arms it
             self.health.faults = faults
             sent = self._sent_at.pop(msg.echo_seq, None)
             if sent is not None:

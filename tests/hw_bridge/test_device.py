@@ -185,16 +185,18 @@ def test_a_position_step_is_slewed_at_the_velocity_limit(ends: tuple[Channel, Ch
     assert not any(s.batons[0].faults for s in states)
 
 
-def test_over_force_latches_and_keeps_driving(ends: tuple[Channel, Channel]) -> None:
+def test_over_force_latches_and_goes_limp(ends: tuple[Channel, Channel]) -> None:
     finger = Finger([Stroke(0, start_s=0.01, peak_n=40.0, press_s=0.04)])
     b = bench(ends, n_batons=1, finger=finger)
     b.hello()
     b.send(Limits, (limits(0, force=25.0),))
     states = b.tick(80, command=True)
     peak = max(s.batons[0].force_n for s in states)
-    assert peak == pytest.approx(40.0, rel=0.03)
+    assert peak > 25.0
     assert states[-1].batons[0].faults == Fault.OVER_FORCE  # latched after the press
-    assert all(s.batons[0].status & Status.ENABLED for s in states)
+    tripped = next(i for i, s in enumerate(states) if s.batons[0].faults)
+    assert all(s.batons[0].status & Status.ENABLED for s in states[:tripped])
+    assert all(s.batons[0].status & Status.LIMP for s in states[tripped:])  # safe, not driven
     assert states[30].batons[0].status & Status.HAND
     assert not states[-1].batons[0].status & Status.HAND
     b.hold(enable=False)
@@ -222,7 +224,7 @@ def test_over_velocity_goes_limp_until_re_enabled(ends: tuple[Channel, Channel])
     assert b.device.counters.over_velocity == 1
 
 
-def test_watchdog_goes_limp_and_resuming_commands_clears_it(
+def test_watchdog_goes_limp_and_stays_so_until_re_enabled(
         ends: tuple[Channel, Channel]) -> None:
     b = bench(ends, n_batons=2)
     b.hello(watchdog_ms=5)
@@ -234,6 +236,10 @@ def test_watchdog_goes_limp_and_resuming_commands_clears_it(
         assert all(bs.status & Status.LIMP and bs.faults == Fault.COMMUNICATION
                    for bs in s.batons)
     assert not any(bs.status & Status.LIMP for bs in quiet[trip - 1].batons)
+    (state,) = b.tick(1, command=True)  # commands again: the fault is latched, still limp
+    assert all(bs.status & Status.LIMP and bs.faults == Fault.COMMUNICATION
+               for bs in state.batons)
+    b.hold(enable=False)  # the host re-arms each baton: enable 0, then 1
     (state,) = b.tick(1, command=True)
     assert all(bs.status & Status.ENABLED and not bs.faults for bs in state.batons)
     assert b.device.counters.watchdog_trips == 1
@@ -308,12 +314,17 @@ class Host:
             if isinstance(msg, State):
                 return msg
 
-    def states(self, count: int, command: bool) -> Iterator[State]:
+    def states(self, count: int, command: bool, enable: bool = True) -> Iterator[State]:
         for _ in range(count):
             state = self.next_state()
             if command:
-                self.send(Command, (BatonCommand(0, True, 0.02), BatonCommand(1, True, 0.03)))
+                self.send(Command, (BatonCommand(0, enable, 0.02),
+                                    BatonCommand(1, enable, 0.03)))
             yield state
+
+    def re_arm(self) -> None:
+        """Enable 0 then 1: what clears a latched fault."""
+        list(self.states(1, command=True, enable=False))
 
 
 @pytest.fixture
@@ -355,7 +366,11 @@ def test_realtime_states_every_tick_watchdog_and_resume(
     assert watchdog_ms - 1 <= delay_ms <= watchdog_ms + 10
     assert all(bs.status & Status.LIMP for bs in tripped.batons)
 
-    # resume: the first Command re-enables and clears the fault
+    # resume: the fault stays latched until the host re-arms the batons
+    latched = list(host.states(5, command=True))
+    assert all(bs.status & Status.LIMP and bs.faults & Fault.COMMUNICATION
+               for bs in latched[-1].batons)
+    host.re_arm()
     resumed = list(host.states(10, command=True))
     assert all(bs.status & Status.ENABLED and not bs.faults & Fault.COMMUNICATION
                for bs in resumed[-1].batons)
@@ -378,6 +393,7 @@ def test_realtime_over_a_cut_cable(ends: tuple[Channel, Channel]) -> None:
         faulty.restore()
         after = host.next_state()  # the device ticked on; its watchdog tripped
         assert all(bs.faults & Fault.COMMUNICATION for bs in after.batons)
+        host.re_arm()
         resumed = list(host.states(10, command=True))
         assert all(bs.status & Status.ENABLED for bs in resumed[-1].batons)
     finally:
