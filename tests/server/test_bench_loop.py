@@ -1,0 +1,26 @@
+"""``carillon bench loop --json`` keeps its shape (a short run: a shape test, not a timing)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from server.cli import main
+
+
+def test_bench_loop_json_shape(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "loop", "--seconds", "2", "--clients", "3", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert set(doc["lateness_us"]) == {"p50", "p99", "p999", "max"}
+    assert isinstance(doc["missed_ticks"], int)
+    assert set(doc["strike_latency_ms"]) == {"p50", "p99"}
+    assert doc["sched"] in ("fifo", "other")
+    assert len(doc["runs"]) == 4
+    assert {(r["load_clients"] > 0) for r in doc["runs"]} == {True, False}
+    for run in doc["runs"]:
+        assert run["strokes"] >= 3
+        assert run["strikes"] >= run["strokes"] - 1  # every stroke sounds (the first may
+        # meet an engine still settling its device link)
+        assert run["strike_latency_ms"]["p50"] > 0
+    assert doc["peers"]["bare_loop"]["lateness_us"]["p99"] >= 0
