@@ -35,6 +35,14 @@ def add_parser(sub: Any) -> None:
                    help="link token (default: $CARILLON_LINK_TOKEN)")
     p.add_argument("--midi-file", help="play a MIDI file into the engine")
     p.add_argument("--midi-in", help="a live MIDI input port ('' for the first)")
+    p.add_argument("--midi-press-s", type=float, default=0.2,
+                   help="MIDI stroke: length of the press (s, default 0.2)")
+    p.add_argument("--midi-force", type=float, nargs=2, default=(2.5, 6.0),
+                   metavar=("SOFT", "LOUD"),
+                   help="MIDI stroke: peak force at velocity 1 and 127, as multiples of each "
+                        "bell's holding force (default 2.5 6.0)")
+    p.add_argument("--midi-hold", action="store_true",
+                   help="a key kept down holds its baton at full stroke until the note-off")
     p.add_argument("--performance", help="a scripted performance (JSON strokes)")
     p.add_argument("--seconds", type=float, help="stop after this long")
     p.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO")
@@ -60,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
     from .cli import CommandError
     from .device_host import DeviceHost
-    from .engine import Engine, EngineConfig, make_hello
+    from .engine import Engine, EngineConfig, MidiMapping, make_hello
     from .inputs import Performance, load_performance
     from .link_client import LinkClient
 
@@ -74,7 +82,13 @@ def run(args: argparse.Namespace) -> int:
         limits = Engine.limits_for(inst, bells, max_force_n=120.0, max_velocity_m_s=3.5)
         device = DeviceHost(args.device, list(range(len(bells))), limits)
     config = EngineConfig(realtime=not args.no_realtime)
-    engine = Engine(inst, config, device=device, device_bells=bells)
+    soft, loud = args.midi_force
+    if not (0.01 <= args.midi_press_s <= 2.0 and 0 < soft <= loud):
+        raise CommandError("--midi-press-s must be within [0.01, 2] s, --midi-force SOFT LOUD "
+                           "with 0 < SOFT <= LOUD")
+    midi = MidiMapping(press_s=args.midi_press_s, min_factor=soft, max_factor=loud,
+                       hold=args.midi_hold)
+    engine = Engine(inst, config, device=device, device_bells=bells, midi=midi)
     if args.performance:
         try:
             engine.performance = Performance(load_performance(args.performance), engine.column)

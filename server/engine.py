@@ -28,7 +28,7 @@ import numpy as np
 import profiles
 from dynamics import Action
 from dynamics import layout as L
-from dynamics.analysis import equilibrium, static_curve
+from dynamics.analysis import equilibrium, static_curve, tip_mass_kg
 from hw_bridge.messages import BatonLimits, Fault
 
 from .inputs import HeldForces, Performance, Pulses
@@ -71,12 +71,16 @@ class MidiMapping:
     · (velocity / 127) ^ ``gamma``). The factors are chosen so that velocity 1 still sounds every
     Canberra bell (its sounding threshold for a 0.2 s press is 1.9–2.1 × its holding force).
     The press stops at the strike, as a carillonneur's stroke does (pressing on into the
-    clapper's kick-back would strike twice). With ``hold_factor`` > 0 the baton is then held
-    down with that × its holding force until the note-off releases it (0: a note-off has
-    nothing left to release)."""
+    clapper's kick-back would strike twice). With ``hold`` the key kept down then holds the
+    baton at full stroke as a hand does, a stiff, well-damped finger that pushes but never pulls
+    (a held force would let the kick-back lift the baton and strike again), until the note-off
+    releases it; without it a note-off has nothing left to release. Held so, the clapper
+    rebounding onto the taut cable can touch the bell again, softly (a fifth of the stroke's
+    speed on Canberra's middle bells)."""
 
     press_s: float = 0.2
-    hold_factor: float = 0.0
+    hold: bool = False
+    hold_stiffness_n_m: float = 3.0e4
     min_factor: float = 2.5
     max_factor: float = 6.0
     gamma: float = 1.0
@@ -106,6 +110,8 @@ class Engine:
         self.hold_force_n = np.array([static_curve(params, b, n_points=2).hold_force_n
                                       for b in range(self.n)])
         self.midi = midi
+        self._hold_keys = [False] * self.n
+        self._tip_mass_kg = [tip_mass_kg(params, b) for b in range(self.n)]
         self.pulses = Pulses(self.n)
         self.held = HeldForces(self.n)
         self.performance: Performance | None = None
@@ -245,6 +251,8 @@ class Engine:
         self.strike_seq += 1
         col = int(a.events_i[k, L.EV_BELL])
         flags = int(a.events_i[k, L.EV_FLAGS])
+        if self.pulses.until_strike[col] and self._hold_keys[col]:
+            self._grip(col)
         self.pulses.struck(col)
         msg = strike_message(self.strike_seq, self.bells[col],
                              float(a.events_f[k, L.EV_TIME]),
@@ -322,12 +330,22 @@ class Engine:
         col = self.column_of_key.get(key)
         if col is None:
             raise ValueError(f"MIDI key {key} is not on this clavier")
-        hold = float(self.hold_force_n[col])
         if kind == "note_on" and velocity > 0:
-            self.pulses.stroke(col, self.midi.peak_n(velocity, hold), self.midi.press_s,
-                               self.time_s, self.midi.hold_factor * hold, until_strike=True)
+            self._hold_keys[col] = self.midi.hold
+            self.pulses.stroke(col, self.midi.peak_n(velocity, float(self.hold_force_n[col])),
+                               self.midi.press_s, self.time_s, until_strike=True)
         else:
-            self.pulses.release(col)
+            self._hold_keys[col] = False
+            self.action.inputs[L.U_FINGER_STIFFNESS, col] = 0.0  # the hand lets go
+
+    def _grip(self, col: int) -> None:
+        """Hold bell ``col``'s baton at full stroke with a hand-like finger."""
+        p, u = self.action.params, self.action.inputs
+        u[L.U_FINGER_TARGET, col] = p[L.P_BATON_FULL_STROKE, col] * p[L.P_BATON_TIP_ARM, col]
+        u[L.U_FINGER_SPEED, col] = 0.0
+        u[L.U_FINGER_STIFFNESS, col] = self.midi.hold_stiffness_n_m
+        u[L.U_FINGER_DAMPING, col] = 2.0 * math.sqrt(self.midi.hold_stiffness_n_m
+                                                     * self._tip_mass_kg[col])
 
     def _command(self, msg: dict[str, Any]) -> None:
         kind = msg.get("type")

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import profiles
+from dynamics import layout as L
 from server.engine import Engine, EngineConfig, make_hello
 from server.inputs import Performance, ScriptedStroke, load_performance
 from server.link_client import LinkClient
@@ -271,3 +272,32 @@ def test_a_live_midi_port_that_is_not_there_is_a_clear_error(running: Running) -
 
     with pytest.raises(ValueError, match="MIDI"):
         MidiPortInput("No Such Clavier", running.engine)
+
+
+def test_a_held_midi_key_keeps_the_baton_down_until_note_off(
+        canberra: profiles.Instrument) -> None:
+    from server.engine import MidiMapping
+
+    engine = Engine(canberra, EngineConfig(realtime=False), midi=MidiMapping(hold=True))
+    r = Running(engine)
+    r.thread.start()
+    try:
+        key = profiles.keyboard(canberra)[27]["key_midi"]  # bell 28
+        col = canberra.bell_index(28)
+        engine.note_on(key, 90)
+        assert r.wait_for(lambda: len(r.strikes) == 1)
+        stroke_m = canberra.bells[col].baton.full_stroke_rad * canberra.bells[col].baton.tip_arm_m
+        tip = engine.action.params[L.P_BATON_TIP_ARM, col]
+        # held down: the baton stays at full stroke; the clapper, rebounding off the bell onto
+        # the held cable, may touch the bell again, but only softly
+        held_from = engine.time_s
+        assert r.wait_for(lambda: engine.time_s > held_from + 0.5, 5.0)  # (health wakes us)
+        assert engine.action.state[L.S_BATON_ANGLE, col] * tip > 0.9 * stroke_m
+        first, *rest = r.strikes
+        assert all(s["velocity_m_s"] < 0.4 * first["velocity_m_s"] for s in rest)
+        engine.note_off(key)
+        assert r.wait_for(lambda: engine.action.state[L.S_BATON_ANGLE, col] * tip < 0.002, 3.0)
+        assert {s["bell"] for s in r.strikes} == {28}
+    finally:
+        engine.stop()
+        r.thread.join(5.0)
