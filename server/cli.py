@@ -327,14 +327,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Haptic Carillon: simulate, inspect and calibrate "
                      "the action of a carillon.")
     sub = parser.add_subparsers(dest="command", required=True,
-                                metavar="simulate|profile|bench|engine|device-sim")
+                                metavar="simulate|profile|bench|engine|device-sim|serve")
     _simulate_parsers(sub)
     _profile_parsers(sub)
     _bench_parsers(sub)
-    from . import cli_device, cli_engine  # their parsers only; the work is imported on run
+    from . import cli_device, cli_engine, cli_serve  # parsers only; the work is imported on run
 
     cli_engine.add_parser(sub)
     cli_device.add_parser(sub)
+    cli_serve.add_parser(sub)
     return parser
 
 

@@ -34,7 +34,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--token", default=os.environ.get("CARILLON_LINK_TOKEN", ""),
                    help="link token (default: $CARILLON_LINK_TOKEN)")
     p.add_argument("--midi-file", help="play a MIDI file into the engine")
-    p.add_argument("--midi-in", help="a live MIDI input port ('' for the first)")
+    p.add_argument("--midi-in", help="a live MIDI input port ('' for the first; 'auto': the "
+                                     "first if there is one, else none)")
     p.add_argument("--midi-press-s", type=float, default=0.2,
                    help="MIDI stroke: length of the press (s, default 0.2)")
     p.add_argument("--midi-force", type=float, nargs=2, default=(2.5, 6.0),
@@ -118,9 +119,12 @@ def run(args: argparse.Namespace) -> int:
         if args.midi_in is not None:
             from .midi_input import MidiPortInput
             try:
-                players.append(MidiPortInput(args.midi_in or None, engine))
+                players.append(MidiPortInput(None if args.midi_in in ("", "auto")
+                                             else args.midi_in, engine))
             except ValueError as e:
-                raise CommandError(str(e)) from None
+                if args.midi_in != "auto":
+                    raise CommandError(str(e)) from None
+                print(f"engine: no MIDI input ({e})", flush=True)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: engine.stop())
         print(f"engine: {inst.id}, {engine.n} bells, device {args.device or 'none'}, "

@@ -38,6 +38,7 @@ from .link_protocol import (
     CueCommand,
     ForceCommand,
     LinkError,
+    NoteCommand,
     StrokeCommand,
     encode_state,
     hello_message,
@@ -362,6 +363,8 @@ class Engine:
                 (cmd.force_n,) if cmd.action in ("press", "drag") else ()))
         elif isinstance(cmd, StrokeCommand):
             self.pulses.stroke(self._column(cmd.bell), cmd.peak_n, cmd.press_s, self.time_s)
+        elif isinstance(cmd, NoteCommand):
+            self._midi("note_on" if cmd.velocity else "note_off", cmd.key, cmd.velocity)
         elif isinstance(cmd, CueCommand):
             if cmd.kind == "tick":
                 self._cue(self.time_s)

@@ -27,6 +27,7 @@ MAX_TEXT_BYTES = 256 * 1024  # a profile document fits; anything larger is refus
 STATE_MAGIC = b"CS"
 STATE_KIND = 1
 _STATE_HEADER = struct.Struct("<2sBBIdH")  # magic, version, kind, seq, engine time s, n bells
+STATE_HEADER_BYTES = _STATE_HEADER.size
 STATE_FLAG_RESTING = 1
 STATE_FLAG_CONTACT = 2
 FORCE_ACTIONS = ("press", "hold", "release", "drag")
@@ -129,6 +130,12 @@ class StrokeCommand:
 
 
 @dataclass(frozen=True)
+class NoteCommand:
+    key: int
+    velocity: int  # 0: note-off
+
+
+@dataclass(frozen=True)
 class CueCommand:
     kind: str
     bpm: float
@@ -138,9 +145,10 @@ class CueCommand:
 MAX_FORCE_N = 500.0
 
 
-def parse_command(msg: dict[str, Any]) -> ForceCommand | StrokeCommand | CueCommand | int:
-    """Validate a server → engine command (``force``, ``stroke``, ``cue``, ``ack``); an ``ack``
-    gives its sequence number."""
+def parse_command(msg: dict[str, Any]
+                  ) -> ForceCommand | StrokeCommand | NoteCommand | CueCommand | int:
+    """Validate a server → engine command (``force``, ``stroke``, ``note``, ``cue``, ``ack``);
+    an ``ack`` gives its sequence number."""
     kind = msg["type"]
     if kind == "force":
         action = msg.get("action")
@@ -152,6 +160,8 @@ def parse_command(msg: dict[str, Any]) -> ForceCommand | StrokeCommand | CueComm
         return StrokeCommand(_integer(msg, "bell", 1, 128),
                              _number(msg, "peak_n", 0.0, MAX_FORCE_N),
                              _number(msg, "press_s", 0.01, 2.0))
+    if kind == "note":
+        return NoteCommand(_integer(msg, "key", 0, 127), _integer(msg, "velocity", 0, 127))
     if kind == "cue":
         cue = msg.get("kind")
         if cue not in CUE_KINDS:
@@ -161,8 +171,8 @@ def parse_command(msg: dict[str, Any]) -> ForceCommand | StrokeCommand | CueComm
         return CueCommand(str(cue), bpm, bell)
     if kind == "ack":
         return _integer(msg, "seq", 0, 2**63)
-    raise LinkError(f"unknown command type '{kind}' (expected force, stroke, cue, ack, "
-                    f"profile, ping)")
+    raise LinkError(f"unknown command type '{kind}' (expected force, stroke, note, cue, "
+                    f"ack, profile, ping)")
 
 
 def strike_message(seq: int, bell: int, time_s: float, velocity_m_s: float, contact_s: float,

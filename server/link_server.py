@@ -32,6 +32,7 @@ class LinkSink:
 
     strike: Callable[[dict[str, Any], float], None] = lambda m, t: None
     state: Callable[[StateFrame, float], None] = lambda f, t: None
+    raw_state: Callable[[bytes, float], None] = lambda b, t: None  # the frame's bytes, as sent
     message: Callable[[dict[str, Any], float], None] = lambda m, t: None
     connected: Callable[[dict[str, Any]], None] = lambda hello: None
     disconnected: Callable[[], None] = lambda: None
@@ -127,6 +128,7 @@ class LinkServer:
                         self.counters.bad_messages += 1
                         continue
                     self.counters.states += 1
+                    self.sink.raw_state(raw, now)
                     self.sink.state(frame, now)
                     continue
                 try:

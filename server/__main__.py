@@ -1,0 +1,5 @@
+"""``python -m server``: the ``carillon`` command."""
+
+from .cli import main
+
+raise SystemExit(main())

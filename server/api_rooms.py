@@ -1,0 +1,94 @@
+"""REST for rooms and invites: ``/api/rooms``.
+
+A room is one instrument with its own engine. Performers and editors may open a new room
+(the answer carries its invite links); anyone in a room may see it.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, HTTPException, Request
+from pydantic import BaseModel, ConfigDict, Field
+
+from .auth import ROLES, Authority, Principal, require
+from .rooms import ROOM_ID, RoomManager
+
+router = APIRouter(prefix="/api/rooms", tags=["rooms"])
+
+PAGES = {"performer": "play", "teacher": "teach", "listener": "listen", "editor": "edit"}
+
+
+class NewRoom(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    id: str = Field(pattern=ROOM_ID)
+    profile: str = Field(pattern=r"^[a-z0-9][a-z0-9_-]{0,63}$")
+
+
+def invites_for(app: Any, room: str) -> dict[str, str]:
+    """The four invite links of a room, each with its own signed token."""
+    authority: Authority = app.state.authority
+    base = app.state.settings.base_url
+    return {role: f"{base}/{PAGES[role]}/{room}?token={authority.issue(role, room)}"
+            for role in ROLES}
+
+
+def _rooms(request: Request) -> RoomManager:
+    rooms: RoomManager = request.app.state.rooms
+    return rooms
+
+
+@router.get("")
+async def list_rooms(request: Request, who: Annotated[Principal, require()]
+                     ) -> list[dict[str, Any]]:
+    return [r.summary() for r in _rooms(request).rooms.values()]
+
+
+@router.post("", status_code=201)
+async def create_room(body: NewRoom, request: Request,
+                      who: Annotated[Principal, require("performer", "editor")]) -> dict[str, Any]:
+    """A new room on a profile. The answer carries its invites: all four for an editor; a
+    performer gets no editor invite (that would be a way to editor powers)."""
+    rooms = _rooms(request)
+    if rooms.get(body.id) is not None:
+        raise HTTPException(409, f"room {body.id!r} exists already")
+    library = request.app.state.library
+    try:
+        instrument = library.instrument(body.profile)
+    except KeyError:
+        raise HTTPException(404, f"there is no profile {body.profile!r}") from None
+    room = await rooms.create(body.id, instrument)
+    links = invites_for(request.app, body.id)
+    if who.role != "editor":
+        del links["editor"]
+    return {**room.summary(), "invites": links}
+
+
+@router.get("/{room}/invites/listener")
+async def listener_invite(room: str, request: Request,
+                          who: Annotated[Principal, require("performer", "teacher", "editor")]
+                          ) -> dict[str, str]:
+    """A fresh listener invite to share with an audience."""
+    if _rooms(request).get(room) is None:
+        raise HTTPException(404, f"there is no room {room!r}")
+    return {"listener": invites_for(request.app, room)["listener"]}
+
+
+@router.get("/{room}")
+async def get_room(room: str, request: Request, who: Annotated[Principal, require()]
+                   ) -> dict[str, Any]:
+    found = _rooms(request).get(room)
+    if found is None:
+        raise HTTPException(404, f"there is no room {room!r}")
+    return {**found.summary(), "instrument": found.describe(), "health": found.health}
+
+
+@router.delete("/{room}", status_code=204)
+async def delete_room(room: str, request: Request,
+                      who: Annotated[Principal, require("performer", "editor")]) -> None:
+    rooms = _rooms(request)
+    if rooms.get(room) is None:
+        raise HTTPException(404, f"there is no room {room!r}")
+    if room == request.app.state.settings.default_room:
+        raise HTTPException(409, "the default room stays open while the server runs")
+    await rooms.delete(room)

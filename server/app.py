@@ -1,0 +1,118 @@
+"""``create_app(settings)``: the FastAPI application.
+
+Its lifespan opens the recording database, the profile library and the default room (which
+spawns its engine and its viser scene), and closes them in the reverse order: a stopped server
+leaves every recording flushed and marked stopped. Every route checks Origin, token and role
+(``server.auth``); the pages are the invite links' targets.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import AsyncIterator, Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.responses import FileResponse
+from fastapi.staticfiles import StaticFiles
+
+import profiles
+import web
+
+from . import api_profiles, api_recordings, api_rooms, streams, viser_relay
+from .auth import Authority, Principal, require
+from .profile_library import ProfileLibrary
+from .recordings import RecordingStore
+from .rooms import Room, RoomManager
+from .settings import Settings
+
+log = logging.getLogger("carillon.app")
+
+PAGE_FILES = {"play": ("performer", "player.html"), "teach": ("teacher", "teacher.html"),
+              "listen": ("listener", "listener.html"), "edit": ("editor", "editor.html")}
+
+
+def create_app(settings: Settings) -> FastAPI:
+    data_dir = Path(settings.data_dir)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        data_dir.mkdir(parents=True, exist_ok=True)
+        store = RecordingStore(data_dir / "recordings.sqlite3",
+                               commit_interval_s=settings.recording_commit_s)
+        app.state.recordings = store
+        scene_factory = _make_scene if settings.viser else None
+        app.state.rooms = RoomManager(lambda room_id, inst: Room(
+            room_id, inst, data_dir, settings.outbox_events, store, scene_factory,
+            settings.device, settings.device_bells, settings.realtime,
+            settings.spawn_engines))
+        api_profiles.warm_up()
+        try:
+            await app.state.rooms.create(settings.default_room,
+                                         app.state.library.instrument(settings.profile))
+            yield
+        finally:
+            await app.state.rooms.stop()
+            store.close()
+
+    app = FastAPI(title="Haptic Carillon", version="1", lifespan=lifespan)
+    app.state.settings = settings
+    app.state.authority = Authority(settings.secret, settings.token_ttl_s)
+    app.state.library = ProfileLibrary(data_dir)
+    app.state.scenes = _Scenes(app)
+    for router in (streams.router, api_rooms.router, api_profiles.router,
+                   api_recordings.router, viser_relay.router):
+        app.include_router(router)
+    _pages(app)
+    return app
+
+
+def _make_scene(instrument: profiles.Instrument) -> Any:
+    from .scene import RoomScene
+
+    return RoomScene(instrument)
+
+
+class _Scenes(Mapping[str, Any]):
+    """Each open room's viser scene by room id (for the relay)."""
+
+    def __init__(self, app: FastAPI) -> None:
+        self._app = app
+
+    def _all(self) -> dict[str, Any]:
+        rooms: RoomManager | None = getattr(self._app.state, "rooms", None)
+        if rooms is None:
+            return {}
+        return {rid: r.scene for rid, r in rooms.rooms.items() if r.scene is not None}
+
+    def __getitem__(self, room: str) -> Any:
+        return self._all()[room]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._all())
+
+    def __len__(self) -> int:
+        return len(self._all())
+
+
+def _pages(app: FastAPI) -> None:
+    assets = web.asset_dir()
+    app.mount("/static", StaticFiles(directory=assets), name="static")
+
+    def page(kind: str) -> Any:
+        role, filename = PAGE_FILES[kind]
+
+        allowed = require(role)  # (a closure's name cannot appear in a postponed annotation)
+
+        async def serve(room: str, request: Request, who: Principal = allowed) -> FileResponse:
+            if request.app.state.rooms.get(room) is None:
+                raise HTTPException(404, f"there is no room {room!r}")
+            return FileResponse(assets / filename, headers={"Cache-Control": "no-store"})
+
+        return serve
+
+    for kind in PAGE_FILES:
+        app.add_api_route(f"/{kind}/{{room}}", page(kind), methods=["GET"],
+                          include_in_schema=False)

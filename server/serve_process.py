@@ -1,0 +1,115 @@
+"""``carillon serve`` as a child process, for benches and tests: start it on a free loopback
+port, read its invite links, wait for ``ready``, stop it (SIGTERM, or SIGKILL for fault tests).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from urllib.parse import parse_qs, urlparse
+
+ROLES = ("performer", "teacher", "listener", "editor")
+
+
+class ServeProcess:
+    def __init__(self, data_dir: Path, *extra: str, secret: str | None = None,
+                 ready_timeout_s: float = 120.0) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        if secret is not None:
+            env["CARILLON_SECRET"] = secret
+        self.argv = [sys.executable, "-m", "server", "serve", "--port", "0", "--data-dir",
+                     str(data_dir), *extra]
+        self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=env)
+        self.invites: dict[str, str] = {}
+        self.lines: list[str] = []
+        self.stderr_lines: list[str] = []
+        self._lines: queue.Queue[str | None] = queue.Queue()
+        threading.Thread(target=self._pump, args=(self.proc.stdout, self._lines),
+                         daemon=True).start()
+        threading.Thread(target=self._drain_stderr, daemon=True).start()
+        self.started_at = time.monotonic()
+        self.ready_after_s = self._wait_ready(ready_timeout_s)
+
+    def _pump(self, stream: object, out: queue.Queue[str | None]) -> None:
+        for line in stream:  # type: ignore[attr-defined]
+            out.put(line.rstrip("\n"))
+        out.put(None)
+
+    def _drain_stderr(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.stderr_lines.append(line.rstrip("\n"))
+
+    def _wait_ready(self, timeout_s: float) -> float:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                line = self._lines.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                self.kill()
+                raise TimeoutError(f"carillon serve not ready in {timeout_s:g} s; "
+                                   f"stderr: {self.stderr_lines[-20:]}") from None
+            if line is None:
+                raise RuntimeError(f"carillon serve exited ({self.proc.wait()}): "
+                                   f"{self.stderr_lines[-20:]}")
+            self.lines.append(line)
+            role, _, url = line.partition(": ")
+            if role in ROLES and url:
+                self.invites[role] = url
+            if line == "ready":
+                return time.monotonic() - self.started_at
+
+    @property
+    def base_url(self) -> str:
+        u = urlparse(self.invites["listener"])
+        return f"{u.scheme}://{u.netloc}"
+
+    @property
+    def origin(self) -> str:
+        return self.base_url
+
+    def token(self, role: str) -> str:
+        return parse_qs(urlparse(self.invites[role]).query)["token"][0]
+
+    def ws_url(self, role: str, room: str = "main") -> str:
+        u = urlparse(self.invites[role])
+        return f"ws://{u.netloc}/ws/{room}?token={self.token(role)}"
+
+    def stop(self, timeout_s: float = 20.0) -> int:
+        """SIGTERM, as Ctrl-C would; the exit status."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            code = self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            code = self.proc.wait()
+        self._close_pipes()
+        return code
+
+    def kill(self) -> None:
+        """SIGKILL: nothing is flushed, nothing is stopped in order."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._close_pipes()
+
+    def _close_pipes(self) -> None:
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None and not stream.closed:
+                with contextlib.suppress(OSError, ValueError):
+                    stream.close()
+
+    def __enter__(self) -> ServeProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,160 @@
+"""The browsers' WebSocket: ``/ws/{room}?token=T``.
+
+A connection is a small state machine: *authorising* (Origin, token, role, room: a refusal
+closes with 4401/4403 and the reason), *welcomed* (the room's ``welcome`` and its current state
+go first), then *live* until either side closes. Every message is size-limited, rate-limited
+(a token bucket per connection), validated against ``server.messages`` and checked against the
+role's permissions; a refused message gets an ``error`` back and changes nothing. A client that
+keeps flooding far past the limit is closed (4429); one that falls too far behind the strikes
+is closed (4408) and resynchronises when it reconnects.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+
+from fastapi import APIRouter, WebSocket
+from starlette.websockets import WebSocketDisconnect
+
+from . import messages as M
+from .auth import AuthError, Authority, Principal, authorize
+from .fanout import Outbox, TooSlow
+from .rooms import Room, RoomManager
+from .settings import Settings
+
+log = logging.getLogger("carillon.streams")
+router = APIRouter()
+
+FLOOD_CLOSE_AFTER = 500  # messages refused in a row for the rate before the connection closes
+RATE_ERRORS_EVERY_S = 1.0  # at most one rate-limit error a second (no echo amplification)
+
+
+class TokenBucket:
+    """``rate`` messages a second sustained, ``burst`` at once."""
+
+    def __init__(self, rate: float, burst: int) -> None:
+        self.rate = rate
+        self.burst = float(burst)
+        self.level = float(burst)
+        self.stamp = time.monotonic()
+
+    def take(self) -> bool:
+        now = time.monotonic()
+        self.level = min(self.burst, self.level + (now - self.stamp) * self.rate)
+        self.stamp = now
+        if self.level >= 1.0:
+            self.level -= 1.0
+            return True
+        return False
+
+
+@router.websocket("/ws/{room}")
+async def stream(websocket: WebSocket, room: str) -> None:
+    settings: Settings = websocket.app.state.settings
+    authority: Authority = websocket.app.state.authority
+    rooms: RoomManager = websocket.app.state.rooms
+    try:
+        who = authorize(websocket, settings, authority, M.ROLES, room)
+    except AuthError as e:
+        await _refuse(websocket, e.close_code, str(e))
+        return
+    the_room = rooms.get(room)
+    if the_room is None:
+        await _refuse(websocket, M.CLOSE_CODES["no_room"], f"there is no room {room!r}")
+        return
+    await websocket.accept()
+    outbox = Outbox(websocket.send_text, websocket.send_bytes, settings.outbox_events,
+                    M.STATE_BY_DEFAULT[who.role])
+    client = the_room.join(who, outbox)
+    sender = asyncio.create_task(outbox.run(), name=f"send-{who.role}")
+    receiver = asyncio.create_task(_receive(websocket, the_room, client.who, outbox, settings))
+    try:
+        done, _ = await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
+        if sender in done and isinstance(sender.exception(), TooSlow):
+            await _close(websocket, M.CLOSE_CODES["too_slow"],
+                         f"too slow: {sender.exception()}; reconnect and resync")
+        elif receiver in done and isinstance(receiver.exception(), _Flooding):
+            await _close(websocket, M.CLOSE_CODES["flooding"], "flooding: too many messages")
+    finally:
+        the_room.leave(client)
+        for task in (sender, receiver):
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+
+
+class _Flooding(Exception):
+    pass
+
+
+async def _receive(ws: WebSocket, room: Room, who: Principal, outbox: Outbox,
+                   settings: Settings) -> None:
+    bucket = TokenBucket(settings.rate_per_s, settings.rate_burst)
+    refused_in_a_row = 0
+    last_rate_error = 0.0
+    while True:
+        try:
+            event = await ws.receive()
+        except WebSocketDisconnect:
+            return
+        if event["type"] == "websocket.disconnect":
+            return
+        if not bucket.take():
+            refused_in_a_row += 1
+            if refused_in_a_row >= FLOOD_CLOSE_AFTER:
+                raise _Flooding()
+            now = time.monotonic()
+            if now - last_rate_error >= RATE_ERRORS_EVERY_S:
+                last_rate_error = now
+                outbox.event(M.dumps(M.error(
+                    f"rate limit: at most {settings.rate_per_s:g} messages a second "
+                    f"(bursts of {settings.rate_burst}); messages are being dropped")))
+            continue
+        refused_in_a_row = 0
+        text = event.get("text")
+        if text is None:
+            outbox.event(M.dumps(M.error("binary messages are not accepted from browsers")))
+            continue
+        try:
+            msg = M.parse(text, who.role)
+        except M.MessageError as e:
+            outbox.event(M.dumps(M.error(str(e), _type_of(text))))
+            continue
+        if msg.type == "subscribe":
+            outbox.wants_state = msg.state
+            if msg.state and room.latest_state is not None:
+                outbox.state(room.latest_state)
+            continue
+        try:
+            reply = await room.command(who, msg)
+        except Exception as e:  # the room must survive whatever a message provokes
+            log.exception("room %s: %s failed", room.id, msg.type)
+            reply = M.error(f"{msg.type}: failed inside the server: {e}", msg.type)
+        if reply is not None:
+            outbox.event(M.dumps(reply))
+
+
+def _type_of(text: str) -> str | None:
+    import json
+
+    try:
+        raw = json.loads(text)
+    except ValueError:
+        return None
+    kind = raw.get("type") if isinstance(raw, dict) else None
+    return kind[:40] if isinstance(kind, str) else None
+
+
+async def _refuse(ws: WebSocket, code: int, reason: str) -> None:
+    """Accept, then close with the code and reason: a page can read why (a refused handshake
+    would only show it an anonymous failure)."""
+    await ws.accept()
+    await _close(ws, code, reason)
+
+
+async def _close(ws: WebSocket, code: int, reason: str) -> None:
+    with contextlib.suppress(Exception):
+        await ws.close(code, reason[:120])

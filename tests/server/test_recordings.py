@@ -1,0 +1,277 @@
+"""The recording store: round trips, decimation, statuses, durability against SIGKILL, reads
+while writing."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from server.link_protocol import StateFrame
+from server.recordings import RecordingError, RecordingStore
+
+PROFILE = {"id": "canberra", "name": "test", "bells": [{"bell": 1, "note": "F#3"}]}
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Iterator[RecordingStore]:
+    s = RecordingStore(tmp_path / "rec.db")
+    yield s
+    s.close()
+
+
+def strike(seq: int, bell: int = 4, t: float | None = None) -> dict[str, Any]:
+    return {"type": "strike", "seq": seq, "bell": bell, "t": 10.0 + 0.1 * seq if t is None else t,
+            "velocity_m_s": 0.1 * seq, "contact_s": 0.0009, "still_moving": seq % 2 == 0,
+            "resting": seq % 3 == 0}
+
+
+def frame(seq: int, t: float, n: int = 5) -> StateFrame:
+    baton = np.linspace(0.0, 0.2, n) + 0.001 * seq
+    z = np.zeros(n)
+    return StateFrame(seq, t, baton, z, z, z, np.zeros(n, dtype=np.uint8))
+
+
+def test_round_trip(store: RecordingStore) -> None:
+    rid = store.start("hall", "canberra", PROFILE, "performer", t0=10.0, title="Prelude")
+    sent = [strike(k) for k in range(1, 21)]
+    for s in sent:
+        store.add_strike(rid, s)
+    store.add_strike(rid, sent[4])  # an engine resend: kept once
+    store.add_input(rid, 10.05, "force", {"type": "force", "bell": 4, "action": "press",
+                                          "force_n": 3.5})
+    store.add_input(rid, 10.5, "cue", {"type": "cue", "kind": "tick"})
+    for k in range(30):
+        store.add_state(rid, frame(k, 10.0 + k / 10))
+    store.stop(rid, t=13.5)
+    store.flush()
+    assert store.strikes(rid) == sent
+    assert store.inputs(rid) == [
+        {"t": 10.05, "kind": "force",
+         "msg": {"type": "force", "bell": 4, "action": "press", "force_n": 3.5}},
+        {"t": 10.5, "kind": "cue", "msg": {"type": "cue", "kind": "tick"}}]
+    times, angles = store.trace(rid)
+    assert times.tolist() == [10.0 + k / 10 for k in range(30)]
+    assert angles.shape == (30, 5)
+    assert np.allclose(angles, [frame(k, 0).baton_rad for k in range(30)], atol=1e-7)
+    rec = store.get(rid)
+    assert rec["profile"] == PROFILE
+    assert rec["status"] == "stopped" and rec["stopped_at"] >= rec["started_at"]
+    assert rec["strikes"] == 20 and rec["title"] == "Prelude" and rec["started_by"] == "performer"
+    assert rec["duration_s"] == pytest.approx(3.5)
+    summary = {k: v for k, v in rec.items() if k != "profile"}
+    assert store.list() == [summary] and store.list("hall") == [summary]
+    assert store.list("elsewhere") == []
+
+
+def test_restarted_engine_numbers_from_one_again(store: RecordingStore) -> None:
+    rid = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    first = [strike(k, t=float(k)) for k in (1, 2, 3)]
+    again = [strike(k, t=0.5 + k) for k in (1, 2)]  # same seqs, new times: new strikes
+    for s in first + again:
+        store.add_strike(rid, s)
+    store.stop(rid)
+    store.flush()
+    assert store.strikes(rid) == first + again
+    assert store.get(rid)["duration_s"] == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize(("rate", "kept"), [(50.0, 30), (30.0, 30), (60.0, 60), (10.0, 10)])
+def test_trace_decimation(tmp_path: Path, rate: float, kept: int) -> None:
+    store = RecordingStore(tmp_path / "d.db", trace_rate_hz=rate)
+    rid = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    for k in range(60):  # one second at 60 Hz
+        store.add_state(rid, frame(k, k / 60))
+    store.flush()
+    times, _ = store.trace(rid)
+    store.close()
+    assert times.size == kept
+    assert np.diff(times).min() >= 1.0 / rate - 1e-9
+
+
+def test_trace_decimation_with_jitter(store: RecordingStore) -> None:
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.005, 0.03, 400))
+    rid = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    for k, tk in enumerate(t):
+        store.add_state(rid, frame(k, float(tk)))
+    store.flush()
+    times, _ = store.trace(rid)
+    assert np.diff(times).min() >= 0.02 - 1e-9
+    # no frame was dropped that was due: each gap of kept frames spans at most one extra frame
+    gaps = np.diff(times)
+    assert gaps.max() <= 0.02 + 0.03 + 1e-9
+    assert set(times) <= set(t)
+
+
+def test_statuses_and_errors(tmp_path: Path) -> None:
+    path = tmp_path / "s.db"
+    store = RecordingStore(path)
+    a = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    b = store.start("hall", "canberra", PROFILE, "teacher", t0=1.0)
+    assert b == a + 1 and store.recording_ids() == [a, b]
+    store.flush()
+    assert [r["status"] for r in store.list()] == ["recording", "recording"]
+    store.stop(a)
+    with pytest.raises(KeyError, match=f"recording {a} is not recording"):
+        store.add_strike(a, strike(1))
+    with pytest.raises(KeyError, match=f"recording {a} is not recording"):
+        store.stop(a)
+    store.flush()
+    with pytest.raises(KeyError, match="no recording 999"):
+        store.get(999)
+    for read in (store.strikes, store.inputs, store.trace, store.delete):
+        with pytest.raises(KeyError, match="no recording 999"):
+            read(999)
+    store.close()  # a clean close stops what is open
+    again = RecordingStore(path)
+    assert [r["status"] for r in again.list()] == ["stopped", "stopped"]
+    again.close()
+
+
+def test_left_recording_becomes_interrupted_and_ids_are_not_reused(tmp_path: Path) -> None:
+    path = tmp_path / "i.db"
+    store = RecordingStore(path)
+    a = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    store.add_strike(a, strike(1))
+    store.flush()
+    store.delete(a)
+    b = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    store.add_strike(b, strike(1))
+    store.flush()
+    # a crash: the writer never closes; a raw connection shows the row still 'recording'
+    with sqlite3.connect(path) as con:
+        assert con.execute("SELECT status FROM recordings").fetchall() == [("recording",)]
+    again = RecordingStore(path)
+    assert [(r["id"], r["status"], r["strikes"]) for r in again.list()] == [
+        (b, "interrupted", 1)]
+    assert again.strikes(b) == [strike(1)]
+    c = again.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    assert c > b > a
+    again.delete(c)
+    with pytest.raises(KeyError):
+        again.get(c)
+    again.close()
+    store.close()
+
+
+_CHILD = r"""
+import sys, time
+from server.recordings import RecordingError, RecordingStore
+store = RecordingStore(sys.argv[1], commit_interval_s=0.2)
+rid = store.start("hall", "canberra", {"id": "canberra"}, "performer", t0=0.0)
+print("id", rid, flush=True)
+seq = 0
+while True:
+    seq += 1
+    store.add_strike(rid, {"seq": seq, "bell": 1 + seq % 50, "t": seq * 0.004,
+                           "velocity_m_s": 0.5, "contact_s": 0.001, "still_moving": False,
+                           "resting": False})
+    store.add_input(rid, seq * 0.004, "stroke", {"type": "stroke", "bell": 3})
+    print(seq, time.monotonic(), flush=True)
+    time.sleep(0.004)  # the pace of a busy performer, not synchronisation
+"""
+
+
+def test_sigkill_loses_at_most_half_a_second(tmp_path: Path) -> None:
+    path = tmp_path / "k.db"
+    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(path)],
+                             stdout=subprocess.PIPE, text=True)
+    assert child.stdout is not None
+    handed: dict[int, float] = {}
+    try:
+        head = child.stdout.readline().split()
+        assert head[0] == "id"
+        rid = int(head[1])
+        while len(handed) < 300:  # about 1.3 s of strikes
+            seq, when = child.stdout.readline().split()
+            handed[int(seq)] = float(when)
+        os.kill(child.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        for line in child.stdout:  # whatever it printed before it died
+            seq, when = line.split()
+            handed[int(seq)] = float(when)
+    finally:
+        child.kill()
+        child.wait(10)
+        child.stdout.close()
+    assert child.returncode == -signal.SIGKILL
+    store = RecordingStore(path)
+    rec = store.get(rid)
+    stored = [s["seq"] for s in store.strikes(rid)]
+    store.close()
+    assert rec["status"] == "interrupted"
+    assert stored == list(range(1, len(stored) + 1))  # a prefix: nothing in between lost
+    assert rec["strikes"] == len(stored)
+    due = [seq for seq, when in handed.items() if when < killed - 0.5]
+    assert due and max(due) <= len(stored)
+
+
+def test_reads_while_writing(store: RecordingStore) -> None:
+    rid = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    total = 3000
+    done, looked = threading.Event(), threading.Event()
+
+    def engine() -> None:
+        for k in range(1, total + 1):
+            store.add_strike(rid, strike(k, t=k * 0.001))
+            if k % 10 == 0:
+                store.add_state(rid, frame(k, k * 0.001))
+            if k % 500 == 0:
+                store.flush()
+            if k % 100 == 0:  # let a read come in between batches, as the loop would
+                looked.wait(5.0)
+                looked.clear()
+        done.set()
+
+    writer = threading.Thread(target=engine)
+    writer.start()
+    seen = [0]
+    deadline = time.monotonic() + 20.0
+    while not (done.is_set() and seen[-1] == total) and time.monotonic() < deadline:
+        seqs = [x["seq"] for x in store.strikes(rid)]
+        n = len(seqs)
+        assert seqs == list(range(1, n + 1))  # a consistent prefix
+        assert store.list()[0]["strikes"] <= total
+        store.trace(rid)
+        assert n >= seen[-1]  # committed data only grows
+        seen.append(n)
+        looked.set()
+        if done.is_set() and n < total:
+            store.flush()
+    writer.join()
+    assert seen[-1] == total
+    assert any(0 < n < total for n in seen), "no read landed while writing"
+    assert [s["seq"] for s in store.strikes(rid)] == list(range(1, total + 1))
+
+
+def test_commits_without_flush(store: RecordingStore) -> None:
+    rid = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    store.add_strike(rid, strike(1))
+    handed = time.monotonic()
+    while not store.strikes(rid):
+        assert time.monotonic() - handed < 2.0, "a pending strike was not committed"
+        threading.Event().wait(0.01)
+    assert time.monotonic() - handed < 1.0
+
+
+def test_a_failed_write_is_reported(store: RecordingStore) -> None:
+    rid = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+    bad = np.array(["not an angle"])
+    store.add_state(rid, StateFrame(1, 0.0, bad, bad, bad, bad, np.zeros(1, dtype=np.uint8)))
+    with pytest.raises(RecordingError, match="writer failed"):
+        store.flush()
+    with pytest.raises(RecordingError):
+        store.add_strike(rid, strike(1))
+    with pytest.raises(RecordingError):
+        store.close()

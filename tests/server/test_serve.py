@@ -1,0 +1,272 @@
+"""``carillon serve`` as a real process: roles over real WebSockets, refusals, flooding."""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from server.auth import Authority
+from server.serve_process import ServeProcess
+
+from .wsclient import Peer
+
+SECRET = "test-secret-of-this-suite-0123456789"
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
+    data = tmp_path_factory.mktemp("serve")
+    with ServeProcess(data, "--no-realtime", "--no-viser", secret=SECRET) as s:
+        yield s
+
+
+def peer(s: ServeProcess, role: str, room: str = "main") -> Peer:
+    return Peer(s.ws_url(role, room), s.origin)
+
+
+def play(performer: Peer, bell: int, velocity: int = 100) -> None:
+    """A clavier key, as a browser sends it: the bell's written key as a MIDI note."""
+    bells = performer.wait_for("welcome")["instrument"]["bells"]
+    key = next(b["key_midi"] for b in bells if b["bell"] == bell)
+    performer.send({"type": "note", "key": key, "velocity": velocity})
+
+
+def test_invites_then_ready(served: ServeProcess) -> None:
+    assert served.lines[-5:-1] == [f"{r}: {served.invites[r]}" for r in
+                                   ("performer", "teacher", "listener", "editor")]
+    assert served.lines[-1] == "ready"
+    for role, page in (("performer", "play"), ("teacher", "teach"), ("listener", "listen"),
+                       ("editor", "edit")):
+        assert served.invites[role].startswith("http://127.0.0.1:")
+        assert f"/{page}/main?token=" in served.invites[role]
+        r = httpx.get(served.invites[role])
+        assert r.status_code == 200 and "Haptic Carillon" in r.text
+
+
+def test_performer_plays_listener_hears_teacher_sees(served: ServeProcess) -> None:
+    listener, teacher, performer = (peer(served, r) for r in
+                                    ("listener", "teacher", "performer"))
+    try:
+        for p in (listener, teacher, performer):
+            assert p.wait_for("welcome")["role"] in ("listener", "teacher", "performer")
+        play(performer, 4)
+        heard = listener.wait_for("strike", lambda m: m["bell"] == 4)
+        seen = teacher.wait_for("strike", lambda m: m["seq"] == heard["seq"])
+        assert seen == heard and heard["velocity_m_s"] > 0.3 and heard["source"] == "engine"
+        assert teacher.wait(lambda: len(teacher.frames) >= 3)
+        assert performer.wait(lambda: len(performer.frames) >= 3)
+        assert listener.frames == []  # listeners get strikes, not the state stream
+        # a cue from the teacher: the engine renders it and the performer is told
+        teacher.send({"type": "cue", "kind": "tick"})
+        rendered = performer.wait_for("cue", lambda m: not m.get("announce"))
+        assert rendered["t"] > 0
+        assert performer.wait_for("cue", lambda m: bool(m.get("announce")))["by"] == "teacher"
+    finally:
+        for p in (listener, teacher, performer):
+            p.close()
+
+
+def test_a_role_may_not_send_what_it_may_not(served: ServeProcess) -> None:
+    listener, teacher = peer(served, "listener"), peer(served, "teacher")
+    try:
+        before = listener.wait_for("welcome")["last_seq"]
+        listener.send({"type": "force", "bell": 4, "action": "press", "force_n": 200.0})
+        err = listener.wait_for("error")
+        assert "a listener may not send 'force'" in err["message"]
+        assert err["in_reply_to"] == "force"
+        teacher.send({"type": "stroke", "bell": 4, "peak_n": 45.0, "press_s": 0.1})
+        assert "a teacher may not send 'stroke'" in teacher.wait_for("error")["message"]
+        listener.round_trip()
+        # nothing was played: a ping through the room shows the same strike count
+        assert not listener.wait(lambda: bool(listener.of("strike")), timeout_s=1.0)
+        r = httpx.get(f"{served.base_url}/api/rooms/main",
+                      headers={"Authorization": f"Bearer {served.token('listener')}"})
+        assert r.json()["strikes"] == before
+    finally:
+        listener.close()
+        teacher.close()
+
+
+def test_late_joiner_gets_welcome_then_the_state(served: ServeProcess) -> None:
+    first = peer(served, "teacher")
+    try:
+        assert first.wait(lambda: len(first.frames) >= 1)
+        late = peer(served, "editor")
+        assert late.wait(lambda: bool(late.messages) and bool(late.frames))
+        assert late.messages[0]["type"] == "welcome"
+        late.close()
+    finally:
+        first.close()
+
+
+def test_clock_sync_and_resync(served: ServeProcess) -> None:
+    p = peer(served, "performer")
+    try:
+        p.wait_for("welcome")
+        a = p.round_trip()
+        play(p, 10)
+        struck = p.wait_for("strike", lambda m: m["bell"] == 10)
+        b = p.round_trip()
+        assert a["engine_t"] is not None and b["engine_t"] > a["engine_t"]
+        assert b["server_t"] > a["server_t"]
+        # the strike's engine time lies between the two pongs' engine times
+        assert a["engine_t"] - 0.05 < struck["t"] < b["engine_t"] + 0.05
+        p.send({"type": "resync", "from_seq": struck["seq"]})
+        again = p.wait_for("strikes")
+        assert again["strikes"][0] == struck
+    finally:
+        p.close()
+
+
+@pytest.mark.parametrize("case", ["none", "forged", "expired", "other_room", "origin",
+                                  "no_room"])
+def test_refused_connections(served: ServeProcess, case: str) -> None:
+    auth = Authority(SECRET, 60)
+    origin = served.origin
+    url = served.ws_url("listener")
+    base = url.split("?")[0]
+    if case == "none":
+        url, code = base, 4401
+    elif case == "forged":
+        forged = Authority("another-secret", 60).issue("listener", "main")
+        url, code = f"{base}?token={forged}", 4401
+    elif case == "expired":
+        url, code = f"{base}?token={auth.issue('performer', 'main', ttl_s=-1)}", 4401
+    elif case == "other_room":
+        url, code = f"{base}?token={auth.issue('performer', 'elsewhere')}", 4403
+    elif case == "origin":
+        origin, code = "http://evil.example", 4403
+    else:
+        url = url.replace("/ws/main?", "/ws/nowhere?").replace(
+            served.token("listener"), auth.issue("listener", "nowhere"))
+        code = 4404
+    p = Peer(url, origin)
+    assert p.wait_closed() == code
+    assert p.close_reason
+    assert p.messages == []
+
+
+def test_bad_messages_get_errors_and_the_connection_lives(served: ServeProcess) -> None:
+    p = peer(served, "performer")
+    try:
+        p.wait_for("welcome")
+        cases = {"{not json": "not JSON", json.dumps({"type": "ping", "id": 1, "client_t": 0,
+                                                      "pad": "x" * 70_000}): "exceeds",
+                 json.dumps({"type": "force", "bell": 99, "action": "press",
+                             "force_n": 10}): "there is no bell 99",
+                 json.dumps({"type": "note", "key": 1, "velocity": 64}): "not on the clavier",
+                 json.dumps({"type": "warp"}): "unknown message type"}
+        for text, needle in cases.items():
+            p.send(text)
+            assert needle in p.wait_for("error", lambda m, n=needle: n in m["message"])["message"]
+        p.ws.send(b"\x00\x01")
+        p.wait_for("error", lambda m: "binary" in m["message"])
+        p.round_trip()
+    finally:
+        p.close()
+
+
+def test_flooding_is_limited_then_cut_off_and_others_play_on(served: ServeProcess) -> None:
+    flood, other = peer(served, "listener"), peer(served, "listener")
+    try:
+        flood.wait_for("welcome")
+        other.wait_for("welcome")
+        ping = json.dumps({"type": "ping", "id": 1, "client_t": 0.0})
+        for _ in range(3000):
+            if flood.closed.is_set():
+                break
+            try:
+                flood.ws.send(ping)
+            except Exception:
+                break
+        assert flood.wait_closed(20.0) == 4429
+        assert any("rate limit" in m["message"] for m in flood.of("error"))
+        other.round_trip()
+    finally:
+        flood.close()
+        other.close()
+
+
+messages = st.one_of(
+    st.fixed_dictionaries({"type": st.sampled_from(["force", "stroke", "note", "cue", "ping",
+                                                    "resync", "subscribe", "recording",
+                                                    "??"])},
+                          optional={"bell": st.integers(-5, 200), "action": st.text(max_size=8),
+                                    "force_n": st.floats(allow_nan=False), "peak_n":
+                                    st.floats(-10, 1e4, allow_nan=False), "press_s":
+                                    st.floats(-1, 5, allow_nan=False), "key": st.integers(-1, 300),
+                                    "velocity": st.integers(-1, 300), "kind": st.text(max_size=9),
+                                    "id": st.integers(-1, 2**60), "client_t": st.floats(
+                                        allow_nan=False, allow_infinity=False),
+                                    "state": st.booleans(), "from_seq": st.integers(-3, 10**6)}
+                          ).map(json.dumps),
+    st.text(max_size=200), st.binary(max_size=100))
+
+
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(role=st.sampled_from(["performer", "teacher", "listener", "editor"]),
+       batch=st.lists(messages, min_size=1, max_size=12))
+def test_fuzzed_input_never_breaks_the_server(served: ServeProcess, role: str,
+                                              batch: list[str | bytes]) -> None:
+    p = peer(served, role)
+    try:
+        p.wait_for("welcome")
+        for m in batch:
+            p.ws.send(m)
+        p.round_trip()  # still answering, in order
+        assert not p.closed.is_set()
+    finally:
+        p.close()
+    assert served.proc.poll() is None
+
+
+def test_sigterm_stops_engine_and_server_cleanly(tmp_path: Path) -> None:
+    s = ServeProcess(tmp_path, "--no-realtime", "--no-viser", secret=SECRET)
+    p = Peer(s.ws_url("performer"), s.origin)
+    pid = p.wait_for("welcome")["engine"]["pid"]
+    p.close()
+    assert pid and _alive(pid)
+    assert s.stop() == 0
+    assert _gone(pid, 5.0)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie is not alive
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+def test_sigkill_leaves_no_engine_behind(tmp_path: Path) -> None:
+    s = ServeProcess(tmp_path, "--no-realtime", "--no-viser", secret=SECRET)
+    p = Peer(s.ws_url("performer"), s.origin)
+    pid = p.wait_for("welcome")["engine"]["pid"]
+    s.kill()
+    p.wait_closed()
+    p.close()
+    assert _gone(pid, 10.0), "the engine outlived its killed server"
+
+
+def _gone(pid: int, timeout_s: float) -> bool:
+    """Wait for another process (not our child) to exit: a pidfd becomes readable then."""
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:
+        return True
+    try:
+        poller = select.poll()
+        poller.register(fd, select.POLLIN)
+        return bool(poller.poll(timeout_s * 1000))
+    finally:
+        os.close(fd)
