@@ -23,9 +23,7 @@ $(STAMP): pyproject.toml
 	touch $@
 
 run: $(STAMP)
-	mkdir -p build
-	$(VENV)/bin/carillon simulate free --profile canberra --bell 1 --plot build/demo-free.png
-	$(VENV)/bin/carillon simulate static --profile canberra
+	$(VENV)/bin/carillon serve
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -33,10 +31,12 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/carillon bench dynamics
+	$(VENV)/bin/carillon bench loop
+	$(VENV)/bin/carillon bench fanout
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check dynamics hw_bridge server
 	$(VENV)/bin/mypy dynamics hw_bridge server
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build data *.egg-info

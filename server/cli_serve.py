@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import ipaddress
 import logging
 import os
@@ -83,8 +84,9 @@ def run(args: argparse.Namespace) -> int:
     settings = Settings(host=args.host, port=port, data_dir=args.data_dir,
                         profile=args.profile, device=args.device,
                         device_bells=args.device_bells, viser=not args.no_viser,
-                        realtime=not args.no_realtime, token_ttl_s=args.token_ttl_h * 3600,
-                        **({"secret": secret} if secret else {}))
+                        realtime=not args.no_realtime, token_ttl_s=args.token_ttl_h * 3600)
+    if secret:
+        settings = dataclasses.replace(settings, secret=secret)
     app = create_app(settings)
     try:  # a bad profile is the user's mistake: say so before starting anything
         app.state.library.instrument(args.profile)

@@ -78,6 +78,8 @@ async def stream(websocket: WebSocket, room: str) -> None:
                          f"too slow: {sender.exception()}; reconnect and resync")
         elif receiver in done and isinstance(receiver.exception(), _Flooding):
             await _close(websocket, M.CLOSE_CODES["flooding"], "flooding: too many messages")
+        elif sender in done and outbox.closed:
+            await _close(websocket, M.CLOSE_CODES["shutdown"], "the room was closed")
     finally:
         the_room.leave(client)
         for task in (sender, receiver):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import select
+import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -12,6 +13,7 @@ import httpx
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from websockets.sync.client import connect
 
 from server.auth import Authority
 from server.serve_process import ServeProcess
@@ -229,14 +231,99 @@ def test_fuzzed_input_never_breaks_the_server(served: ServeProcess, role: str,
     assert served.proc.poll() is None
 
 
-def test_sigterm_stops_engine_and_server_cleanly(tmp_path: Path) -> None:
+def test_no_per_message_compression(served: ServeProcess) -> None:
+    ws = connect(served.ws_url("teacher"), origin=served.origin,  # type: ignore[arg-type]
+                 compression="deflate")
+    try:
+        assert ws.protocol.extensions == []  # offered, and declined by the server
+    finally:
+        ws.close()
+
+
+def test_metronome_cues_are_rendered_on_every_beat(served: ServeProcess) -> None:
+    teacher, performer = peer(served, "teacher"), peer(served, "performer")
+    try:
+        performer.wait_for("welcome")
+        teacher.send({"type": "cue", "kind": "metronome", "bpm": 240})
+        assert performer.wait(lambda: len([m for m in performer.of("cue")
+                                           if not m.get("announce")]) >= 4)
+        teacher.send({"type": "cue", "kind": "stop"})
+        teacher.round_trip()
+        beats = [m["t"] for m in performer.of("cue") if not m.get("announce")][:4]
+        gaps = [b - a for a, b in zip(beats, beats[1:], strict=False)]
+        assert gaps == pytest.approx([0.25] * 3, abs=0.002)  # engine time: 60/240 s
+    finally:
+        teacher.close()
+        performer.close()
+
+
+def test_a_second_room_has_its_own_engine_and_clients(served: ServeProcess) -> None:
+    auth = {"Authorization": f"Bearer {served.token('performer')}"}
+    r = httpx.post(f"{served.base_url}/api/rooms", json={"id": "lesson",
+                                                         "profile": "loughborough"},
+                   headers=auth, timeout=60)
+    assert r.status_code == 201, r.text
+    room = r.json()
+    assert set(room["invites"]) == {"performer", "teacher", "listener"}  # no editor for them
+    lesson_listener = Peer(room["invites"]["listener"].replace("http://", "ws://").replace(
+        "/listen/lesson?", "/ws/lesson?"), served.origin)
+    lesson_player = Peer(room["invites"]["performer"].replace("http://", "ws://").replace(
+        "/play/lesson?", "/ws/lesson?"), served.origin)
+    main_listener = peer(served, "listener")
+    try:
+        welcome = lesson_player.wait_for("welcome")
+        assert welcome["instrument"]["id"] == "loughborough"
+        assert welcome["engine"]["pid"] != main_listener.wait_for("welcome")["engine"]["pid"]
+        if not welcome["engine"]["connected"]:
+            lesson_player.wait_for("engine", lambda m: m["connected"], timeout_s=60)
+        play(lesson_player, 20)
+        heard = lesson_listener.wait_for("strike")
+        assert heard["room"] == "lesson" and heard["bell"] == 20
+        main_listener.round_trip()
+        assert all(m["room"] == "main" for m in main_listener.of("strike"))
+        # a token of the lesson cannot reach main, nor main's the lesson
+        other = Peer(served.ws_url("listener", "lesson"), served.origin)
+        assert other.wait_closed() == 4403
+        lesson_token = room["invites"]["performer"].split("token=")[1]
+        r = httpx.delete(f"{served.base_url}/api/rooms/lesson",
+                         headers={"Authorization": f"Bearer {lesson_token}"})
+        assert r.status_code == 204
+        assert lesson_player.wait_closed(20.0) is not None
+    finally:
+        for p in (lesson_listener, lesson_player, main_listener):
+            p.close()
+
+
+def test_sigterm_flushes_the_recording_and_stops_engine_and_server(tmp_path: Path) -> None:
     s = ServeProcess(tmp_path, "--no-realtime", "--no-viser", secret=SECRET)
     p = Peer(s.ws_url("performer"), s.origin)
     pid = p.wait_for("welcome")["engine"]["pid"]
-    p.close()
+    p.send({"type": "recording", "action": "start"})
+    play(p, 8)
+    struck = p.wait_for("strike")
     assert pid and _alive(pid)
     assert s.stop() == 0
+    p.wait_closed()
+    p.close()
     assert _gone(pid, 5.0)
+    db = sqlite3.connect(tmp_path / "recordings.sqlite3")
+    (status,), = db.execute("SELECT status FROM recordings").fetchall()
+    seqs = [seq for (seq,) in db.execute("SELECT seq FROM strikes")]
+    db.close()
+    assert status == "stopped" and struck["seq"] in seqs
+
+
+def test_a_simulated_haptic_device_joins_the_engine(tmp_path: Path) -> None:
+    with ServeProcess(tmp_path, "--no-realtime", "--no-viser", "--device", "sim://serve-test",
+                      secret=SECRET) as s:
+        p = Peer(s.ws_url("performer"), s.origin)
+        try:
+            health = p.wait_for("health", lambda m: bool(m["device"]
+                                                         and m["device"]["connected"]))
+            assert health["device"]["url"] == "sim://serve-test"
+            assert health["device"]["faults"] == []
+        finally:
+            p.close()
 
 
 def _alive(pid: int) -> bool:

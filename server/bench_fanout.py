@@ -1,0 +1,467 @@
+"""``carillon bench fanout``: strikes from one performer to many listeners, through the server.
+
+One run starts ``carillon serve`` (its engine, and its viser scene unless ``viser=False``) on
+loopback, then load generators as child processes (``python -m server.bench_fanout``): the
+listeners split across one or two processes, and the state viewers (teacher role, which gets
+the ~60 Hz binary state stream) in one more. Once every client is welcomed, a performer in this
+process plays a deterministic performance (``rate`` note-ons a second for ``seconds``, stepping
+through the clavier with a stride coprime to its size, so no bell is struck twice in a row).
+
+Every strike at every client is timed: its arrival on the client's ``time.monotonic()`` minus
+its ``server_t`` (the server's ``time.monotonic()`` when it fanned the strike out; the clock is
+shared by every process on the machine), so the latency is the fan-out's own: queues, sends,
+the kernel's loopback, the client's receive. Each client checks its strikes by ``seq``: none may
+be missing, none twice. CPU is read from ``/proc/<pid>/stat`` over the performance for the
+server, the engine and the load generators (% of one core). Everything is bounded: at most
+2000 listeners, 100 viewers, 120 s, loopback only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import gc
+import json
+import math
+import os
+import platform
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+MAX_LISTENERS = 2000
+MAX_VIEWERS = 100
+MAX_SECONDS = 120.0
+MAX_RATE = 50.0  # note-ons a second (the server's per-connection rate limit is 200)
+LISTENERS_PER_PROCESS = 500  # past this, a second load process (the machine has few cores)
+STRIDE = 17  # steps through the clavier; coprime to the key counts of the shipped profiles
+QUIET_S = 1.0  # after the last note: no new strike for this long ends the performance
+SETTLE_MAX_S = 10.0
+CONNECT_CONCURRENCY = 64  # handshakes in flight per load process
+DRAIN_TIMEOUT_S = 20.0  # for every client to have the last strike once the performer has it
+
+
+def performance(keys: list[int], seconds: float, rate: float) -> list[tuple[float, int, int]]:
+    """The performer's note-ons: (time from the start, s; written key; velocity 40–119)."""
+    stride = STRIDE if math.gcd(STRIDE, len(keys)) == 1 else 1
+    return [(k / rate, keys[(k * stride) % len(keys)], 40 + (k * 37) % 80)
+            for k in range(int(seconds * rate))]
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU time of a process (all its threads) so far, s."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def open_files_limit(pid: int) -> int:
+    """A process's soft limit on open files."""
+    for line in Path(f"/proc/{pid}/limits").read_text().splitlines():
+        if line.startswith("Max open files"):
+            soft = line.split()[3]
+            return sys.maxsize if soft == "unlimited" else int(soft)
+    raise RuntimeError(f"no open-file limit in /proc/{pid}/limits")
+
+
+def raise_open_files(need: int) -> int:
+    """Raise this process's soft open-file limit to ``need`` (children inherit it)."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and soft < need:
+        if hard != resource.RLIM_INFINITY and hard < need:
+            raise RuntimeError(f"{need} open files needed, the hard limit is {hard}")
+        resource.setrlimit(resource.RLIMIT_NOFILE, (need, hard))
+        soft = need
+    return int(soft)
+
+
+def machine() -> str:
+    model = "unknown CPU"
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.partition(":")[2].strip()
+                break
+    return (f"{os.cpu_count()} cpu, {model}; Linux {os.uname().release}; "
+            f"Python {platform.python_version()}")
+
+
+def _pcts(values: np.ndarray) -> dict[str, float]:
+    if values.size == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    p50, p99 = np.percentile(values, [50, 99])
+    return {"p50": float(p50), "p99": float(p99), "max": float(values.max())}
+
+
+def bench_fanout(listeners: int = 1000, viewers: int = 10, seconds: float = 20.0,
+                 rate: float = 8.0, viser: bool = True, client: str = "asyncio"
+                 ) -> dict[str, Any]:
+    """One run; returns its figures (latencies in ms, CPU in % of one core, times in s)."""
+    from .serve_process import ServeProcess
+
+    if client not in CLIENTS:
+        raise ValueError(f"client {client!r}: one of {', '.join(CLIENTS)}")
+    if not (1 <= listeners <= MAX_LISTENERS and 0 <= viewers <= MAX_VIEWERS
+            and 0 < seconds <= MAX_SECONDS and 0 < rate <= MAX_RATE):
+        raise ValueError(f"listeners 1..{MAX_LISTENERS}, viewers 0..{MAX_VIEWERS}, seconds "
+                         f"up to {MAX_SECONDS:g}, rate up to {MAX_RATE:g} notes a second")
+    need = listeners + viewers + 512  # sockets, plus the server's own files and viser's
+    raise_open_files(need)
+    with tempfile.TemporaryDirectory() as tmp, ServeProcess(
+            Path(tmp), "--no-realtime", *(() if viser else ("--no-viser",))) as server:
+        if open_files_limit(server.proc.pid) < need:
+            raise RuntimeError(f"the server may open {open_files_limit(server.proc.pid)} "
+                               f"files, {need} are needed")
+        result = asyncio.run(_drive(server, listeners, viewers, seconds, rate, client))
+    result["viser"] = viser
+    result["client"] = client
+    return result
+
+
+class _Child:
+    """A load process, spoken to in lines on its stdin and stdout."""
+
+    def __init__(self, proc: asyncio.subprocess.Process, role: str, count: int) -> None:
+        self.proc = proc
+        self.role = role
+        self.count = count
+
+    @classmethod
+    async def start(cls, role: str, count: int, url: str, origin: str, client: str
+                    ) -> _Child:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "server.bench_fanout", "--clients", str(count), "--role",
+            role, "--url", url, "--origin", origin, "--client", client, stdin=asyncio.subprocess.PIPE,
+            stdout=asyncio.subprocess.PIPE, limit=1 << 28)
+        return cls(proc, role, count)
+
+    def say(self, line: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(f"{line}\n".encode())
+
+    async def expect(self, word: str, timeout_s: float) -> list[str]:
+        assert self.proc.stdout is not None
+        line = await asyncio.wait_for(self.proc.stdout.readline(), timeout_s)
+        parts = line.decode().split(" ", 1)
+        if parts[0].strip() != word:
+            raise RuntimeError(f"load process ({self.role}): expected {word!r}, got "
+                               f"{line[:200]!r} (exit {self.proc.returncode})")
+        return [p.strip() for p in parts[1:]]
+
+    def stop(self) -> None:
+        if self.proc.returncode is None:
+            self.proc.kill()
+
+
+async def _drive(server: Any, listeners: int, viewers: int, seconds: float, rate: float,
+                 client: str) -> dict[str, Any]:
+    from websockets.asyncio.client import connect
+    from websockets.typing import Origin
+
+    procs = max(1, math.ceil(listeners / LISTENERS_PER_PROCESS))
+    shares = [listeners // procs + (1 if i < listeners % procs else 0) for i in range(procs)]
+    children: list[_Child] = []
+    try:
+        for n in shares:
+            children.append(await _Child.start("listener", n, server.ws_url("listener"),
+                                               server.origin, client))
+        if viewers:
+            children.append(await _Child.start("teacher", viewers, server.ws_url("teacher"),
+                                               server.origin, client))
+        for c in children:
+            await c.expect("started", 60.0)
+        async with connect(server.ws_url("performer"), origin=Origin(server.origin),
+                           compression=None, proxy=None, max_size=1 << 22) as performer:
+            welcome = json.loads(await performer.recv())
+            assert welcome["type"] == "welcome", welcome
+            baseline = welcome["last_seq"]
+            engine_pid = welcome["engine"]["pid"]
+            keys = [b["key_midi"] for b in welcome["instrument"]["bells"]]
+            await performer.send(json.dumps({"type": "subscribe", "state": False}))
+            heard = _Heard(baseline)
+            hearing = asyncio.create_task(heard.listen(performer))
+
+            connecting = time.monotonic()
+            for c in children:
+                c.say("connect")
+            for c in children:
+                await c.expect("ready", 300.0)
+            connect_s = time.monotonic() - connecting
+
+            pids = {"server": server.proc.pid, "engine": engine_pid}
+            pids.update({f"client{i}": c.proc.pid for i, c in enumerate(children)})
+            cpu0 = {k: cpu_s(p) for k, p in pids.items()}
+            notes = performance(keys, seconds, rate)
+            t0 = time.monotonic()
+            for at, key, velocity in notes:
+                delay = t0 + at - time.monotonic()
+                if delay > 0:
+                    await asyncio.sleep(delay)  # the performance's rhythm
+                await performer.send(json.dumps({"type": "note", "key": key,
+                                                 "velocity": velocity}))
+            end = time.monotonic() + SETTLE_MAX_S
+            while time.monotonic() < end and time.monotonic() - heard.last_at < QUIET_S:
+                await asyncio.sleep(0.05)  # a bench's poll, bounded by SETTLE_MAX_S
+            t1 = time.monotonic()
+            cpu1 = {k: cpu_s(p) for k, p in pids.items()}
+            final = heard.last_seq
+            hearing.cancel()
+        for c in children:
+            c.say(f"stop {final} {t0!r} {t1!r}")
+        reports = []
+        for c in children:
+            (text,) = await c.expect("result", DRAIN_TIMEOUT_S + 60.0)
+            reports.append(json.loads(text))
+        for c in children:
+            await asyncio.wait_for(c.proc.wait(), 30.0)
+    finally:
+        for c in children:
+            c.stop()
+    cpu = {k: 100.0 * (cpu1[k] - cpu0[k]) / (t1 - t0) for k in pids}
+    listen = [r for r in reports if r["role"] == "listener"]
+    watch = [r for r in reports if r["role"] == "teacher"]
+
+    def total(rs: list[dict[str, Any]], key: str) -> int:
+        return sum(int(r[key]) for r in rs)
+
+    def latencies(rs: list[dict[str, Any]]) -> np.ndarray:
+        return np.asarray([x for r in rs for x in r["latency_ms"]], float)
+
+    hz = [h for r in watch for h in r["frames_hz"]]
+    return {
+        "listeners": listeners, "viewers": viewers, "seconds": seconds, "rate": rate,
+        "notes": len(notes), "strikes": final - baseline,
+        "delivered": total(listen, "delivered"), "lost": total(listen, "lost"),
+        "duplicated": total(listen, "duplicated"),
+        "latency_ms": _pcts(latencies(listen)),
+        "viewer_delivered": total(watch, "delivered"), "viewer_lost": total(watch, "lost"),
+        "viewer_duplicated": total(watch, "duplicated"),
+        "viewer_latency_ms": _pcts(latencies(watch)),
+        "viewer_frames_hz": float(np.mean(hz)) if hz else math.nan,
+        "viewer_frames_hz_min": float(np.min(hz)) if hz else math.nan,
+        "closed_early": total(reports, "closed_early"),
+        "server_cpu_pct": cpu["server"], "engine_cpu_pct": cpu["engine"],
+        "clients_cpu_pct": sum(v for k, v in cpu.items() if k.startswith("client")),
+        "client_processes": len(children), "connect_s": connect_s,
+        "performance_s": t1 - t0, "machine": machine(),
+    }
+
+
+class _Heard:
+    """The performer's own strikes: the newest number, and when it came."""
+
+    def __init__(self, baseline: int) -> None:
+        self.last_seq = baseline
+        self.last_at = time.monotonic()
+
+    async def listen(self, ws: Any) -> None:
+        async for raw in ws:
+            if isinstance(raw, str) and raw.startswith('{"type":"strike"'):
+                self.last_seq = max(self.last_seq, int(json.loads(raw)["seq"]))
+                self.last_at = time.monotonic()
+
+
+# --- the load, run as a child process ---------------------------------------------------------
+class _Client:
+    """One connection's tally: strike numbers and latencies, state-frame arrivals."""
+
+    def __init__(self) -> None:
+        self.baseline: int | None = None  # the welcome's last_seq
+        self.welcomed = asyncio.Event()
+        self.seqs: list[int] = []
+        self.latency_ms: list[float] = []
+        self.frames: list[float] = []
+        self.closed_early = False
+        self.caught_up = asyncio.Event()
+        self.final = sys.maxsize
+
+    def text(self, raw: str | bytes, now: float) -> None:
+        msg = json.loads(raw)
+        kind = msg["type"]
+        if kind == "strike":
+            seq = msg["seq"]
+            self.seqs.append(seq)
+            self.latency_ms.append((now - msg["server_t"]) * 1e3)
+            if seq >= self.final:
+                self.caught_up.set()
+        elif kind == "welcome":
+            self.baseline = int(msg["last_seq"])
+            self.welcomed.set()
+
+    def ended(self, stopping: bool) -> None:
+        if not stopping:
+            self.closed_early = True
+        self.welcomed.set()
+        self.caught_up.set()
+
+    def report(self, final: int, t0: float, t1: float) -> tuple[int, int, int, float]:
+        """(delivered, lost, duplicated, state frames a second over [t0, t1])."""
+        got = set(self.seqs)
+        first = final if self.baseline is None else self.baseline
+        lost = len(set(range(first + 1, final + 1)) - got)
+        frames = sum(1 for t in self.frames if t0 <= t <= t1)
+        return len(got), lost, len(self.seqs) - len(got), frames / (t1 - t0)
+
+
+async def _asyncio_client(url: str, origin: str, tally: _Client, stop: asyncio.Event) -> None:
+    """A connection through the ``websockets`` asyncio client (a task per connection)."""
+    from websockets.asyncio.client import connect
+    from websockets.exceptions import ConnectionClosed
+    from websockets.typing import Origin
+
+    monotonic = time.monotonic
+    try:
+        async with connect(url, origin=Origin(origin), compression=None, proxy=None,
+                           max_size=1 << 22, ping_interval=None, open_timeout=120,
+                           close_timeout=2) as ws:
+            async for raw in ws:
+                now = monotonic()
+                if isinstance(raw, bytes):
+                    tally.frames.append(now)
+                else:
+                    tally.text(raw, now)
+    except (ConnectionClosed, OSError):
+        pass
+    finally:
+        tally.ended(stop.is_set())
+
+
+class _SansIOClient(asyncio.Protocol):
+    """A connection through the ``websockets`` sans-I/O protocol under a bare asyncio
+    protocol: each message is handled in ``data_received``, with no task to wake, so one
+    load process can stand in for more browsers on a small machine."""
+
+    def __init__(self, url: str, origin: str, tally: _Client, stop: asyncio.Event) -> None:
+        from websockets.client import ClientProtocol
+        from websockets.typing import Origin
+        from websockets.uri import parse_uri
+
+        self.ws = ClientProtocol(parse_uri(url), origin=Origin(origin), max_size=1 << 22)
+        self.tally = tally
+        self.stop = stop
+        self.transport: asyncio.Transport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        assert isinstance(transport, asyncio.Transport)
+        self.transport = transport
+        self.ws.send_request(self.ws.connect())
+        transport.write(b"".join(self.ws.data_to_send()))
+
+    def data_received(self, data: bytes) -> None:
+        from websockets.frames import OP_BINARY, OP_TEXT, Frame
+
+        now = time.monotonic()
+        self.ws.receive_data(data)
+        for event in self.ws.events_received():
+            if isinstance(event, Frame):
+                if event.opcode is OP_TEXT:
+                    self.tally.text(bytes(event.data), now)
+                elif event.opcode is OP_BINARY:
+                    self.tally.frames.append(now)
+            elif self.ws.handshake_exc is not None:
+                self.tally.ended(False)
+        out = self.ws.data_to_send()  # pongs, the closing handshake
+        if out and self.transport is not None:
+            self.transport.write(b"".join(out))
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.tally.ended(self.stop.is_set())
+
+
+async def _sansio_client(url: str, origin: str, tally: _Client, stop: asyncio.Event) -> None:
+    from urllib.parse import urlparse
+
+    u = urlparse(url)
+    loop = asyncio.get_running_loop()
+    try:
+        await loop.create_connection(lambda: _SansIOClient(url, origin, tally, stop),
+                                     u.hostname or "127.0.0.1", u.port or 80)
+    except OSError:
+        tally.ended(False)
+
+
+CLIENTS = {"asyncio": _asyncio_client, "sansio": _sansio_client}
+
+
+async def _load(role: str, count: int, url: str, origin: str, kind: str) -> None:
+    loop = asyncio.get_running_loop()
+
+    async def line() -> list[str]:
+        text: str = await loop.run_in_executor(None, sys.stdin.readline)
+        return text.split()
+
+    print("started", flush=True)
+    if await line() != ["connect"]:
+        return
+    tallies = [_Client() for _ in range(count)]
+    gate = asyncio.Semaphore(CONNECT_CONCURRENCY)
+    stop = asyncio.Event()
+    client = CLIENTS[kind]
+
+    async def one(tally: _Client) -> None:
+        async with gate:
+            opening = asyncio.ensure_future(client(url, origin, tally, stop))
+            await tally.welcomed.wait()
+        await opening
+
+    started = time.monotonic()
+    tasks = [asyncio.create_task(one(t)) for t in tallies]
+    await asyncio.wait_for(asyncio.gather(*(t.welcomed.wait() for t in tallies)), 300.0)
+    gc.freeze()  # what the connections hold is old now: keep collections short
+    print(f"ready {time.monotonic() - started:.3f}", flush=True)
+    word, final, t0, t1 = await line()
+    assert word == "stop"
+    for t in tallies:
+        t.final = int(final)
+        if t.baseline is None or t.baseline >= t.final or (t.seqs and max(t.seqs) >= t.final):
+            t.caught_up.set()
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(asyncio.gather(*(t.caught_up.wait() for t in tallies)),
+                               DRAIN_TIMEOUT_S)
+    stop.set()
+    figures = [t.report(int(final), float(t0), float(t1)) for t in tallies]
+    result = {
+        "role": role, "clients": count,
+        "delivered": sum(f[0] for f in figures), "lost": sum(f[1] for f in figures),
+        "duplicated": sum(f[2] for f in figures),
+        "closed_early": sum(t.closed_early for t in tallies),
+        "frames_hz": [round(f[3], 3) for f in figures],
+        "latency_ms": [round(x, 4) for t in tallies for x in t.latency_ms],
+    }
+    print("result " + json.dumps(result), flush=True)
+    for task in tasks:
+        task.cancel()
+
+
+def _main() -> None:
+    p = argparse.ArgumentParser(prog="python -m server.bench_fanout",
+                                description="the load of `carillon bench fanout`")
+    p.add_argument("--clients", type=int, required=True)
+    p.add_argument("--role", choices=("listener", "teacher"), required=True)
+    p.add_argument("--url", required=True, help="ws://127.0.0.1:PORT/ws/ROOM?token=T")
+    p.add_argument("--origin", required=True)
+    p.add_argument("--client", choices=tuple(CLIENTS), default="asyncio")
+    a = p.parse_args()
+    if not 1 <= a.clients <= MAX_LISTENERS:
+        p.error(f"--clients 1..{MAX_LISTENERS}")
+    if not a.url.startswith("ws://127.0.0.1:"):
+        p.error("loopback only: --url ws://127.0.0.1:PORT/...")
+    raise_open_files(a.clients + 256)
+    try:
+        import uvloop  # a lighter load generator leaves more of the machine to the server
+    except ImportError:
+        asyncio.run(_load(a.role, a.clients, a.url, a.origin, a.client))
+    else:
+        uvloop.run(_load(a.role, a.clients, a.url, a.origin, a.client))
+    sys.stdout.flush()
+    os._exit(0)  # no orderly close of every connection: the figures are out
+
+
+if __name__ == "__main__":
+    _main()

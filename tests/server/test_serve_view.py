@@ -1,0 +1,80 @@
+"""The 3D view of a served room: the page through the app, the engine's own motion and strikes
+arriving as viser messages through the relay, under the room's tokens."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Iterator
+
+import httpx
+import numpy as np
+import pytest
+from websockets.asyncio.client import connect
+
+from server.serve_process import ServeProcess
+
+from .test_scene import CAMERA, VISER_SUBPROTOCOL, ViserClient, encode_viser, made, scene_update
+from .test_serve import SECRET, peer, play
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
+    with ServeProcess(tmp_path_factory.mktemp("view"), "--no-realtime", secret=SECRET) as s:
+        yield s
+
+
+def test_the_page_is_served_under_the_apps_origin(served: ServeProcess) -> None:
+    url = f"{served.base_url}/view/main/?token={served.token('listener')}"
+    r = httpx.get(url, follow_redirects=True)
+    assert r.status_code == 200 and "<html" in r.text.lower()
+    assert r.history[0].status_code == 307
+    assert r.url.params["websocket"].startswith(f"ws://{r.url.netloc.decode()}/view/main/ws?")
+    assert httpx.get(f"{served.base_url}/view/main/").status_code == 401
+
+
+def test_the_engine_moves_the_scene_and_a_strike_flashes_its_bell(served: ServeProcess
+                                                                  ) -> None:
+    ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")
+    performer = peer(served, "performer")
+
+    async def go() -> None:
+        async with connect(ws_url, subprotocols=[VISER_SUBPROTOCOL],
+                           additional_headers={"Origin": served.origin}) as ws:
+            client = ViserClient(ws)
+            for part in ("bells", "batons", "cranks", "clappers"):
+                await client.wait_for(made(f"/carillon/{part}"), 15.0)
+            await ws.send(encode_viser(CAMERA))
+            first = await client.wait_for(scene_update("/carillon/batons", "batched_wxyzs"))
+            await asyncio.to_thread(play, performer, 12)
+            lit = await client.wait_for(scene_update("/carillon/bells", "batched_colors"), 10.0)
+            colours = lit["updates"]["batched_colors"].reshape(-1, 3).astype(int)
+            resting = np.median(colours, axis=0)
+            assert (colours[11] > resting + 10).all()  # bell 12 lit, brighter by its velocity
+            assert (np.delete(colours, 11, axis=0) == resting).all()
+            moved = await client.wait_for(
+                lambda m: scene_update("/carillon/batons", "batched_wxyzs")(m)
+                and not np.allclose(m["updates"]["batched_wxyzs"],
+                                    first["updates"]["batched_wxyzs"]), 10.0)
+            assert moved
+
+    try:
+        performer.wait_for("welcome")
+        asyncio.run(go())
+    finally:
+        performer.close()
+
+
+def test_the_relay_refuses_a_bad_origin(served: ServeProcess) -> None:
+    ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")
+
+    async def go() -> int | None:
+        async with connect(ws_url, subprotocols=[VISER_SUBPROTOCOL],
+                           additional_headers={"Origin": "http://evil.example"}) as ws:
+            with contextlib.suppress(Exception):
+                await ws.recv()
+            return ws.close_code
+
+    assert asyncio.run(go()) == 4403
+
+
