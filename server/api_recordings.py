@@ -22,7 +22,6 @@ from starlette.background import BackgroundTask
 
 import profiles
 
-from . import export
 from .auth import Principal, require
 from .recordings import RecordingStore
 from .rooms import Room
@@ -145,6 +144,8 @@ async def export_midi(rec_id: int, request: Request, who: Annotated[Principal, r
     rec = _recording(request, rec_id, who)
     inst, recorded = _instruments(request, rec, profile)
     strikes = await asyncio.to_thread(_store(request).strikes, rec_id)
+    from . import export  # numpy/scipy/mido work: imported when first asked, not at start
+
     skipped: list[int] = []
     if recorded is not None:
         strikes, skipped = export.retarget(strikes, recorded, inst)
@@ -156,6 +157,8 @@ async def export_midi(rec_id: int, request: Request, who: Annotated[Principal, r
 
 def _midi_bytes(rec: dict[str, Any], strikes: list[dict[str, Any]],
                 inst: profiles.Instrument) -> bytes:
+    from . import export
+
     buf = io.BytesIO()
     export.to_midi(rec, strikes, inst).save(file=buf)
     return buf.getvalue()
@@ -170,6 +173,8 @@ async def export_wav(rec_id: int, request: Request, who: Annotated[Principal, re
     strikes = await asyncio.to_thread(_store(request).strikes, rec_id)
     if not strikes:
         raise HTTPException(409, f"recording {rec_id} has no strikes to render")
+    from . import export
+
     fd, name = tempfile.mkstemp(suffix=".wav")
     os.close(fd)
     report = await asyncio.to_thread(export.to_wav, name, strikes, inst, t0=rec["t0"],

@@ -8,6 +8,7 @@ leaves every recording flushed and marked stopped. Every route checks Origin, to
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import logging
 from collections.abc import AsyncIterator, Iterator, Mapping
@@ -48,10 +49,9 @@ def create_app(settings: Settings) -> FastAPI:
             room_id, inst, data_dir, settings.outbox_events, store, scene_factory,
             settings.device, settings.device_bells, settings.realtime,
             settings.spawn_engines))
-        api_profiles.warm_up()
-        try:
-            await app.state.rooms.create(settings.default_room,
-                                         app.state.library.instrument(settings.profile))
+        try:  # the editor's simulations compile while the engine starts, on the other core
+            await asyncio.gather(asyncio.to_thread(api_profiles.warm_up), app.state.rooms.create(
+                settings.default_room, app.state.library.instrument(settings.profile)))
             yield
         finally:
             await app.state.rooms.stop()
