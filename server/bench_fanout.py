@@ -31,7 +31,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -137,8 +137,8 @@ class _Child:
                     ) -> _Child:
         proc = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "server.bench_fanout", "--clients", str(count), "--role",
-            role, "--url", url, "--origin", origin, "--client", client, stdin=asyncio.subprocess.PIPE,
-            stdout=asyncio.subprocess.PIPE, limit=1 << 28)
+            role, "--url", url, "--origin", origin, "--client", client,
+            stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE, limit=1 << 28)
         return cls(proc, role, count)
 
     def say(self, line: str) -> None:
@@ -154,9 +154,10 @@ class _Child:
                                f"{line[:200]!r} (exit {self.proc.returncode})")
         return [p.strip() for p in parts[1:]]
 
-    def stop(self) -> None:
+    async def stop(self) -> None:
         if self.proc.returncode is None:
             self.proc.kill()
+        await self.proc.wait()
 
 
 async def _drive(server: Any, listeners: int, viewers: int, seconds: float, rate: float,
@@ -222,7 +223,7 @@ async def _drive(server: Any, listeners: int, viewers: int, seconds: float, rate
             await asyncio.wait_for(c.proc.wait(), 30.0)
     finally:
         for c in children:
-            c.stop()
+            await c.stop()
     cpu = {k: 100.0 * (cpu1[k] - cpu0[k]) / (t1 - t0) for k in pids}
     listen = [r for r in reports if r["role"] == "listener"]
     watch = [r for r in reports if r["role"] == "teacher"]
@@ -348,10 +349,9 @@ class _SansIOClient(asyncio.Protocol):
         self.transport: asyncio.Transport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        assert isinstance(transport, asyncio.Transport)
-        self.transport = transport
+        self.transport = cast(asyncio.Transport, transport)  # (uvloop's is no subclass)
         self.ws.send_request(self.ws.connect())
-        transport.write(b"".join(self.ws.data_to_send()))
+        self.transport.write(b"".join(self.ws.data_to_send()))
 
     def data_received(self, data: bytes) -> None:
         from websockets.frames import OP_BINARY, OP_TEXT, Frame

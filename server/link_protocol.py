@@ -84,16 +84,18 @@ def dumps(message: dict[str, Any]) -> str:
     return json.dumps(message, allow_nan=False, separators=(",", ":"))
 
 
-def loads(text: str | bytes) -> dict[str, Any]:
-    """Parse a text message into a dict with a string ``type``; ``LinkError`` otherwise."""
-    if len(text) > MAX_TEXT_BYTES:
-        raise LinkError(f"message of {len(text)} bytes exceeds {MAX_TEXT_BYTES}")
+def loads(text: str | bytes, max_bytes: int = MAX_TEXT_BYTES,
+          error: type[ValueError] = LinkError) -> dict[str, Any]:
+    """Parse a text message into a dict with a string ``type``; ``error`` (``LinkError``)
+    naming what is wrong otherwise. The browser protocol parses its messages with it too."""
+    if len(text) > max_bytes:
+        raise error(f"message of {len(text)} bytes exceeds {max_bytes}")
     try:
         msg = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise LinkError(f"not JSON: {e}") from None
+        raise error(f"not JSON: {e}") from None
     if not isinstance(msg, dict) or not isinstance(msg.get("type"), str):
-        raise LinkError("a message is a JSON object with a string 'type'")
+        raise error("a message is a JSON object with a string 'type'")
     return msg
 
 

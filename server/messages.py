@@ -130,14 +130,7 @@ SERVER_TYPES = ("welcome", "strike", "strikes", "cue", "health", "fault", "engin
 
 def parse(text: str | bytes, role: str) -> Any:
     """One message from a browser, checked for size, shape, fields and the role's permission."""
-    if len(text) > MAX_MESSAGE_BYTES:
-        raise MessageError(f"message of {len(text)} bytes exceeds {MAX_MESSAGE_BYTES}")
-    try:
-        raw = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise MessageError(f"not JSON: {e}") from None
-    if not isinstance(raw, dict) or not isinstance(raw.get("type"), str):
-        raise MessageError("a message is a JSON object with a string 'type'")
+    raw = link.loads(text, MAX_MESSAGE_BYTES, MessageError)
     kind = raw["type"]
     if kind not in CLIENT_TYPES:
         raise MessageError(f"unknown message type {kind[:40]!r} (expected one of "

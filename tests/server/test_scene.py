@@ -278,8 +278,9 @@ def test_a_strike_flashes_its_bell_then_it_fades(scene: RoomScene) -> None:
     run(go())
 
 
-def test_a_share_url_request_reaches_no_handler_and_opens_no_tunnel(
-        scene: RoomScene, monkeypatch: pytest.MonkeyPatch) -> None:
+def ask_for_a_share_url(scene: RoomScene, url: str, headers: dict[str, str],
+                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Send viser's share requests and see that no tunnel is made and no share URL comes."""
     tunnel_made = threading.Event()
 
     class NoTunnel:
@@ -292,18 +293,24 @@ def test_a_share_url_request_reaches_no_handler_and_opens_no_tunnel(
     scene.viser.on_client_connect(lambda client: connected.set())
 
     async def go() -> None:
-        async with connect(scene.url, subprotocols=[VISER_SUBPROTOCOL],
-                           additional_headers=scene.relay_headers) as ws:
+        async with connect(url, subprotocols=[VISER_SUBPROTOCOL],
+                           additional_headers=headers) as ws:
             client = ViserClient(ws)
             await client.wait_for(lambda m: m["type"] == "ReplayDoneMessage")
-            await ws.send(encode_viser({"type": "ShareUrlRequest"}))
-            await ws.send(encode_viser(CAMERA))  # handled after the request: a barrier
+            for kind in ("ShareUrlRequest", "ShareUrlDisconnect"):
+                await ws.send(encode_viser({"type": kind}))
+            await ws.send(encode_viser(CAMERA))  # handled after the requests: a barrier
             assert await asyncio.to_thread(connected.wait, 5.0)
             await client.drain(0.5)
             assert not [m for m in client.seen if m["type"] == "ShareUrlUpdated"]
     run(go())
     assert not tunnel_made.is_set()
     assert scene.viser._share_tunnel is None
+
+
+def test_a_share_url_request_reaches_no_handler_and_opens_no_tunnel(
+        scene: RoomScene, monkeypatch: pytest.MonkeyPatch) -> None:
+    ask_for_a_share_url(scene, scene.url, scene.relay_headers, monkeypatch)
 
 
 def test_set_instrument_rebuilds_for_another_profile() -> None:

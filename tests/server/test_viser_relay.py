@@ -17,7 +17,6 @@ import httpx
 import numpy as np
 import pytest
 import uvicorn
-import viser
 from fastapi import FastAPI
 from viser import infra
 from websockets.asyncio.client import connect
@@ -33,6 +32,7 @@ from tests.server.test_scene import (
     CAMERA,
     VISER_SUBPROTOCOL,
     ViserClient,
+    ask_for_a_share_url,
     encode_viser,
     frame,
     made,
@@ -205,30 +205,7 @@ def test_the_scene_updates_and_strikes_come_through_the_relay(site: Site) -> Non
 
 def test_a_share_request_through_the_relay_gets_nowhere(
         site: Site, monkeypatch: pytest.MonkeyPatch) -> None:
-    tunnel_made = threading.Event()
-
-    class NoTunnel:
-        def __init__(self, *args: object) -> None:
-            tunnel_made.set()
-            raise RuntimeError("no tunnels in tests")
-
-    monkeypatch.setattr(viser._viser, "ViserTunnel", NoTunnel)
-    connected = threading.Event()
-    site.scene.viser.on_client_connect(lambda client: connected.set())
-
-    async def go() -> None:
-        async with connect(view(site, site.token()), subprotocols=[VISER_SUBPROTOCOL]) as ws:
-            client = ViserClient(ws)
-            await client.wait_for(lambda m: m["type"] == "ReplayDoneMessage")
-            for kind in ("ShareUrlRequest", "ShareUrlDisconnect"):
-                await ws.send(encode_viser({"type": kind}))
-            await ws.send(encode_viser(CAMERA))  # passes: the connection is still good
-            assert await asyncio.to_thread(connected.wait, 5.0)
-            await client.drain(0.5)
-            assert not [m for m in client.seen if m["type"] == "ShareUrlUpdated"]
-    run(go())
-    assert not tunnel_made.is_set()
-    assert site.scene.viser._share_tunnel is None
+    ask_for_a_share_url(site.scene, view(site, site.token()), {}, monkeypatch)
 
 
 @pytest.mark.parametrize(("message", "code"), [
