@@ -57,7 +57,10 @@ def create_app(settings: Settings) -> FastAPI:
             await app.state.rooms.stop()
             store.close()
 
-    app = FastAPI(title="Haptic Carillon", version="1", lifespan=lifespan)
+    # No interactive docs pages (they would be pages without a token); the OpenAPI document is
+    # public, as the static scripts are: neither holds anything of a room.
+    app = FastAPI(title="Haptic Carillon", version="1", lifespan=lifespan, docs_url=None,
+                  redoc_url=None, openapi_url="/api/openapi.json")
     app.state.settings = settings
     app.state.authority = Authority(settings.secret, settings.token_ttl_s)
     app.state.library = ProfileLibrary(data_dir)

@@ -51,6 +51,12 @@ def test_invites_then_ready(served: ServeProcess) -> None:
         assert f"/{page}/main?token=" in served.invites[role]
         r = httpx.get(served.invites[role])
         assert r.status_code == 200 and "Haptic Carillon" in r.text
+        assert httpx.get(served.invites[role].split("?")[0]).status_code == 401
+    other = served.invites["listener"].replace("/listen/", "/play/")
+    assert httpx.get(other).status_code == 403  # a listener's token opens no player's page
+    paths = httpx.get(f"{served.base_url}/api/openapi.json").json()["paths"]
+    assert {"/api/rooms", "/api/profiles", "/api/recordings"} <= set(paths)
+    assert httpx.get(f"{served.base_url}/docs").status_code == 404
 
 
 def test_performer_plays_listener_hears_teacher_sees(served: ServeProcess) -> None:
