@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import gc
 import ipaddress
 import logging
 import os
@@ -71,10 +72,8 @@ def run(args: argparse.Namespace) -> int:
     if not _is_loopback(args.host):
         print(f"carillon: warning: serving on {args.host}, beyond this machine: put a TLS "
               f"proxy in front of it (tokens travel in the links)", file=sys.stderr, flush=True)
-    sock = socket.socket(socket.AF_INET6 if ":" in args.host else socket.AF_INET)
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
-        sock.bind((args.host, args.port))
+        sock = listening_socket(args.host, args.port)
     except OSError as e:
         raise CommandError(f"cannot bind {args.host}:{args.port}: {e.strerror}") from None
     port = sock.getsockname()[1]
@@ -119,6 +118,21 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def listening_socket(host: str, port: int) -> socket.socket:
+    """The server's socket. IPPROTO_TCP is named: asyncio sets TCP_NODELAY only on sockets made
+    so, and without it a strike written behind an unacknowledged state frame waits for the
+    peer's delayed ACK (40 ms)."""
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET,
+                         socket.SOCK_STREAM, socket.IPPROTO_TCP)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
 async def _announce(server: Any, app: Any, invites_for: Any) -> None:
     """Print the invites and ``ready`` once the app listens and the default room's engine
     answers."""
@@ -127,6 +141,10 @@ async def _announce(server: Any, app: Any, invites_for: Any) -> None:
     settings = app.state.settings
     room = app.state.rooms.get(settings.default_room)
     await room.wait_ready(READY_TIMEOUT_S)
+    # what start-up made lives as long as the server: out of the collector's sight, so that a
+    # full collection during a performance has little to walk (100-250 ms here otherwise)
+    gc.collect()
+    gc.freeze()
     for role, url in invites_for(app, settings.default_room).items():
         print(f"{role}: {url}", flush=True)
     print("ready", flush=True)
