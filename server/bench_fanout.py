@@ -2,10 +2,15 @@
 
 One run starts ``carillon serve`` (its engine, and its viser scene unless ``viser=False``) on
 loopback, then load generators as child processes (``python -m server.bench_fanout``): the
-listeners split across one or two processes, and the state viewers (teacher role, which gets
-the ~60 Hz binary state stream) in one more. Once every client is welcomed, a performer in this
-process plays a deterministic performance (``rate`` note-ons a second for ``seconds``, stepping
-through the clavier with a stride coprime to its size, so no bell is struck twice in a row).
+listeners, at most 500 a process, and the state viewers (teacher role, which gets the ~60 Hz
+binary state stream) in one more. Once every client is welcomed, a performer in this process
+plays a deterministic performance (``rate`` note-ons a second for ``seconds``, stepping through
+the clavier with a stride coprime to its size, so no bell is struck twice in a row).
+
+The clients are ``light`` (the default: websockets' sans-I/O protocol for the handshake and the
+pongs, the server's frames read in ``data_received``, no task per connection) or ``asyncio``
+(the websockets asyncio client, a task per connection, about twice the CPU a message). The
+machine is shared: what a client spends is taken from the server it measures.
 
 Every strike at every client is timed: its arrival on the client's ``time.monotonic()`` minus
 its ``server_t`` (the server's ``time.monotonic()`` when it fanned the strike out; the clock is
@@ -82,6 +87,7 @@ def raise_open_files(need: int) -> int:
 
 
 def machine() -> str:
+    """CPUs, CPU model, kernel and Python, for the record."""
     model = "unknown CPU"
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -100,9 +106,11 @@ def _pcts(values: np.ndarray) -> dict[str, float]:
 
 
 def bench_fanout(listeners: int = 1000, viewers: int = 10, seconds: float = 20.0,
-                 rate: float = 8.0, viser: bool = True, client: str = "asyncio"
+                 rate: float = 8.0, viser: bool = True, client: str = "light"
                  ) -> dict[str, Any]:
-    """One run; returns its figures (latencies in ms, CPU in % of one core, times in s)."""
+    """One run: ``listeners`` and ``viewers`` connections, ``rate`` notes a second for
+    ``seconds`` (s), the server with or without its viser scene, ``client`` one of
+    ``CLIENTS``. Returns the figures: latencies in ms, CPU in % of one core, times in s."""
     from .serve_process import ServeProcess
 
     if client not in CLIENTS:
@@ -282,7 +290,17 @@ class _Client:
         self.caught_up = asyncio.Event()
         self.final = sys.maxsize
 
-    def text(self, raw: str | bytes, now: float) -> None:
+    def text(self, raw: bytes, now: float) -> None:
+        if raw.startswith(b'{"type":"strike"'):  # (``messages.dumps``: compact, in order)
+            i = raw.index(b',"seq":') + 7
+            j = raw.index(b',"server_t":', i)
+            seq = int(raw[i:j])
+            server_t = float(raw[j + 12:raw.index(b",", j + 12)])
+            self.seqs.append(seq)
+            self.latency_ms.append((now - server_t) * 1e3)
+            if seq >= self.final:
+                self.caught_up.set()
+            return
         msg = json.loads(raw)
         kind = msg["type"]
         if kind == "strike":
@@ -321,22 +339,24 @@ async def _asyncio_client(url: str, origin: str, tally: _Client, stop: asyncio.E
         async with connect(url, origin=Origin(origin), compression=None, proxy=None,
                            max_size=1 << 22, ping_interval=None, open_timeout=120,
                            close_timeout=2) as ws:
-            async for raw in ws:
+            while True:
+                raw = await ws.recv(decode=False)  # (text stays bytes, as in the other client)
                 now = monotonic()
-                if isinstance(raw, bytes):
-                    tally.frames.append(now)
-                else:
+                if raw.startswith(b"{"):
                     tally.text(raw, now)
+                else:
+                    tally.frames.append(now)
     except (ConnectionClosed, OSError):
         pass
     finally:
         tally.ended(stop.is_set())
 
 
-class _SansIOClient(asyncio.Protocol):
-    """A connection through the ``websockets`` sans-I/O protocol under a bare asyncio
-    protocol: each message is handled in ``data_received``, with no task to wake, so one
-    load process can stand in for more browsers on a small machine."""
+class _LightClient(asyncio.Protocol):
+    """A lighter stand-in for a browser: the ``websockets`` sans-I/O protocol writes the
+    handshake request and checks the response (and masks the pongs), and the server's frames
+    (unmasked, unfragmented: RFC 6455 section 5.2) are read here, in ``data_received``, with no
+    task to wake. The machine is shared with the server: a cheaper client measures it better."""
 
     def __init__(self, url: str, origin: str, tally: _Client, stop: asyncio.Event) -> None:
         from websockets.client import ClientProtocol
@@ -347,6 +367,9 @@ class _SansIOClient(asyncio.Protocol):
         self.tally = tally
         self.stop = stop
         self.transport: asyncio.Transport | None = None
+        self.head = b""  # the handshake response, until it is whole
+        self.open = False
+        self.rest = b""  # the start of a frame not yet whole
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.Transport, transport)  # (uvloop's is no subclass)
@@ -354,39 +377,72 @@ class _SansIOClient(asyncio.Protocol):
         self.transport.write(b"".join(self.ws.data_to_send()))
 
     def data_received(self, data: bytes) -> None:
-        from websockets.frames import OP_BINARY, OP_TEXT, Frame
-
         now = time.monotonic()
-        self.ws.receive_data(data)
-        for event in self.ws.events_received():
-            if isinstance(event, Frame):
-                if event.opcode is OP_TEXT:
-                    self.tally.text(bytes(event.data), now)
-                elif event.opcode is OP_BINARY:
-                    self.tally.frames.append(now)
-            elif self.ws.handshake_exc is not None:
-                self.tally.ended(False)
-        out = self.ws.data_to_send()  # pongs, the closing handshake
+        if not self.open:
+            self.head += data
+            end = self.head.find(b"\r\n\r\n")
+            if end < 0:
+                return
+            self.ws.receive_data(self.head[:end + 4])
+            self.ws.events_received()
+            if self.ws.handshake_exc is not None:
+                self._fail()
+                return
+            self.open, data, self.head = True, self.head[end + 4:], b""
+        buf = self.rest + data if self.rest else data
+        pos, n = 0, len(buf)
+        while n - pos >= 2:
+            first, length, start = buf[pos], buf[pos + 1], pos + 2
+            if length & 0x80 or not first & 0x80:  # masked or fragmented: not from a server
+                self._fail()
+                return
+            if length == 126:
+                length, start = int.from_bytes(buf[pos + 2:pos + 4]), pos + 4
+            elif length == 127:
+                length, start = int.from_bytes(buf[pos + 2:pos + 10]), pos + 10
+            if start + length > n:
+                break
+            opcode, payload = first & 0x0F, buf[start:start + length]
+            if opcode == 1:
+                self.tally.text(payload, now)
+            elif opcode == 2:
+                self.tally.frames.append(now)
+            elif opcode == 9:
+                self.ws.send_pong(payload)
+                self._flush()
+            elif opcode == 8:
+                self._fail()
+                return
+            pos = start + length
+        self.rest = buf[pos:]
+
+    def _flush(self) -> None:
+        out = self.ws.data_to_send()
         if out and self.transport is not None:
             self.transport.write(b"".join(out))
+
+    def _fail(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+        self.tally.ended(self.stop.is_set())
 
     def connection_lost(self, exc: Exception | None) -> None:
         self.tally.ended(self.stop.is_set())
 
 
-async def _sansio_client(url: str, origin: str, tally: _Client, stop: asyncio.Event) -> None:
+async def _light_client(url: str, origin: str, tally: _Client, stop: asyncio.Event) -> None:
     from urllib.parse import urlparse
 
     u = urlparse(url)
     loop = asyncio.get_running_loop()
     try:
-        await loop.create_connection(lambda: _SansIOClient(url, origin, tally, stop),
+        await loop.create_connection(lambda: _LightClient(url, origin, tally, stop),
                                      u.hostname or "127.0.0.1", u.port or 80)
     except OSError:
         tally.ended(False)
 
 
-CLIENTS = {"asyncio": _asyncio_client, "sansio": _sansio_client}
+CLIENTS = {"light": _light_client, "asyncio": _asyncio_client}
 
 
 async def _load(role: str, count: int, url: str, origin: str, kind: str) -> None:

@@ -230,7 +230,7 @@ def _profile_parsers(sub: Any) -> None:
 
 def _bench_parsers(sub: Any) -> None:
     bench = sub.add_parser("bench", help="timings")
-    cmds = bench.add_subparsers(dest="what", required=True, metavar="dynamics|loop")
+    cmds = bench.add_subparsers(dest="what", required=True, metavar="dynamics|loop|fanout")
     p = cmds.add_parser("dynamics", help="ns per bell-step: numba, numpy, solve_ivp")
     p.add_argument("--profile", default="canberra", metavar="NAME")
     p.add_argument("--seconds", type=positive_float, default=0.5, metavar="S",
@@ -245,6 +245,61 @@ def _bench_parsers(sub: Any) -> None:
                    help="WebSocket clients of the load (default 200)")
     _output_options(p, plot=False)
     p.set_defaults(run=run_bench_loop)
+    p = cmds.add_parser("fanout", help="strike delivery from one performer to many listeners")
+    p.add_argument("--listeners", type=int, default=1000, metavar="N",
+                   help="listener connections (default 1000, at most 2000)")
+    p.add_argument("--viewers", type=int, default=10, metavar="V",
+                   help="state-stream viewers, teacher role (default 10, at most 100)")
+    p.add_argument("--seconds", type=positive_float, default=20.0, metavar="S",
+                   help="length of the performance (default 20, at most 120)")
+    p.add_argument("--rate", type=positive_float, default=8.0, metavar="R",
+                   help="notes a second (default 8, at most 50)")
+    p.add_argument("--no-viser", action="store_true", help="serve without the 3D view")
+    p.add_argument("--client", choices=("light", "asyncio"), default="light",
+                   help="load generator: frames read by hand under the websockets sans-I/O "
+                        "handshake (default), or the websockets asyncio client")
+    _output_options(p, plot=False)
+    p.set_defaults(run=run_bench_fanout)
+
+
+def run_bench_fanout(args: argparse.Namespace) -> int:
+    """``carillon bench fanout``: ``server.bench_fanout.bench_fanout``."""
+    from server.bench_fanout import MAX_LISTENERS, MAX_RATE, MAX_SECONDS, MAX_VIEWERS, bench_fanout
+
+    if not 1 <= args.listeners <= MAX_LISTENERS:
+        raise CommandError(f"--listeners must be within 1..{MAX_LISTENERS}, got {args.listeners}")
+    if not 0 <= args.viewers <= MAX_VIEWERS:
+        raise CommandError(f"--viewers must be within 0..{MAX_VIEWERS}, got {args.viewers}")
+    if args.seconds > MAX_SECONDS or args.rate > MAX_RATE:
+        raise CommandError(f"--seconds at most {MAX_SECONDS:g}, --rate at most {MAX_RATE:g}")
+    r = bench_fanout(args.listeners, args.viewers, args.seconds, args.rate,
+                     viser=not args.no_viser, client=args.client)
+    if args.json:
+        print_json(r)
+        return 0
+
+    def ms(d: dict[str, float]) -> list[str]:
+        return [f"{d[k]:.1f}" if math.isfinite(d[k]) else "-" for k in ("p50", "p99", "max")]
+
+    rows = [("listeners", r["listeners"], r["delivered"], r["lost"], r["duplicated"],
+             *ms(r["latency_ms"]))]
+    if r["viewers"]:
+        rows.append(("viewers", r["viewers"], r["viewer_delivered"], r["viewer_lost"],
+                     r["viewer_duplicated"], *ms(r["viewer_latency_ms"])))
+    print(f"bench fanout: {r['strikes']} strikes from {r['notes']} notes in {r['seconds']:g} s "
+          f"({r['rate']:g} a second), viser {'on' if r['viser'] else 'off'}, "
+          f"{r['client']} clients in {r['client_processes']} processes")
+    print(table(["clients", "n", "strikes delivered", "lost", "duplicated", "latency ms p50",
+                 "p99", "max"], rows))
+    if r["viewers"]:
+        print(f"state frames per viewer: {r['viewer_frames_hz']:.1f} Hz "
+              f"(least {r['viewer_frames_hz_min']:.1f})")
+    print(f"CPU, % of one core: server {r['server_cpu_pct']:.0f}, engine "
+          f"{r['engine_cpu_pct']:.0f}, load generators {r['clients_cpu_pct']:.0f}")
+    print(f"connect: {r['connect_s']:.2f} s for {r['listeners'] + r['viewers']} clients; "
+          f"closed early: {r['closed_early']}")
+    print(f"machine: {r['machine']}")
+    return 0
 
 
 def run_bench_loop(args: argparse.Namespace) -> int:
