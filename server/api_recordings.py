@@ -137,13 +137,21 @@ def _instruments(request: Request, rec: dict[str, Any], profile: str | None
     return inst, recorded
 
 
+async def _to_export(request: Request, rec_id: int, who: Principal, profile: str | None
+                     ) -> tuple[dict[str, Any], profiles.Instrument, profiles.Instrument | None,
+                                list[dict[str, Any]]]:
+    """The recording, the instrument to export on (and the recorded one if that is another),
+    the strikes."""
+    rec = _recording(request, rec_id, who)
+    inst, recorded = _instruments(request, rec, profile)
+    return rec, inst, recorded, await asyncio.to_thread(_store(request).strikes, rec_id)
+
+
 @router.get("/api/recordings/{rec_id}/export.mid")
 async def export_midi(rec_id: int, request: Request, who: Annotated[Principal, require()],
                       profile: Annotated[str | None, Query(pattern=PROFILE_NAME)] = None
                       ) -> Response:
-    rec = _recording(request, rec_id, who)
-    inst, recorded = _instruments(request, rec, profile)
-    strikes = await asyncio.to_thread(_store(request).strikes, rec_id)
+    rec, inst, recorded, strikes = await _to_export(request, rec_id, who, profile)
     from . import export  # numpy/scipy/mido work: imported when first asked, not at start
 
     skipped: list[int] = []
@@ -168,9 +176,7 @@ def _midi_bytes(rec: dict[str, Any], strikes: list[dict[str, Any]],
 async def export_wav(rec_id: int, request: Request, who: Annotated[Principal, require()],
                      profile: Annotated[str | None, Query(pattern=PROFILE_NAME)] = None
                      ) -> FileResponse:
-    rec = _recording(request, rec_id, who)
-    inst, recorded = _instruments(request, rec, profile)
-    strikes = await asyncio.to_thread(_store(request).strikes, rec_id)
+    rec, inst, recorded, strikes = await _to_export(request, rec_id, who, profile)
     if not strikes:
         raise HTTPException(409, f"recording {rec_id} has no strikes to render")
     from . import export

@@ -14,6 +14,11 @@ def canberra() -> profiles.Instrument:
 
 
 @pytest.fixture(scope="session")
+def loughborough() -> profiles.Instrument:
+    return profiles.load("loughborough")
+
+
+@pytest.fixture(scope="session")
 def canberra_params(canberra: profiles.Instrument) -> np.ndarray:
     """``(N_PARAMS, 55)`` parameters of the Canberra carillon (read-only: copy before editing)."""
     params = np.ascontiguousarray(profiles.to_params(canberra), dtype=np.float64)

@@ -25,16 +25,6 @@ def test_shipped_profile_regenerates_exactly(id: str) -> None:
     assert built == on_disk, f"profiles/{id}.json is not what profiles.recipes.build({id!r}) gives"
 
 
-@pytest.fixture(scope="module")
-def canberra() -> profiles.Instrument:
-    return profiles.load("canberra")
-
-
-@pytest.fixture(scope="module")
-def loughborough() -> profiles.Instrument:
-    return profiles.load("loughborough")
-
-
 def test_canberra_facts(canberra: profiles.Instrument) -> None:
     bells = canberra.bells
     assert len(bells) == 55

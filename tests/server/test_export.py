@@ -16,16 +16,6 @@ from server.midi_input import note_ons
 from server.recordings import RecordingStore
 
 
-@pytest.fixture(scope="module")
-def canberra() -> profiles.Instrument:
-    return profiles.load("canberra")
-
-
-@pytest.fixture(scope="module")
-def loughborough() -> profiles.Instrument:
-    return profiles.load("loughborough")
-
-
 def played(inst: profiles.Instrument, n: int = 80, seed: int = 5) -> list[dict[str, Any]]:
     """Strike messages as the engine sends them, starting a little after t0 = 100 s."""
     rng = np.random.default_rng(seed)
