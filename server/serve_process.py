@@ -83,10 +83,10 @@ class ServeProcess:
         u = urlparse(self.invites[role])
         return f"ws://{u.netloc}/ws/{room}?token={self.token(role)}"
 
-    def stop(self, timeout_s: float = 20.0) -> int:
-        """SIGTERM, as Ctrl-C would; the exit status."""
+    def stop(self, timeout_s: float = 20.0, sig: int = signal.SIGTERM) -> int:
+        """SIGTERM (or ``sig``: SIGINT is Ctrl-C); the exit status."""
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
+            self.proc.send_signal(sig)
         try:
             code = self.proc.wait(timeout_s)
         except subprocess.TimeoutExpired:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import select
+import signal
 import sqlite3
 from collections.abc import Iterator
 from pathlib import Path
@@ -300,7 +301,9 @@ def test_a_second_room_has_its_own_engine_and_clients(served: ServeProcess) -> N
             p.close()
 
 
-def test_sigterm_flushes_the_recording_and_stops_engine_and_server(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_flushes_the_recording_and_stops_engine_and_server(
+        tmp_path: Path, sig: int) -> None:
     s = ServeProcess(tmp_path, "--no-realtime", "--no-viser", secret=SECRET)
     p = Peer(s.ws_url("performer"), s.origin)
     pid = p.wait_for("welcome")["engine"]["pid"]
@@ -308,7 +311,7 @@ def test_sigterm_flushes_the_recording_and_stops_engine_and_server(tmp_path: Pat
     play(p, 8)
     struck = p.wait_for("strike")
     assert pid and _alive(pid)
-    assert s.stop() == 0
+    assert s.stop(sig=sig) == 0
     p.wait_closed()
     p.close()
     assert _gone(pid, 5.0)
