@@ -503,18 +503,21 @@ def test_device_sim_stops_cleanly_on_sigint() -> None:
     args = device_sim_args("--udp", "0", "--seconds", "30")
     out = Lines()
 
+    interrupted: list[float] = []
+
     def interrupt() -> None:
-        if out.ready.wait(5.0):
+        if out.ready.wait(120.0):  # a cold Numba cache compiles first
+            interrupted.append(time.monotonic())
             os.kill(os.getpid(), signal.SIGINT)
 
     killer = threading.Thread(target=interrupt)
     killer.start()
-    started = time.monotonic()
     try:
         assert cli_device.run(args, out=out) == 0  # here, in the main thread: it takes signals
     finally:
         killer.join(5.0)
-    assert time.monotonic() - started < 10.0
+    assert interrupted, "the device sim never said ready"
+    assert time.monotonic() - interrupted[0] < 10.0  # stopped by the signal, not by --seconds
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
 
 
