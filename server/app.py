@@ -22,7 +22,7 @@ from fastapi.staticfiles import StaticFiles
 import profiles
 import web
 
-from . import api_profiles, api_recordings, api_rooms, streams, viser_relay
+from . import api_profiles, api_recordings, api_rooms, streams, viser_relay, wire
 from .auth import Authority, Principal, require
 from .profile_library import ProfileLibrary
 from .recordings import RecordingStore
@@ -69,6 +69,7 @@ def create_app(settings: Settings) -> FastAPI:
                    api_recordings.router, viser_relay.router):
         app.include_router(router)
     _pages(app)
+    app.add_middleware(wire.capture_send)
     return app
 
 

@@ -33,7 +33,10 @@ class TooSlow(Exception):
 
 class Outbox:
     def __init__(self, send_text: SendText, send_bytes: SendBytes, max_events: int,
-                 state: bool) -> None:
+                 state: bool, raw_write: Callable[[bytes], bool] | None = None) -> None:
+        """``raw_write`` (``server.wire``): writes a frame made once for every client, or
+        declines (False) where only the normal path may send."""
+        self._raw_write = raw_write
         self._send_text = send_text
         self._send_bytes = send_bytes
         self.max_events = max_events
@@ -48,15 +51,20 @@ class Outbox:
         self._stuck: tuple[Coroutine[Any, Any, None], Any] | None = None  # a send that waits
         self._failure: Exception | None = None  # what a send started by event() raised
         self.sent_events = 0
+        self.sent_raw = 0  # of which written as a frame made once for everyone
         self.sent_states = 0
         self.skipped_states = 0  # replaced before they could be sent
 
-    def event(self, text: str) -> None:
+    def event(self, text: str, frame: bytes | None = None) -> None:
         """Queue an event (a pre-serialised JSON message) in order; sent at once, here, when
         the sender is parked with nothing queued."""
         if self.closed:
             return
         if self._idle and not self._events:
+            if frame is not None and self._raw_write is not None and self._raw_write(frame):
+                self.sent_events += 1
+                self.sent_raw += 1
+                return
             self._send_now(text)
             return
         if len(self._events) >= self.max_events:

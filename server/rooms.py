@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 import profiles
 
 from . import messages as M
+from . import wire
 from .auth import Principal
 from .engine_process import EngineProcess, EngineSpec
 from .fanout import Outbox
@@ -103,6 +104,8 @@ class Room:
         self.scene_factory = scene_factory
         self.scene: RoomScene | None = None
         self.clients: set[Client] = set()
+        self.events_sent = 0  # to clients that have left, and of those as shared frames
+        self.events_sent_raw = 0
         self.seq = 0
         self.recent: collections.deque[tuple[int, str]] = collections.deque(
             maxlen=M.RESYNC_KEPT)
@@ -193,9 +196,10 @@ class Room:
         self.seq += 1
         out = M.strike(self.id, self.seq, engine_msg, time.monotonic(), source)
         text = M.dumps(out)
+        frame = wire.text_frame(text)  # framed once, the same bytes for every client
         self.recent.append((self.seq, text))
         for c in self.clients:
-            c.outbox.event(text)
+            c.outbox.event(text, frame)
         if self.recording is not None and self.recordings is not None and source == "engine":
             self.recordings.add_strike(self.recording["id"], out)
         if self.scene is not None:
@@ -255,6 +259,8 @@ class Room:
     def leave(self, client: Client) -> None:
         self.clients.discard(client)
         client.outbox.close()
+        self.events_sent += client.outbox.sent_events
+        self.events_sent_raw += client.outbox.sent_raw
 
     def limits(self) -> dict[str, Any]:
         return {"max_message_bytes": M.MAX_MESSAGE_BYTES, "outbox_events": self.outbox_events,
@@ -397,6 +403,9 @@ class Room:
         return {"id": self.id, "profile": self.instrument.id, "clients": len(self.clients),
                 "roles": dict(collections.Counter(c.who.role for c in self.clients)),
                 "strikes": self.seq, "engine": self.engine_status(),
+                "events_sent": self.events_sent + sum(c.outbox.sent_events for c in self.clients),
+                "events_sent_shared": self.events_sent_raw + sum(c.outbox.sent_raw
+                                                                 for c in self.clients),
                 "recording": self.recording}
 
 

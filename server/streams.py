@@ -20,6 +20,7 @@ from fastapi import APIRouter, WebSocket
 from starlette.websockets import WebSocketDisconnect
 
 from . import messages as M
+from . import wire
 from .auth import AuthError, Authority, Principal, authorize
 from .fanout import Outbox, TooSlow
 from .rooms import Room, RoomManager
@@ -67,7 +68,7 @@ async def stream(websocket: WebSocket, room: str) -> None:
         return
     await websocket.accept()
     outbox = Outbox(websocket.send_text, websocket.send_bytes, settings.outbox_events,
-                    M.STATE_BY_DEFAULT[who.role])
+                    M.STATE_BY_DEFAULT[who.role], wire.raw_writer(websocket.scope))
     client = the_room.join(who, outbox)
     sender = asyncio.create_task(outbox.run(), name=f"send-{who.role}")
     receiver = asyncio.create_task(_receive(websocket, the_room, client.who, outbox, settings))

@@ -93,3 +93,46 @@ def test_state_only_when_wanted() -> None:
         assert sock.frames == []
 
     asyncio.run(main())
+
+
+def test_a_shared_frame_goes_raw_to_an_idle_client_else_the_normal_way() -> None:
+    async def main() -> None:
+        sock = Socket()
+        written: list[bytes] = []
+        allow = [True]
+
+        def raw(frame: bytes) -> bool:
+            if allow[0]:
+                written.append(frame)
+            return allow[0]
+
+        box = Outbox(sock.send_text, sock.send_bytes, max_events=10, state=False, raw_write=raw)
+        runner = asyncio.create_task(box.run())
+        await _until(lambda: box._idle)  # the sender has parked with nothing to send
+        box.event("one", b"frame one")
+        allow[0] = False  # the connection is paused: the writer declines
+        box.event("two", b"frame two")
+        await _until(lambda: sock.texts == ["two"])
+        box.close()
+        await runner
+        assert written == [b"frame one"] and box.sent_raw == 1 and box.sent_events == 2
+
+    asyncio.run(main())
+
+
+def test_a_shared_frame_is_what_websockets_would_send() -> None:
+    from websockets.frames import Frame, Opcode
+    from websockets.streams import StreamReader
+
+    from server.wire import text_frame
+
+    reader = StreamReader()
+    reader.feed_data(text_frame('{"type":"strike","seq":7}'))
+    reader.feed_eof()
+    parser = Frame.parse(reader.read_exact, mask=False)
+    try:
+        next(parser)
+    except StopIteration as done:
+        frame = done.value
+    assert frame.opcode is Opcode.TEXT and frame.fin
+    assert frame.data == b'{"type":"strike","seq":7}'

@@ -73,6 +73,9 @@ def test_performer_plays_listener_hears_teacher_sees(served: ServeProcess) -> No
         assert teacher.wait(lambda: len(teacher.frames) >= 3)
         assert performer.wait(lambda: len(performer.frames) >= 3)
         assert listener.frames == []  # listeners get strikes, not the state stream
+        room = httpx.get(f"{served.base_url}/api/rooms/main",
+                         headers={"Authorization": f"Bearer {served.token('listener')}"}).json()
+        assert room["events_sent_shared"] >= 2  # the strike, framed once, to two idle clients
         # a cue from the teacher: the engine renders it and the performer is told
         teacher.send({"type": "cue", "kind": "tick"})
         rendered = performer.wait_for("cue", lambda m: not m.get("announce"))
