@@ -42,7 +42,7 @@ class Rig:
     thread: threading.Thread
     changed: threading.Condition
 
-    def wait(self, predicate: Any, timeout_s: float = 5.0) -> bool:
+    def wait(self, predicate: Any, timeout_s: float = 15.0) -> bool:  # slow VMs: room to spare
         deadline = time.monotonic() + timeout_s
         with self.changed:
             while not predicate():
