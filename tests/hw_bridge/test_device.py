@@ -7,10 +7,11 @@ import argparse
 import io
 import itertools
 import json
-import os
 import re
 import signal
 import statistics
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -500,25 +501,28 @@ def test_device_sim_on_a_new_pty(tmp_path: Path) -> None:
 
 
 def test_device_sim_stops_cleanly_on_sigint() -> None:
-    args = device_sim_args("--udp", "0", "--seconds", "30")
-    out = Lines()
-
-    interrupted: list[float] = []
-
-    def interrupt() -> None:
-        if out.ready.wait(120.0):  # a cold Numba cache compiles first
-            interrupted.append(time.monotonic())
-            os.kill(os.getpid(), signal.SIGINT)
-
-    killer = threading.Thread(target=interrupt)
-    killer.start()
+    """A real process, a real signal: Ctrl-C stops it at once, in order, with status 0."""
+    proc = subprocess.Popen([sys.executable, "-m", "server", "device-sim", "--udp", "0",
+                             "--seconds", "60"], stdout=subprocess.PIPE, text=True)
     try:
-        assert cli_device.run(args, out=out) == 0  # here, in the main thread: it takes signals
+        assert proc.stdout is not None
+        for line in proc.stdout:  # until it says ready (a cold Numba cache compiles first)
+            if line.strip() == "ready":
+                break
+        else:
+            raise AssertionError(f"device-sim exited ({proc.wait()}) before ready")
+        interrupted = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stdout.read()
+        assert proc.wait(10.0) == 0
+        assert time.monotonic() - interrupted < 10.0  # stopped by the signal, not by --seconds
+        assert rest.startswith("stopped: ")
     finally:
-        killer.join(5.0)
-    assert interrupted, "the device sim never said ready"
-    assert time.monotonic() - interrupted[0] < 10.0  # stopped by the signal, not by --seconds
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
 
 
 @pytest.mark.parametrize(

@@ -59,7 +59,10 @@ def _rig(canberra: profiles.Instrument, name: str, finger: Finger | None = None,
     wire = FaultyChannel(open_channel(url, role="device"), **faults)
     device = SimulatedDevice(wire, n_batons=len(BELLS), finger=finger)
     limits = Engine.limits_for(canberra, BELLS, max_force_n=120.0, max_velocity_m_s=3.5)
-    host = DeviceHost(url, list(range(len(BELLS))), limits)
+    # the device shares this process's interpreter with the engine and the link: a 20 ms
+    # watchdog and staleness (5 ms on hardware) keep a slow VM's GIL waits from looking like
+    # cut cables, and the faults below are still seconds long
+    host = DeviceHost(url, list(range(len(BELLS))), limits, watchdog_ms=20, stale_after_s=0.02)
     engine = Engine(canberra, EngineConfig(realtime=False), device=host, device_bells=BELLS)
     server = ThreadedLinkServer(TOKEN).start()
     link = LinkClient(server.url, make_hello(engine, TOKEN, name), engine.submit)

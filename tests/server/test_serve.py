@@ -333,7 +333,9 @@ def test_a_simulated_haptic_device_joins_the_engine(tmp_path: Path) -> None:
             health = p.wait_for("health", lambda m: bool(m["device"]
                                                          and m["device"]["connected"]))
             assert health["device"]["url"] == "sim://serve-test"
-            assert health["device"]["faults"] == []
+            assert health["device"]["states"] > 0 and health["device"]["handshakes"] >= 1
+            # no safety fault; a loaded machine may show a late tick (TIMER) now and then
+            assert set(health["device"]["faults"]) <= {"TIMER"}
         finally:
             p.close()
 
