@@ -104,6 +104,8 @@ class Room:
         self.scene_factory = scene_factory
         self.scene: RoomScene | None = None
         self.clients: set[Client] = set()
+        self._keys_of: profiles.Instrument | None = None
+        self._key_set: frozenset[int] = frozenset()
         self.events_sent = 0  # to clients that have left, and of those as shared frames
         self.events_sent_raw = 0
         self.seq = 0
@@ -276,6 +278,13 @@ class Room:
                            "sharp": keys[b.bell]["sharp"], "weight_kg": b.weight_kg,
                            "diameter_m": b.diameter_m} for b in self.instrument.bells]}
 
+    def _keys(self) -> frozenset[int]:
+        """The clavier's written keys (kept per instrument: a performer sends many notes)."""
+        if self._keys_of is not self.instrument:
+            self._keys_of = self.instrument
+            self._key_set = frozenset(k["key_midi"] for k in profiles.keyboard(self.instrument))
+        return self._key_set
+
     def engine_status(self) -> dict[str, Any]:
         return {"connected": self.engine_connected, "t": self.clock.now(),
                 "sched": (self.engine_hello or {}).get("sched"),
@@ -304,8 +313,7 @@ class Room:
         if kind in ("force", "stroke") and all(b.bell != msg.bell
                                                for b in self.instrument.bells):
             return M.error(f"{kind}: there is no bell {msg.bell} in {self.instrument.id}", kind)
-        if kind == "note" and msg.key not in {
-                k["key_midi"] for k in profiles.keyboard(self.instrument)}:
+        if kind == "note" and msg.key not in self._keys():
             return M.error(f"note: key {msg.key} is not on the clavier of "
                            f"{self.instrument.id}", kind)
         engine_msg = msg.model_dump()
