@@ -1,8 +1,9 @@
 VENV := .venv
 STAMP := $(VENV)/.installed
 PY := $(VENV)/bin/python
+CHROMIUM := /usr/bin/chromium
 
-.PHONY: run test bench lint clean
+.PHONY: run test bench lint clean chromium screenshots
 
 $(STAMP): pyproject.toml
 	@py=""; \
@@ -25,7 +26,21 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/carillon serve
 
-test: $(STAMP)
+# The browser tests drive Debian's chromium (never a downloaded build): installed with apt-get
+# when missing and running as root, else a clear message of what to install.
+chromium:
+	@if [ -x $(CHROMIUM) ]; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "Installing Debian's chromium for the browser tests"; \
+		export DEBIAN_FRONTEND=noninteractive; \
+		apt-get update -qq && apt-get install -y -qq chromium fonts-liberation fonts-dejavu-core; \
+	else \
+		echo "error: the browser tests need Debian's chromium at $(CHROMIUM);" \
+		     "install it as root: apt-get install chromium fonts-liberation" >&2; \
+		exit 1; \
+	fi
+
+test: $(STAMP) chromium
 	$(PY) -m pytest -q
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -m nojit_ok tests/dynamics
 
@@ -33,6 +48,9 @@ bench: $(STAMP)
 	$(VENV)/bin/carillon bench dynamics
 	$(VENV)/bin/carillon bench loop
 	$(VENV)/bin/carillon bench fanout
+
+screenshots: $(STAMP) chromium
+	$(VENV)/bin/carillon screenshots
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check dynamics hw_bridge server

@@ -105,6 +105,10 @@ def _pages(app: FastAPI) -> None:
     assets = web.asset_dir()
     app.mount("/static", StaticFiles(directory=assets), name="static")
 
+    @app.get("/favicon.ico", include_in_schema=False)
+    async def favicon() -> FileResponse:
+        return FileResponse(assets / "favicon.svg", media_type="image/svg+xml")
+
     def page(kind: str) -> Any:
         role, filename = PAGE_FILES[kind]
 

@@ -382,7 +382,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Haptic Carillon: simulate, inspect and calibrate "
                      "the action of a carillon.")
     sub = parser.add_subparsers(dest="command", required=True,
-                                metavar="simulate|profile|bench|engine|device-sim|serve")
+                                metavar="simulate|profile|bench|engine|device-sim|serve|"
+                                "screenshots")
     _simulate_parsers(sub)
     _profile_parsers(sub)
     _bench_parsers(sub)
@@ -391,7 +392,25 @@ def build_parser() -> argparse.ArgumentParser:
     cli_engine.add_parser(sub)
     cli_device.add_parser(sub)
     cli_serve.add_parser(sub)
+    p = sub.add_parser("screenshots", help="remake the pages' screenshots (docs/screenshots)")
+    p.add_argument("--out", type=Path, default=Path("docs/screenshots"))
+    p.add_argument("pages", nargs="*", help="player, listener, teacher, editor, view3d "
+                                            "(default: all)")
+    p.set_defaults(run=run_screenshots)
     return parser
+
+
+def run_screenshots(args: argparse.Namespace) -> int:
+    """``carillon screenshots``: ``server.screenshots.take``."""
+    from server.screenshots import take
+
+    try:
+        written = take(args.out, args.pages or None)
+    except (ValueError, RuntimeError) as exc:
+        raise CommandError(str(exc)) from None
+    for path in written:
+        print(path)
+    return 0
 
 
 def _is_user_error(exc: BaseException) -> bool:

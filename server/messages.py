@@ -125,7 +125,7 @@ PERMISSIONS: dict[str, tuple[str, ...]] = {
 STATE_BY_DEFAULT = {"performer": True, "teacher": True, "listener": False, "editor": True}
 
 SERVER_TYPES = ("welcome", "strike", "strikes", "cue", "health", "fault", "engine", "recording",
-                "profile_applied", "pong", "error")
+                "profile_applied", "select", "pong", "error")
 
 
 def parse(text: str | bytes, role: str) -> Any:
@@ -175,6 +175,11 @@ def pong(msg_id: int, client_t: float, server_t: float, engine_t: float | None
     """``engine_t``: the engine time now, as the server estimates it (None with no engine)."""
     return {"type": "pong", "id": msg_id, "client_t": client_t, "server_t": server_t,
             "engine_t": engine_t}
+
+
+def select(bell: int, engine_t: float | None) -> dict[str, Any]:
+    """A bell clicked in the room's 3D view (pages showing one bell follow it)."""
+    return {"type": "select", "bell": bell, "t": engine_t}
 
 
 def welcome(role: str, room: str, instrument: dict[str, Any], last_seq: int,

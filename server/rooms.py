@@ -139,6 +139,12 @@ class Room:
         await self.link.start()
         if self.scene_factory is not None:
             self.scene = await asyncio.to_thread(self.scene_factory, self.instrument)
+            loop = asyncio.get_running_loop()
+
+            def selected(bell: int) -> None:  # on viser's thread
+                loop.call_soon_threadsafe(self.select, bell)
+
+            self.scene.on_select = selected
         if self._spawn:
             await asyncio.to_thread(profiles.save, self.instrument, self.profile_path)
             device, device_bells, realtime = self._spec_extra
@@ -244,6 +250,10 @@ class Room:
         for c in self.clients:
             if roles is None or c.who.role in roles:
                 c.outbox.event(text)
+
+    def select(self, bell: int) -> None:
+        """A bell clicked in the 3D view: every page of the room selects it."""
+        self.broadcast(M.select(bell, self.clock.now()))
 
     # -- clients --------------------------------------------------------------------------------
     def join(self, who: Principal, outbox: Outbox) -> Client:

@@ -27,7 +27,9 @@ import secrets
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import viser
@@ -249,7 +251,9 @@ class RoomScene:
         _refuse_share_tunnel(self._server)
         self._server._websock_server.on_client_connect(self._check_relay_key)
         self._server._websock_server.disconnect_all_clients()  # any that came before the check
-        self._server.gui.configure_theme(show_logo=False, show_share_button=False)
+        self._server.gui.configure_theme(show_logo=False, show_share_button=False,
+                                         brand_color=(184, 134, 43))
+        self._server.scene.configure_fog(1.0, 1000.0, enabled=False)  # bronze, not mist
         self._lock = threading.Condition(threading.RLock())
         self._closed = False
         self._handles: tuple[viser.SceneNodeHandle, ...] = ()
@@ -259,6 +263,7 @@ class RoomScene:
         self.updates_coalesced = 0  # frames replaced by a newer one before they were drawn
         self.drawn_seq = -1  # the sequence number of the last frame drawn
         self.refused = 0  # frames and strikes that did not fit the instrument
+        self.on_select: Callable[[int], None] | None = None  # a viewer clicked this bell
         self.set_instrument(instrument)
         self._worker = threading.Thread(target=self._run, name="scene-timer", daemon=True)
         self._worker.start()
@@ -293,6 +298,7 @@ class RoomScene:
                 old.remove()
             self._layout = geo
             self._index_of = {b.bell: i for i, b in enumerate(instrument.bells)}
+            self._bell_at = [b.bell for b in instrument.bells]
             self._flash_until = np.zeros(n)
             self._flash_level = np.zeros(n)
             self._colours = np.tile(_BRONZE.astype(np.uint8), (n, 1))
@@ -324,6 +330,8 @@ class RoomScene:
                                       position=(geo.centre[0], geo.centre[1], 0.0))
                 self._handles = (self._bells, self._batons, self._cranks, self._clappers,
                                  wires, grid)
+                for part in (self._bells, self._batons, self._cranks, self._clappers):
+                    part.on_click(self._clicked)
                 cam = self._server.initial_camera
                 cam.look_at = geo.centre
                 cam.position = geo.centre + geo.extent_m * np.array([0.15, -0.9, 0.45])
@@ -367,6 +375,15 @@ class RoomScene:
             self._paint(time.monotonic())
             self._lock.notify_all()
         return True
+
+    def _clicked(self, event: Any) -> None:
+        """A viewer clicked a bell or a part of its action: select that bell."""
+        i = event.instance_index
+        with self._lock:
+            bells = self._bell_at
+        if i is None or not 0 <= i < len(bells) or self.on_select is None:
+            return
+        self.on_select(bells[i])
 
     def wait_drawn(self, seq: int, timeout_s: float) -> bool:
         """Wait until the frame numbered ``seq`` or a later one is drawn (false on timeout, s);

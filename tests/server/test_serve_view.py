@@ -65,6 +65,38 @@ def test_the_engine_moves_the_scene_and_a_strike_flashes_its_bell(served: ServeP
         performer.close()
 
 
+def test_clicking_a_bell_in_the_view_selects_it_on_every_page(served: ServeProcess) -> None:
+    ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")
+    teacher, editor = peer(served, "teacher"), peer(served, "editor")
+
+    def click(index: int | None, name: str = "/carillon/bells") -> dict[str, object]:
+        return {"type": "SceneNodeClickMessage", "name": name, "instance_index": index,
+                "ray_origin": [0.0, -10.0, 5.0], "ray_direction": [0.0, 1.0, 0.0],
+                "screen_pos": [0.5, 0.5], "modifier": None}
+
+    async def go() -> None:
+        async with connect(ws_url, subprotocols=[VISER_SUBPROTOCOL],
+                           additional_headers={"Origin": served.origin}) as ws:
+            client = ViserClient(ws)
+            await client.wait_for(made("/carillon/clappers"), 15.0)
+            await ws.send(encode_viser(CAMERA))
+            await ws.send(encode_viser(click(999)))  # no such bell: nothing selected
+            await ws.send(encode_viser(click(27, "/carillon/batons")))
+            await ws.send(encode_viser(click(54)))
+
+    try:
+        teacher.wait_for("welcome")
+        editor.wait_for("welcome")
+        asyncio.run(go())
+        for who in (teacher, editor):
+            who.wait_for("select", lambda m: m["bell"] == 55)
+            # the 28th baton selects bell 28; the click on no bell selected nothing
+            assert [m["bell"] for m in who.messages if m["type"] == "select"] == [28, 55]
+    finally:
+        teacher.close()
+        editor.close()
+
+
 def test_the_relay_refuses_a_bad_origin(served: ServeProcess) -> None:
     ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")
 

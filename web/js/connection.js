@@ -1,4 +1,5 @@
-// The room's stream: one WebSocket per page, JSON events by `type`, binary state frames.
+// The room's stream: one WebSocket per page, JSON events by `type`, binary state frames, and the
+// engine clock as this page sees it (ping/pong every second).
 import { CLOSE_CODES, STATE_FRAME } from "./protocol.js";
 
 export function token() {
@@ -7,6 +8,27 @@ export function token() {
 
 export function roomOf() {
   return location.pathname.split("/").filter(Boolean)[1] || "main";
+}
+
+// fetch() of the app's REST API with this page's token; throws an Error with the server's detail.
+export async function api(path, options = {}) {
+  const headers = { Authorization: `Bearer ${token()}`, ...(options.headers || {}) };
+  let body = options.body;
+  if (body !== undefined && typeof body !== "string" && !(body instanceof Blob)) {
+    body = JSON.stringify(body);
+    headers["Content-Type"] = "application/json";
+  }
+  const response = await fetch(path, { ...options, headers, body });
+  if (!response.ok) {
+    let detail = `${response.status} ${response.statusText}`;
+    try { detail = (await response.json()).detail ?? detail; } catch { /* not JSON */ }
+    const error = new Error(typeof detail === "string" ? detail : JSON.stringify(detail));
+    error.status = response.status;
+    error.detail = detail;
+    throw error;
+  }
+  const type = response.headers.get("Content-Type") || "";
+  return type.includes("json") ? response.json() : response;
 }
 
 export function decodeState(buffer) {
@@ -21,30 +43,100 @@ export function decodeState(buffer) {
   };
 }
 
-// Connect and dispatch: handlers[type](message); handlers.state(frame); reconnects by itself.
-export function connect(handlers) {
+// The engine's clock seen from this page: offset (engine s − performance.now() s) of the
+// exchange with the shortest round trip among the last eight; delay and jitter of the network.
+export class EngineClock {
+  constructor() {
+    this.samples = [];  // {rtt, offset}
+    this.offset = null;
+    this.rttMs = null;
+    this.jitterMs = null;
+  }
+
+  observe(pong, receivedS) {
+    if (pong.engine_t === null || pong.engine_t === undefined) return;
+    const rtt = receivedS - pong.client_t;
+    if (!(rtt >= 0)) return;
+    this.samples.push({ rtt, offset: pong.engine_t - (pong.client_t + rtt / 2) });
+    if (this.samples.length > 8) this.samples.shift();
+    const best = this.samples.reduce((a, b) => (b.rtt < a.rtt ? b : a));
+    this.offset = best.offset;
+    const rtts = this.samples.map((s) => s.rtt * 1000);
+    this.rttMs = rtts[rtts.length - 1];
+    const mean = rtts.reduce((a, b) => a + b, 0) / rtts.length;
+    this.jitterMs = Math.sqrt(rtts.reduce((a, b) => a + (b - mean) ** 2, 0) / rtts.length);
+  }
+
+  get ready() { return this.offset !== null; }
+
+  // engine time (s) now, or null before the first pong
+  engineNow() { return this.ready ? performance.now() / 1000 + this.offset : null; }
+
+  // performance.now() seconds at which engine time `engineT` happens here
+  toLocal(engineT) { return this.ready ? engineT - this.offset : null; }
+}
+
+// Connect and dispatch: handlers[type](message); handlers.state(frame); handlers.open();
+// handlers.closed(event). Reconnects by itself (not after a refusal) and resyncs by `seq`.
+export function connect(handlers, { pingEveryMs = 1000 } = {}) {
   let ws;
-  let lastSeq = 0;
+  let contiguous = 0;  // every strike up to this seq has been handled
+  const above = new Set();  // strikes handled beyond a gap
+  let asked = 0;  // the from_seq of the last resync asked for
+  let pingId = 0;
+  let timer = null;
+  const clock = new EngineClock();
   const url = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}` +
     `/ws/${roomOf()}?token=${encodeURIComponent(token())}`;
+  const send = (msg) => {
+    if (ws && ws.readyState === WebSocket.OPEN) { ws.send(JSON.stringify(msg)); return true; }
+    return false;
+  };
+  const ping = () => send({ type: "ping", id: ++pingId, client_t: performance.now() / 1000 });
+  const resync = () => {
+    if (asked !== contiguous + 1) { asked = contiguous + 1; send({ type: "resync", from_seq: asked }); }
+  };
+  // whether a strike is new (and note it); a gap before it asks for the missing ones
+  const fresh = (seq) => {
+    if (seq <= contiguous || above.has(seq)) return false;
+    above.add(seq);
+    while (above.delete(contiguous + 1)) contiguous += 1;
+    if (above.size) resync();
+    return true;
+  };
   const open = () => {
     ws = new WebSocket(url);
     ws.binaryType = "arraybuffer";
+    ws.onopen = () => {
+      asked = 0;
+      ping();
+      clearInterval(timer);
+      timer = setInterval(ping, pingEveryMs);
+      handlers.open?.();
+    };
     ws.onmessage = (event) => {
       if (typeof event.data !== "string") { handlers.state?.(decodeState(event.data)); return; }
-      const msg = JSON.parse(event.data);
-      if (msg.type === "welcome" && lastSeq && msg.last_seq > lastSeq) {
-        ws.send(JSON.stringify({ type: "resync", from_seq: lastSeq + 1 }));
+      let msg = JSON.parse(event.data);
+      if (msg.type === "welcome") {
+        if (!contiguous && !above.size) contiguous = msg.last_seq;  // first visit: no history
+        else if (msg.last_seq > contiguous) resync();
       }
-      if (msg.type === "strike") lastSeq = msg.seq;
+      if (msg.type === "pong") clock.observe(msg, performance.now() / 1000);
+      if (msg.type === "strike" && !fresh(msg.seq)) return;
+      if (msg.type === "strikes") {
+        const lost = Math.max(0, msg.first_held - 1 - contiguous);  // no longer held: gone
+        if (lost) { contiguous = msg.first_held - 1; while (above.delete(contiguous + 1)) contiguous += 1; }
+        msg = { ...msg, lost, strikes: msg.strikes.filter((s) => fresh(s.seq)) };
+      }
       handlers[msg.type]?.(msg);
     };
     ws.onclose = (event) => {
+      clearInterval(timer);
       handlers.closed?.(event);
       const final = [CLOSE_CODES.unauthorised, CLOSE_CODES.forbidden, CLOSE_CODES.no_room];
       if (!final.includes(event.code)) setTimeout(open, 1000);
     };
   };
   open();
-  return { send: (msg) => ws.readyState === WebSocket.OPEN && ws.send(JSON.stringify(msg)) };
+  return { send, clock, get lastSeq() { return contiguous; }, get socket() { return ws; } };
 }

@@ -3,7 +3,7 @@
 export const PROTOCOL_VERSION = 1;
 export const ROLES = Object.freeze(["performer", "teacher", "listener", "editor"]);
 export const CLIENT_TYPES = Object.freeze(["ping", "subscribe", "resync", "force", "stroke", "note", "cue", "recording"]);
-export const SERVER_TYPES = Object.freeze(["welcome", "strike", "strikes", "cue", "health", "fault", "engine", "recording", "profile_applied", "pong", "error"]);
+export const SERVER_TYPES = Object.freeze(["welcome", "strike", "strikes", "cue", "health", "fault", "engine", "recording", "profile_applied", "select", "pong", "error"]);
 export const PERMISSIONS = Object.freeze({"performer": ["ping", "subscribe", "resync", "force", "stroke", "note", "recording"], "teacher": ["ping", "subscribe", "resync", "cue", "recording"], "listener": ["ping", "subscribe", "resync"], "editor": ["ping", "subscribe", "resync"]});
 export const CLOSE_CODES = Object.freeze({"unauthorised": 4401, "forbidden": 4403, "no_room": 4404, "too_slow": 4408, "flooding": 4429, "shutdown": 1001});
 export const MAX_MESSAGE_BYTES = 65536;

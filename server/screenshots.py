@@ -1,0 +1,168 @@
+"""``carillon screenshots``: the pages as a person sees them, remade from a real run.
+
+Starts ``carillon serve`` on a free loopback port (a fresh data directory), has a performer play
+a tune over the room's WebSocket while a teacher keeps a metronome going, opens each page in
+Debian's headless Chromium (Playwright), does what a person would (clicks Listen, picks a bell),
+waits until the page shows the playing, and saves ``docs/screenshots/<page>.png``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import tempfile
+import threading
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from websockets.sync.client import connect
+
+from .serve_process import ServeProcess
+
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--autoplay-policy=no-user-gesture-required", "--use-angle=swiftshader",
+                 "--enable-unsafe-swiftshader", "--disable-background-timer-throttling",
+                 "--disable-renderer-backgrounding"]
+VIEWPORT: Any = {"width": 1280, "height": 860}
+# A carillon tune (the Westminster quarters, then a descending scale), as scale degrees of the
+# clavier's naturals counted from a middle bell.
+TUNE = [4, 2, 3, -1, -1, 3, 4, 2, 4, 3, 2, -1, 7, 6, 5, 4, 3, 2, 1, 0]
+NOTE_EVERY_S = 0.35
+
+
+class Performance:
+    """A performer playing ``TUNE`` over and over (note on, note off) until stopped."""
+
+    def __init__(self, served: ServeProcess) -> None:
+        self.ws = connect(served.ws_url("performer"), origin=served.origin,  # type: ignore[arg-type]
+                          compression=None, open_timeout=10, max_size=2**22)
+        welcome = self._first("welcome")
+        naturals = [b["key_midi"] for b in welcome["instrument"]["bells"] if not b["sharp"]]
+        middle = len(naturals) // 2
+        self.keys = [naturals[middle + d] for d in TUNE]
+        self.stopped = threading.Event()
+        self._thread = threading.Thread(target=self._play, daemon=True)
+        self._thread.start()
+
+    def _first(self, kind: str) -> dict[str, Any]:
+        while True:
+            raw = self.ws.recv(timeout=30)
+            if isinstance(raw, str) and json.loads(raw)["type"] == kind:
+                return dict(json.loads(raw))
+
+    def _play(self) -> None:
+        i = 0
+        while not self.stopped.wait(NOTE_EVERY_S):
+            key = self.keys[i % len(self.keys)]
+            velocity = 70 + (i * 23) % 57
+            with contextlib.suppress(Exception):
+                self.ws.send(json.dumps({"type": "note", "key": key, "velocity": velocity}))
+                self.ws.send(json.dumps({"type": "note", "key": key, "velocity": 0}))
+            i += 1
+
+    def close(self) -> None:
+        self.stopped.set()
+        self._thread.join()
+        self.ws.close()
+
+
+def _until(page: Any, script: str, timeout_ms: float = 20_000) -> None:
+    """Wait for the page to show something (a JavaScript condition); a page that never does
+    is shot as it is, with a note on stderr."""
+    try:
+        page.wait_for_function(script, timeout=timeout_ms)
+    except Exception as exc:
+        import sys
+
+        print(f"screenshots: {page.url.split('?')[0]}: waited for {script!r}: {exc}",
+              file=sys.stderr)
+
+
+PAGES: dict[str, tuple[str, str, Callable[[Any], None]]] = {}
+
+
+def _page(name: str, role: str, path: str) -> Callable[[Callable[[Any], None]], None]:
+    def register(prepare: Callable[[Any], None]) -> None:
+        PAGES[name] = (role, path, prepare)
+
+    return register
+
+
+@_page("player", "performer", "/play/main")
+def _player(page: Any) -> None:
+    _click_if(page, "Sound on")
+    _until(page, "() => (window.carillon?.strikes?.length ?? 0) > 4")
+
+
+@_page("listener", "listener", "/listen/main")
+def _listener(page: Any) -> None:
+    _click_if(page, "Listen")
+    _until(page, "() => (window.carillon?.strikes?.length ?? window.carillon?.received ?? 0) > 6")
+
+
+@_page("teacher", "teacher", "/teach/main")
+def _teacher(page: Any) -> None:
+    _until(page, "() => (window.carillon?.strikes?.length ?? 0) > 6")
+
+
+@_page("editor", "editor", "/edit/main")
+def _editor(page: Any) -> None:
+    _until(page, "() => (window.carillon?.curveVersion ?? 0) > 0")
+
+
+@_page("view3d", "listener", "/view/main/")
+def _view3d(page: Any) -> None:
+    _until(page, "() => [...document.querySelectorAll('canvas')].some((c) => c.width > 100)")
+    _click_if(page, "×", exact=False)  # the "software WebGL" notice of a GPU-less browser
+
+
+def _click_if(page: Any, text: str, exact: bool = True) -> None:
+    button = page.get_by_role("button", name=text, exact=exact)
+    with contextlib.suppress(Exception):
+        if button.count():
+            button.first.click(timeout=2000)
+
+
+@contextlib.contextmanager
+def _server(data_dir: Path | None) -> Iterator[ServeProcess]:
+    with contextlib.ExitStack() as stack:
+        where = data_dir or Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        served = stack.enter_context(ServeProcess(where, "--no-realtime"))
+        yield served
+
+
+def take(out_dir: Path, pages: list[str] | None = None) -> list[Path]:
+    """Shoot ``pages`` (default all) into ``out_dir``; the files written."""
+    from playwright.sync_api import sync_playwright
+
+    if not CHROMIUM.exists():
+        raise RuntimeError(f"{CHROMIUM} is missing: install Debian's chromium "
+                           "(apt-get install chromium)")
+    unknown = sorted(set(pages or ()) - set(PAGES))
+    if unknown:
+        raise ValueError(f"unknown page(s) {', '.join(unknown)} (pages: {', '.join(PAGES)})")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    with _server(None) as served, sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        performance = Performance(served)
+        teacher = connect(served.ws_url("teacher"), origin=served.origin,  # type: ignore[arg-type]
+                          compression=None, open_timeout=10)
+        teacher.send(json.dumps({"type": "cue", "kind": "metronome", "bpm": 84}))
+        try:
+            for name in pages or list(PAGES):
+                role, path, prepare = PAGES[name]
+                context = browser.new_context(viewport=VIEWPORT)
+                page = context.new_page()
+                page.goto(f"{served.base_url}{path}?token={served.token(role)}")
+                prepare(page)
+                target = out_dir / f"{name}.png"
+                page.screenshot(path=str(target))
+                written.append(target)
+                context.close()
+        finally:
+            teacher.close()
+            performance.close()
+            browser.close()
+    return written

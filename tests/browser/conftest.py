@@ -1,0 +1,87 @@
+"""Browser tests: the pages in Debian's headless Chromium (never a downloaded build), driven by
+Playwright, against a real ``carillon serve`` process.
+
+Fixtures: ``chromium`` (the browser, once for this folder), ``served`` (the server, viser on),
+``open_page(role, path=None, room="main")`` (a new browser context on a role's page; the test
+fails at teardown if any page logged a console error or threw).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
+
+from server.serve_process import ServeProcess
+
+CHROMIUM = Path("/usr/bin/chromium")
+SECRET = "test-secret-of-the-browser-suite-0123"
+CHROMIUM_ARGS = [
+    "--autoplay-policy=no-user-gesture-required",  # the pages still ask for a click first
+    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",  # WebGL without a GPU
+    "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
+]
+
+
+def launch(playwright: Any) -> Browser:
+    if not CHROMIUM.exists():
+        pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium package "
+                    "(apt-get install chromium)")
+    return playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+
+
+@pytest.fixture(scope="package")
+def chromium() -> Iterator[Browser]:
+    with sync_playwright() as p:
+        browser = launch(p)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture(scope="package")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
+    with ServeProcess(tmp_path_factory.mktemp("browser"), "--no-realtime", secret=SECRET) as s:
+        yield s
+
+
+class PageErrors(list[str]):
+    """What a page logged as errors (console.error, uncaught exceptions, failed loads)."""
+
+    def watch(self, page: Page) -> None:
+        def console(m: ConsoleMessage) -> None:
+            if m.type == "error":
+                self.append(f"{page.url}: console.error: {m.text} ({m.location})")
+
+        page.on("console", console)
+        page.on("pageerror", lambda e: self.append(f"{page.url}: uncaught: {e}"))
+
+
+OpenPage = Callable[..., Page]
+
+
+@pytest.fixture
+def open_page(chromium: Browser, served: ServeProcess) -> Iterator[OpenPage]:
+    contexts = []
+    errors = PageErrors()
+
+    def open_(role: str, path: str | None = None, room: str = "main",
+              viewport: tuple[int, int] = (1280, 800)) -> Page:
+        """A role's page: its invite link, or ``path`` (``/teach/main``) with the role's token."""
+        context = chromium.new_context(viewport={"width": viewport[0], "height": viewport[1]})
+        contexts.append(context)
+        page = context.new_page()
+        errors.watch(page)
+        url = served.invites[role]
+        if path is not None or room != "main":
+            page_path = path or url.split("?")[0].split(served.base_url)[1].replace("main", room)
+            url = f"{served.base_url}{page_path}?token={served.token(role)}"
+        page.goto(url)
+        return page
+
+    yield open_
+    for context in contexts:
+        context.close()
+    assert not errors, "\n".join(errors)

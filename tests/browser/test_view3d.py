@@ -1,0 +1,52 @@
+"""The 3D view in real Chromium: viser's page through the app's relay draws the tower's bells and
+their action (a non-blank WebGL canvas), and a strike visibly changes it."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+from PIL import Image
+from playwright.sync_api import Page
+
+from server.serve_process import ServeProcess
+from tests.server.test_serve import peer, play
+
+from .conftest import OpenPage
+
+SCENE_CANVAS = "canvas[width]:not([width='0'])"
+
+
+def canvas_pixels(page: Page) -> np.ndarray:
+    png = page.locator(SCENE_CANVAS).first.screenshot()
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+
+
+def test_the_view_draws_the_bells_and_a_strike_changes_it(open_page: OpenPage,
+                                                          served: ServeProcess) -> None:
+    page = open_page("listener", path="/view/main/")
+    page.wait_for_function("() => [...document.querySelectorAll('canvas')]"
+                           ".some((c) => c.width > 100)", timeout=30_000)
+    still = canvas_pixels(page)
+    deadline_frames = 0
+    while still.std() < 3.0 and deadline_frames < 200:  # the first frames may still be empty
+        page.wait_for_timeout(50)  # a frame or two of the browser's own drawing, not a wait
+        still = canvas_pixels(page)
+        deadline_frames += 1
+    assert still.std() > 3.0, "the 3D view's canvas is blank"
+    assert len(np.unique(still.reshape(-1, 3), axis=0)) > 50  # shaded meshes, not a flat fill
+
+    performer = peer(served, "performer")
+    try:
+        play(performer, 12, 127)
+        performer.wait_for("strike", lambda m: m["bell"] == 12)
+        changed = 0.0
+        for _ in range(100):
+            now = canvas_pixels(page)
+            changed = float((np.abs(now - still).sum(axis=2) > 30).mean())
+            if changed > 1e-4:
+                break
+            page.wait_for_timeout(20)
+        assert changed > 1e-4, "a strike did not change the 3D view"
+    finally:
+        performer.close()
