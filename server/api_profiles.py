@@ -147,8 +147,12 @@ def profile_errors(message: str) -> list[dict[str, Any]]:
     ``["bell", 4, "spring", "preload_n"]`` for a bell's field (4 is the bell number, not a list
     index) or the dotted path (``["acoustics", "partials", 0, "ratio"]``); ``msg`` is the part
     of the message that names the bell and field."""
-    errors = []
+    errors: list[dict[str, Any]] = []
     for part in message.split("; "):
+        if errors and not (_BELL.match(part) or _FIELD.match(part) or _PART.match(part)
+                           and ": " in part):
+            errors[-1]["msg"] += f"; {part}"  # a "; " inside one error's own text
+            continue
         match = _PART.fullmatch(part)
         rest = match.group("rest") if match and ": " in match.group("rest") else part
         bell, field = _BELL.match(rest), _FIELD.match(rest)

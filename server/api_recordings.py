@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import asyncio
 import io
+import math
 import os
 import tempfile
 from pathlib import Path
 from typing import Annotated, Any
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Query, Request
 from fastapi.responses import FileResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
@@ -100,9 +102,18 @@ async def recording_inputs(rec_id: int, request: Request, who: Annotated[Princip
 @router.get("/api/recordings/{rec_id}/trace")
 async def recording_trace(rec_id: int, request: Request, who: Annotated[Principal, require()]
                           ) -> dict[str, Any]:
+    """``t`` (engine s per frame), ``baton_rad`` (per frame, per bell) and ``force_n`` (the
+    same shape, N): null if the recording has frames but no forces (recorded before they were
+    kept), a null force where a frame has none."""
     _recording(request, rec_id, who)
-    times, angles = await asyncio.to_thread(_store(request).trace, rec_id)
-    return {"t": times.tolist(), "baton_rad": angles.tolist()}
+    times, angles, forces = await asyncio.to_thread(_store(request).trace_with_force, rec_id)
+    return {"t": times.tolist(), "baton_rad": _nulls(angles),
+            "force_n": None if forces.size and np.isnan(forces).all() else _nulls(forces)}
+
+
+def _nulls(values: np.ndarray) -> list[list[float | None]]:
+    """Per-frame values for JSON, NaN (a bell a frame lacks, a force not kept) as null."""
+    return [[None if math.isnan(f) else f for f in row] for row in values.tolist()]
 
 
 @router.delete("/api/recordings/{rec_id}", status_code=204)

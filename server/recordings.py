@@ -16,9 +16,13 @@ A strike whose (seq, t, bell) is already stored in the recording (an engine rese
 Strikes are kept in arrival order, which is seq order within one engine run (a restarted engine
 numbers from 1 again, at new times).
 
-The baton trace is decimated: a state frame is kept only if it comes at least 1/``trace_rate_hz``
-(engine time) after the last frame kept. Note that with 60 Hz frames and the default 50 Hz that
-keeps every second frame (30 Hz); pass a rate at or above the frame rate to keep them all.
+The baton trace keeps, per kept state frame, the baton angles and the force at each tip. It is
+decimated: a state frame is kept only if it comes at least 1/``trace_rate_hz`` (engine time)
+after the last frame kept. Note that with 60 Hz frames and the default 50 Hz that keeps every
+second frame (30 Hz); pass a rate at or above the frame rate to keep them all.
+
+A database from schema version 1 (a trace without forces) opens as it is: the ``force`` column
+is added, NULL for the frames stored before (read back as NaN, see ``trace_with_force``).
 
 On opening, recordings left 'recording' (their process died) become 'interrupted', data kept.
 Only one process may open a database file at a time.
@@ -48,7 +52,7 @@ from pydantic import BaseModel
 
 from .link_protocol import StateFrame
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: trace.force
 STATUSES = ("recording", "stopped", "interrupted")
 
 _SCHEMA = """
@@ -90,7 +94,8 @@ CREATE TABLE IF NOT EXISTS trace (
     recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
     t REAL NOT NULL,
     n INTEGER NOT NULL,
-    baton BLOB NOT NULL
+    baton BLOB NOT NULL,
+    force BLOB
 );
 CREATE INDEX IF NOT EXISTS trace_by_recording ON trace (recording_id, t);
 """
@@ -140,6 +145,8 @@ class RecordingStore:
         self.trace_spacing_s = 1.0 / trace_rate_hz
         con = _connect(self.path)
         con.executescript(_SCHEMA)
+        if "force" not in {r[1] for r in con.execute("PRAGMA table_info(trace)")}:
+            con.execute("ALTER TABLE trace ADD COLUMN force BLOB")  # a version 1 database
         con.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
         con.execute("UPDATE recordings SET status='interrupted' WHERE status='recording'")
         row = con.execute("SELECT max(coalesce((SELECT seq FROM sqlite_sequence "
@@ -182,12 +189,14 @@ class RecordingStore:
         self._put("strike", rec_id, row)
 
     def add_input(self, rec_id: int, t: float, kind: str, msg: Mapping[str, Any]) -> None:
-        """Record an input (a force, stroke, note, cue ... message) at engine time ``t`` (s)."""
+        """Record an input (a force, stroke, note, cue ... message, or a ``beat``: the engine's
+        ``cue`` event of a metronome beat or tick) at engine time ``t`` (s)."""
         self._put("input", rec_id, (float(t), str(kind), json.dumps(dict(msg), allow_nan=False)))
 
     def add_state(self, rec_id: int, frame: StateFrame) -> None:
-        """Offer a state frame to the baton trace (kept if due, see ``trace_rate_hz``)."""
-        self._put("state", rec_id, (float(frame.time_s), frame.baton_rad))
+        """Offer a state frame to the baton trace (kept if due, see ``trace_rate_hz``): its
+        baton angles and tip forces."""
+        self._put("state", rec_id, (float(frame.time_s), frame.baton_rad, frame.force_n))
 
     def stop(self, rec_id: int, t: float | None = None) -> None:
         """End a recording (at engine time ``t``, s, if given: it extends ``duration_s``)."""
@@ -309,12 +318,14 @@ class RecordingStore:
             con.execute("INSERT INTO inputs VALUES (?, ?, ?, ?)", (rec_id, *payload))
             rec.end_t = max(rec.end_t, payload[0])
         elif kind == "state":
-            t, baton = payload
+            t, baton, force = payload
             if 0.0 <= t - rec.last_frame_t < self.trace_spacing_s * (1.0 - 1e-9):
                 return False  # (an earlier time is a restarted engine: kept)
             rec.last_frame_t = t
             blob = np.asarray(baton, dtype="<f4").tobytes()
-            con.execute("INSERT INTO trace VALUES (?, ?, ?, ?)", (rec_id, t, baton.size, blob))
+            force_blob = np.asarray(force, dtype="<f4").tobytes()
+            con.execute("INSERT INTO trace (recording_id, t, n, baton, force) "
+                        "VALUES (?, ?, ?, ?, ?)", (rec_id, t, baton.size, blob, force_blob))
             rec.end_t = max(rec.end_t, t)
         elif kind == "stop":
             stopped_at, t = payload
@@ -426,16 +437,32 @@ class RecordingStore:
     def trace(self, rec_id: int) -> tuple[np.ndarray, np.ndarray]:
         """The baton trace: engine times (s, ``(frames,)``) and baton angles (rad,
         ``(frames, n bells)``; NaN-padded should the bell count change)."""
+        times, angles, _ = self._trace(rec_id, with_force=False)
+        return times, angles
+
+    def trace_with_force(self, rec_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The baton trace with the tip forces: engine times (s, ``(frames,)``), baton angles
+        (rad) and forces (N), both ``(frames, n bells)`` and NaN-padded should the bell count
+        change; a frame stored without forces (by schema version 1) has NaN forces."""
+        return self._trace(rec_id, with_force=True)
+
+    def _trace(self, rec_id: int, with_force: bool
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        cols = "t, n, baton, force" if with_force else "t, n, baton"
         with self._read() as con:
             self._exists(con, rec_id)
-            rows = con.execute("SELECT t, n, baton FROM trace WHERE recording_id=? "
+            rows = con.execute(f"SELECT {cols} FROM trace WHERE recording_id=? "
                                "ORDER BY rowid", (rec_id,)).fetchall()
         times = np.array([r["t"] for r in rows], dtype=np.float64)
         width = max((r["n"] for r in rows), default=0)
         angles = np.full((len(rows), width), np.nan)
+        forces = np.full((len(rows), width if with_force else 0), np.nan)
         for i, r in enumerate(rows):
             angles[i, :r["n"]] = np.frombuffer(r["baton"], dtype="<f4")
-        return times, angles
+            if with_force and r["force"] is not None:
+                f = np.frombuffer(r["force"], dtype="<f4")[:width]
+                forces[i, :f.size] = f
+        return times, angles, forces
 
     def delete(self, rec_id: int, timeout_s: float = 30.0) -> None:
         """Delete a recording and its data (stopping it if it is recording); waits for the

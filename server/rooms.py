@@ -15,6 +15,7 @@ import collections
 import contextlib
 import json
 import logging
+import math
 import secrets
 import time
 from collections.abc import Callable
@@ -234,6 +235,10 @@ class Room:
             self.broadcast(msg, roles=("performer", "teacher"))
         elif kind in ("fault", "cue"):
             self.broadcast(msg, roles=("performer", "teacher") if kind == "fault" else None)
+            t = msg.get("t")
+            if (kind == "cue" and self.recording is not None and self.recordings is not None
+                    and isinstance(t, (int, float)) and math.isfinite(t)):
+                self.recordings.add_input(self.recording["id"], t, "beat", msg)
         elif kind in ("profile_applied", "error"):
             if kind == "error":
                 self.broadcast(M.error(f"engine: {msg.get('message')}", msg.get("command")),

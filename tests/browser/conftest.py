@@ -30,7 +30,9 @@ def launch(playwright: Any) -> Browser:
     if not CHROMIUM.exists():
         pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium package "
                     "(apt-get install chromium)")
-    return playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    browser: Browser = playwright.chromium.launch(executable_path=str(CHROMIUM),
+                                                  args=CHROMIUM_ARGS)
+    return browser
 
 
 @pytest.fixture(scope="package")
@@ -68,16 +70,17 @@ def open_page(chromium: Browser, served: ServeProcess) -> Iterator[OpenPage]:
     errors = PageErrors()
 
     def open_(role: str, path: str | None = None, room: str = "main",
-              viewport: tuple[int, int] = (1280, 800)) -> Page:
-        """A role's page: its invite link, or ``path`` (``/teach/main``) with the role's token."""
+              viewport: tuple[int, int] = (1280, 800), token: str | None = None) -> Page:
+        """A role's page: its invite link, or ``path`` (``/teach/main``) with the role's token
+        (``token``: another room's invite token, say)."""
         context = chromium.new_context(viewport={"width": viewport[0], "height": viewport[1]})
         contexts.append(context)
         page = context.new_page()
         errors.watch(page)
         url = served.invites[role]
-        if path is not None or room != "main":
+        if path is not None or room != "main" or token is not None:
             page_path = path or url.split("?")[0].split(served.base_url)[1].replace("main", room)
-            url = f"{served.base_url}{page_path}?token={served.token(role)}"
+            url = f"{served.base_url}{page_path}?token={token or served.token(role)}"
         page.goto(url)
         return page
 

@@ -449,3 +449,13 @@ def test_patch_fuzz_never_fails_and_refusals_write_nothing(forked: Api) -> None:
             assert library.instrument("mine").id == "mine"
 
     patch()
+
+
+def test_an_error_whose_own_text_holds_a_semicolon_stays_one_error() -> None:
+    from server.api_profiles import profile_errors
+
+    errors = profile_errors("x: bell 40: contacts.bell.stiffness: unstable at 20 µs for a "
+                            "3.0 m/s impact; at most 0.5); bell 3: clapper.ball_kg: must be > 0")
+    assert [e["loc"] for e in errors] == [["bell", 40, "contacts", "bell", "stiffness"],
+                                          ["bell", 3, "clapper", "ball_kg"]]
+    assert errors[0]["msg"].endswith("impact; at most 0.5)")

@@ -1,8 +1,9 @@
-"""The recording store: round trips, decimation, statuses, durability against SIGKILL, reads
-while writing."""
+"""The recording store: round trips (the trace's forces and the engine's beats included), a
+version 1 database, decimation, statuses, durability against SIGKILL, reads while writing."""
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import sqlite3
@@ -17,8 +18,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+import profiles
+from server.api_recordings import _forces
 from server.link_protocol import StateFrame
 from server.recordings import RecordingError, RecordingStore
+from server.rooms import Room
 
 PROFILE = {"id": "canberra", "name": "test", "bells": [{"bell": 1, "note": "F#3"}]}
 
@@ -38,8 +42,9 @@ def strike(seq: int, bell: int = 4, t: float | None = None) -> dict[str, Any]:
 
 def frame(seq: int, t: float, n: int = 5) -> StateFrame:
     baton = np.linspace(0.0, 0.2, n) + 0.001 * seq
+    force = np.linspace(0.0, 40.0, n) + 0.25 * seq  # N; float32 exact
     z = np.zeros(n)
-    return StateFrame(seq, t, baton, z, z, z, np.zeros(n, dtype=np.uint8))
+    return StateFrame(seq, t, baton, z, z, force, np.zeros(n, dtype=np.uint8))
 
 
 def test_round_trip(store: RecordingStore) -> None:
@@ -64,6 +69,10 @@ def test_round_trip(store: RecordingStore) -> None:
     assert times.tolist() == [10.0 + k / 10 for k in range(30)]
     assert angles.shape == (30, 5)
     assert np.allclose(angles, [frame(k, 0).baton_rad for k in range(30)], atol=1e-7)
+    times_f, angles_f, forces = store.trace_with_force(rid)
+    assert times_f.tolist() == times.tolist()
+    assert np.array_equal(angles_f, angles)
+    assert np.array_equal(forces, [frame(k, 0).force_n for k in range(30)])
     rec = store.get(rid)
     assert rec["profile"] == PROFILE
     assert rec["status"] == "stopped" and rec["stopped_at"] >= rec["started_at"]
@@ -72,6 +81,101 @@ def test_round_trip(store: RecordingStore) -> None:
     summary = {k: v for k, v in rec.items() if k != "profile"}
     assert store.list() == [summary] and store.list("hall") == [summary]
     assert store.list("elsewhere") == []
+
+
+# the schema of version 1, before the trace kept forces
+_SCHEMA_V1 = """
+CREATE TABLE recordings (
+    id INTEGER PRIMARY KEY AUTOINCREMENT, room TEXT NOT NULL, profile_id TEXT NOT NULL,
+    profile_json TEXT NOT NULL, title TEXT, started_at REAL NOT NULL, started_by TEXT NOT NULL,
+    t0 REAL NOT NULL, stopped_at REAL,
+    status TEXT NOT NULL CHECK (status IN ('recording', 'stopped', 'interrupted')),
+    strikes INTEGER NOT NULL DEFAULT 0, end_t REAL);
+CREATE TABLE strikes (
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    n INTEGER NOT NULL, seq INTEGER NOT NULL, bell INTEGER NOT NULL, t REAL NOT NULL,
+    velocity_m_s REAL NOT NULL, contact_s REAL NOT NULL, still_moving INTEGER NOT NULL,
+    resting INTEGER NOT NULL, PRIMARY KEY (recording_id, n), UNIQUE (recording_id, seq, t, bell)
+) WITHOUT ROWID;
+CREATE TABLE inputs (
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    t REAL NOT NULL, kind TEXT NOT NULL, json TEXT NOT NULL);
+CREATE INDEX inputs_by_recording ON inputs (recording_id, t);
+CREATE TABLE trace (
+    recording_id INTEGER NOT NULL REFERENCES recordings(id) ON DELETE CASCADE,
+    t REAL NOT NULL, n INTEGER NOT NULL, baton BLOB NOT NULL);
+CREATE INDEX trace_by_recording ON trace (recording_id, t);
+PRAGMA user_version = 1;
+"""
+
+
+def test_a_version_1_database_opens_and_reads_with_no_forces(tmp_path: Path) -> None:
+    path = tmp_path / "v1.db"
+    old = [np.array([0.1, 0.2, 0.3]), np.array([0.15, 0.25, 0.35])]
+    with sqlite3.connect(path) as con:
+        con.executescript(_SCHEMA_V1)
+        con.execute("INSERT INTO recordings VALUES (3, 'hall', 'canberra', '{}', NULL, 1.0, "
+                    "'performer', 5.0, 2.0, 'stopped', 0, 5.1)")
+        con.executemany("INSERT INTO trace VALUES (3, ?, 3, ?)",
+                        [(5.0 + 0.05 * k, a.astype("<f4").tobytes()) for k, a in enumerate(old)])
+    con.close()
+    store = RecordingStore(path)
+    try:
+        times, angles = store.trace(3)
+        assert times.tolist() == [5.0, 5.05]
+        assert np.allclose(angles, old, atol=1e-7)
+        times_f, angles_f, forces = store.trace_with_force(3)
+        assert times_f.tolist() == [5.0, 5.05] and np.array_equal(angles_f, angles)
+        assert forces.shape == (2, 3) and np.isnan(forces).all()
+        assert _forces(forces) is None  # the endpoint's force_n: null
+        # the same file records forces from now on, next to the old trace
+        rid = store.start("hall", "canberra", PROFILE, "performer", t0=0.0)
+        assert rid == 4
+        store.add_state(rid, frame(1, 0.0, n=3))
+        store.stop(rid)
+        store.flush()
+        _, _, forces = store.trace_with_force(rid)
+        assert np.array_equal(forces, [frame(1, 0.0, n=3).force_n])
+    finally:
+        store.close()
+    with sqlite3.connect(path) as con:
+        assert con.execute("PRAGMA user_version").fetchone() == (2,)
+        assert [r[1] for r in con.execute("PRAGMA table_info(trace)")] == [
+            "recording_id", "t", "n", "baton", "force"]
+    con.close()
+    again = RecordingStore(path)  # a second open finds the column there
+    assert [r["id"] for r in again.list()] == [3, 4]
+    again.close()
+
+
+def test_forces_as_json() -> None:
+    nan = math.nan
+    assert _forces(np.array([[1.5, nan], [nan, nan]])) == [[1.5, None], [None, None]]
+    assert _forces(np.full((2, 3), nan)) is None
+    assert _forces(np.zeros((0, 0))) == []
+
+
+def test_engine_beats_are_recorded_as_inputs(tmp_path: Path) -> None:
+    store = RecordingStore(tmp_path / "b.db")
+    room = Room("hall", profiles.load("canberra"), tmp_path, recordings=store,
+                spawn_engine=False)
+    try:
+        room._on_message({"type": "cue", "t": 1.0}, 0.0)  # not recording: not kept
+        assert room.start_recording("teacher") is None
+        assert room.recording is not None
+        rid = room.recording["id"]
+        for t in (12.5, 13.0, 13.5):
+            room._on_message({"type": "cue", "t": t}, 0.0)
+        room._on_message({"type": "cue"}, 0.0)  # no engine time: not a beat to time against
+        room._on_message({"type": "fault", "t": 13.6, "faults": 1}, 0.0)
+        assert room.stop_recording("teacher") is None
+        room._on_message({"type": "cue", "t": 14.0}, 0.0)
+        store.flush()
+        assert store.inputs(rid) == [{"t": t, "kind": "beat", "msg": {"type": "cue", "t": t}}
+                                     for t in (12.5, 13.0, 13.5)]
+        assert store.get(rid)["duration_s"] == pytest.approx(13.5)  # t0 0: no clock yet
+    finally:
+        store.close()
 
 
 def test_restarted_engine_numbers_from_one_again(store: RecordingStore) -> None:

@@ -1,6 +1,7 @@
 """Recordings through a real server: a SIGKILL mid-performance loses at most the last half
-second; after a restart the recording is marked interrupted, exports to MIDI and WAV, replays
-into the room; profiles applied to the running room over REST."""
+second; after a restart the recording is marked interrupted, its trace shows the force of each
+stroke, it exports to MIDI and WAV, replays into the room; profiles applied to the running room
+over REST."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import httpx
 import mido
+import numpy as np
 
 from server.serve_process import ServeProcess
 
@@ -78,6 +80,19 @@ def test_a_killed_server_keeps_every_strike_older_than_half_a_second(tmp_path: P
         assert mine["status"] == "interrupted" and mine["title"] == "kill test"
         strikes = httpx.get(f"{base}/api/recordings/{rec['id']}/strikes", headers=auth).json()
         assert {x["seq"] for x in strikes} == kept
+        # the trace: per frame, the baton angles and the tip forces of every bell
+        trace = httpx.get(f"{base}/api/recordings/{rec['id']}/trace", headers=auth).json()
+        assert set(trace) == {"t", "baton_rad", "force_n"}
+        t = np.array(trace["t"])
+        force = np.array(trace["force_n"], dtype=float)
+        assert force.shape == (t.size, len(bells)) == np.array(trace["baton_rad"]).shape
+        # a bell struck halfway: at rest until its key was pressed, pressed (a clavier note is
+        # a 0.2 s press) up to its strike, at rest again after
+        hit = strikes[len(strikes) // 2]
+        col = bells.index(hit["bell"])
+        assert np.abs(force[t < hit["t"] - 1.0, col]).max() < 0.5
+        assert force[(t > hit["t"] - 0.4) & (t <= hit["t"]), col].max() > 1.0
+        assert np.abs(force[(t > hit["t"] + 0.25) & (t < hit["t"] + 0.5), col]).max() < 0.5
         midi = httpx.get(f"{base}/api/recordings/{rec['id']}/export.mid", headers=auth)
         assert midi.status_code == 200
         notes = [m for m in mido.MidiFile(file=io.BytesIO(midi.content)) if m.type == "note_on"

@@ -21,10 +21,16 @@ export async function api(path, options = {}) {
   const response = await fetch(path, { ...options, headers, body });
   if (!response.ok) {
     let detail = `${response.status} ${response.statusText}`;
-    try { detail = (await response.json()).detail ?? detail; } catch { /* not JSON */ }
+    let errors;
+    try {
+      const body = await response.json();
+      detail = body.detail ?? detail;
+      errors = body.errors;  // [{loc, msg}] where the server names each field
+    } catch { /* not JSON */ }
     const error = new Error(typeof detail === "string" ? detail : JSON.stringify(detail));
     error.status = response.status;
     error.detail = detail;
+    error.errors = errors;
     throw error;
   }
   const type = response.headers.get("Content-Type") || "";
@@ -67,7 +73,18 @@ export class EngineClock {
     this.jitterMs = Math.sqrt(rtts.reduce((a, b) => a + (b - mean) ** 2, 0) / rtts.length);
   }
 
+  // forget the estimates (the engine restarted: its time begins again)
+  reset() {
+    this.samples = [];
+    this.offset = null;
+  }
+
   get ready() { return this.offset !== null; }
+
+  // how far off engineNow() may be: half the best round trip (s), or null before any pong
+  get uncertaintyS() {
+    return this.samples.length ? Math.min(...this.samples.map((s) => s.rtt)) / 2 : null;
+  }
 
   // engine time (s) now, or null before the first pong
   engineNow() { return this.ready ? performance.now() / 1000 + this.offset : null; }
@@ -122,6 +139,7 @@ export function connect(handlers, { pingEveryMs = 1000 } = {}) {
         else if (msg.last_seq > contiguous) resync();
       }
       if (msg.type === "pong") clock.observe(msg, performance.now() / 1000);
+      if (msg.type === "engine") { clock.reset(); ping(); }  // a new engine: a new time line
       if (msg.type === "strike" && !fresh(msg.seq)) return;
       if (msg.type === "strikes") {
         const lost = Math.max(0, msg.first_held - 1 - contiguous);  // no longer held: gone
