@@ -22,7 +22,7 @@ from fastapi.staticfiles import StaticFiles
 import profiles
 import web
 
-from . import api_profiles, api_recordings, api_rooms, streams, viser_relay, wire
+from . import api_profiles, api_recordings, api_rooms, api_sound, streams, viser_relay, wire
 from .auth import Authority, Principal, require
 from .profile_library import ProfileLibrary
 from .recordings import RecordingStore
@@ -66,7 +66,7 @@ def create_app(settings: Settings) -> FastAPI:
     app.state.library = ProfileLibrary(data_dir)
     app.state.scenes = _Scenes(app)
     for router in (streams.router, api_rooms.router, api_profiles.router,
-                   api_recordings.router, viser_relay.router):
+                   api_recordings.router, api_sound.router, viser_relay.router):
         app.include_router(router)
     _pages(app)
     app.add_middleware(wire.capture_send)

@@ -230,7 +230,8 @@ def _profile_parsers(sub: Any) -> None:
 
 def _bench_parsers(sub: Any) -> None:
     bench = sub.add_parser("bench", help="timings")
-    cmds = bench.add_subparsers(dest="what", required=True, metavar="dynamics|loop|fanout")
+    cmds = bench.add_subparsers(dest="what", required=True,
+                                metavar="dynamics|loop|fanout|sound")
     p = cmds.add_parser("dynamics", help="ns per bell-step: numba, numpy, solve_ivp")
     p.add_argument("--profile", default="canberra", metavar="NAME")
     p.add_argument("--seconds", type=positive_float, default=0.5, metavar="S",
@@ -260,6 +261,19 @@ def _bench_parsers(sub: Any) -> None:
                         "handshake (default), or the websockets asyncio client")
     _output_options(p, plot=False)
     p.set_defaults(run=run_bench_fanout)
+    p = cmds.add_parser("sound", help="ringing strikes the AudioWorklet renders in real time "
+                                      "in Chromium; the Python renderer's real-time factor")
+    p.add_argument("--strikes", default="15,30,60,90,120,180,240,360,480,720",
+                   metavar="N,N,...", help="strikes ringing at once, a browser run each "
+                   "(default 15,30,60,90,120,180,240,360,480,720; each at most 2000)")
+    p.add_argument("--render-seconds", type=positive_float, default=3.0, metavar="S",
+                   help="audio rendered per browser run (default 3, at most 60)")
+    p.add_argument("--seconds", type=positive_float, default=60.0, metavar="S",
+                   help="length of the recorded performance (default 60, at most 600)")
+    p.add_argument("--repeats", type=int, default=3, metavar="K",
+                   help="Python renders, the median kept (default 3)")
+    p.add_argument("--json", action="store_true", help="print only the JSON line on stdout")
+    p.set_defaults(run=_lazy("bench_sound", "run"))
 
 
 def run_bench_fanout(args: argparse.Namespace) -> int:

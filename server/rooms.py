@@ -91,6 +91,16 @@ class EngineClock:
         return None if self.offset_s is None else time.monotonic() + self.offset_s
 
 
+def hold_forces(instrument: profiles.Instrument) -> dict[int, float]:
+    """Each bell's static force at the baton tip to hold it at full stroke (N): what a page
+    scales its presses by. ~40 ms for 55 bells once compiled."""
+    from dynamics.analysis import static_curve
+
+    params = profiles.to_params(instrument)
+    return {b.bell: float(static_curve(params, i, n_points=2).hold_force_n)
+            for i, b in enumerate(instrument.bells)}
+
+
 class Room:
     def __init__(self, room_id: str, instrument: profiles.Instrument, data_dir: Path,
                  outbox_events: int = 4096, recordings: RecordingStore | None = None,
@@ -105,6 +115,7 @@ class Room:
         self.scene_factory = scene_factory
         self.scene: RoomScene | None = None
         self.clients: set[Client] = set()
+        self.hold_force_n: dict[int, float] = {}  # per bell, the force to hold full stroke
         self._keys_of: profiles.Instrument | None = None
         self._key_set: frozenset[int] = frozenset()
         self.events_sent = 0  # to clients that have left, and of those as shared frames
@@ -138,6 +149,7 @@ class Room:
     async def start(self) -> None:
         self.profile_path.parent.mkdir(parents=True, exist_ok=True)
         await self.link.start()
+        self.hold_force_n = await asyncio.to_thread(hold_forces, self.instrument)
         if self.scene_factory is not None:
             self.scene = await asyncio.to_thread(self.scene_factory, self.instrument)
             loop = asyncio.get_running_loop()
@@ -291,7 +303,9 @@ class Room:
                 "bells": [{"bell": b.bell, "note": b.note, "midi": b.midi,
                            "key": keys[b.bell]["key"], "key_midi": keys[b.bell]["key_midi"],
                            "sharp": keys[b.bell]["sharp"], "weight_kg": b.weight_kg,
-                           "diameter_m": b.diameter_m} for b in self.instrument.bells]}
+                           "diameter_m": b.diameter_m,
+                           "hold_force_n": self.hold_force_n.get(b.bell)}
+                          for b in self.instrument.bells]}
 
     def _keys(self) -> frozenset[int]:
         """The clavier's written keys (kept per instrument: a performer sends many notes)."""
@@ -410,6 +424,7 @@ class Room:
         else:
             how = "stored"
         self.instrument = instrument
+        self.hold_force_n = await asyncio.to_thread(hold_forces, instrument)
         if self.scene is not None:
             await asyncio.to_thread(self.scene.set_instrument, instrument)
         self.broadcast({"type": "profile_applied", "t": self.clock.now(),

@@ -79,42 +79,46 @@ def _until(page: Any, script: str, timeout_ms: float = 20_000) -> None:
               file=sys.stderr)
 
 
-PAGES: dict[str, tuple[str, str, Callable[[Any], None]]] = {}
-
-
-def _page(name: str, role: str, path: str) -> Callable[[Callable[[Any], None]], None]:
-    def register(prepare: Callable[[Any], None]) -> None:
-        PAGES[name] = (role, path, prepare)
-
-    return register
-
-
-@_page("player", "performer", "/play/main")
 def _player(page: Any) -> None:
-    _click_if(page, "Sound on")
-    _until(page, "() => (window.carillon?.strikes?.length ?? 0) > 4")
+    page.click("#sound-on")
+    page.evaluate("carillon.showView()")
+    _until(page, "() => carillon.strikes.length > 4 && carillon.frames > 10")
+    _view_drawn(page.frame_locator("iframe.view3d"))
 
 
-@_page("listener", "listener", "/listen/main")
 def _listener(page: Any) -> None:
-    _click_if(page, "Listen")
-    _until(page, "() => (window.carillon?.strikes?.length ?? window.carillon?.received ?? 0) > 6")
+    page.wait_for_selector("#listen:enabled")
+    page.click("#listen")
+    _until(page, "() => carillon.listening && carillon.strikes > 8")
 
 
-@_page("teacher", "teacher", "/teach/main")
 def _teacher(page: Any) -> None:
-    _until(page, "() => (window.carillon?.strikes?.length ?? 0) > 6")
+    _until(page, "() => carillon.strikes.length > 6 && carillon.loops.drawn > 0 "
+                 "&& carillon.timing.offsets.length > 3")
 
 
-@_page("editor", "editor", "/edit/main")
 def _editor(page: Any) -> None:
-    _until(page, "() => (window.carillon?.curveVersion ?? 0) > 0")
+    _until(page, "() => carillon.curveVersion > 0 && carillon.strikeVersion > 0")
 
 
-@_page("view3d", "listener", "/view/main/")
 def _view3d(page: Any) -> None:
-    _until(page, "() => [...document.querySelectorAll('canvas')].some((c) => c.width > 100)")
+    _view_drawn(page)
     _click_if(page, "×", exact=False)  # the "software WebGL" notice of a GPU-less browser
+
+
+def _view_drawn(where: Any) -> None:
+    with contextlib.suppress(Exception):
+        where.locator("canvas[width]:not([width='0'])").first.wait_for(timeout=30_000)
+
+
+# name: (role, path, what a person does before the shot)
+PAGES: dict[str, tuple[str, str, Callable[[Any], None]]] = {
+    "player": ("performer", "/play/main", _player),
+    "listener": ("listener", "/listen/main", _listener),
+    "teacher": ("teacher", "/teach/main", _teacher),
+    "editor": ("editor", "/edit/main", _editor),
+    "view3d": ("listener", "/view/main/", _view3d),
+}
 
 
 def _click_if(page: Any, text: str, exact: bool = True) -> None:
@@ -158,7 +162,7 @@ def take(out_dir: Path, pages: list[str] | None = None) -> list[Path]:
                 page.goto(f"{served.base_url}{path}?token={served.token(role)}")
                 prepare(page)
                 target = out_dir / f"{name}.png"
-                page.screenshot(path=str(target))
+                page.screenshot(path=str(target), full_page=name != "view3d")
                 written.append(target)
                 context.close()
         finally:

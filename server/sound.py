@@ -76,7 +76,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.signal import lfilter  # type: ignore[import-untyped]
 
 import profiles
 from profiles.params import clapper_inertia
@@ -164,6 +163,42 @@ def t60_s(instrument: profiles.Instrument, bell_number: int, partial: str = "nom
                      ac.t60_max_s))
 
 
+VOICES_VERSION = 1
+"""Version of the ``voices`` document's shape (the browser checks it)."""
+
+
+def voices(instrument: profiles.Instrument) -> dict[str, Any]:
+    """What the browser needs to compute every strike's modes itself (``web/js/bell_model.js``
+    follows ``_bell_table``, ``_strike_amps`` and ``splash`` formula for formula): the
+    instrument's acoustics, this module's constants, and per bell what is computed here rather
+    than in JavaScript (the strike note with its cents, the top-octave rule, the Hertzian
+    reference contact from the mechanics) and its T60 overrides. JSON-ready (plain numbers)."""
+    ac = instrument.acoustics
+    return {
+        "version": VOICES_VERSION,
+        "instrument": instrument.id,
+        "name": instrument.name,
+        "model": {
+            "NOMINAL_AMPLITUDE": NOMINAL_AMPLITUDE, "DOUBLET_DB": DOUBLET_DB,
+            "SPLASH_Q": SPLASH_Q, "DROP_BELOW_DB": DROP_BELOW_DB, "CULL_DB": CULL_DB,
+            "NYQUIST_SHARE": NYQUIST_SHARE, "TOP_OCTAVE_SEMITONES": TOP_OCTAVE_SEMITONES,
+        },
+        "acoustics": {
+            "partials": [{"name": p.name, "ratio": p.ratio,
+                          "top_octave_ratio": p.top_octave_ratio, "level_db": p.level_db,
+                          "slope_db_per_octave": p.slope_db_per_octave, "t0_s": p.t0_s,
+                          "b": p.b, "split": p.split} for p in ac.partials],
+            "t60_max_s": ac.t60_max_s, "splash_db": ac.splash_db, "splash_s": ac.splash_s,
+            "resting_damping_factor": ac.resting_damping_factor,
+        },
+        "bells": [{"bell": b.bell, "note": b.note, "midi": b.midi,
+                   "strike_hz": strike_hz(instrument, b.bell),
+                   "top_octave": in_top_octave(instrument, b.bell),
+                   "reference_contact_s": reference_contact_s(instrument, b.bell),
+                   "t60_s": dict(b.sound.t60_s)} for b in instrument.bells],
+    }
+
+
 def _bell_table(instrument: profiles.Instrument, bell_number: int,
                 sample_rate: float) -> _BellTable:
     bell = instrument.bells[instrument.bell_index(bell_number)]
@@ -248,6 +283,10 @@ def splash(instrument: profiles.Instrument, bell_number: int, seq: int, nominal_
            nominal_hz: float, sample_rate: float = 48000.0) -> np.ndarray:
     """The attack noise burst of one strike (float64, full scale 1): deterministic in bell and
     ``seq``; its RMS before the envelope is ``splash_db`` under a sine of ``nominal_amp``."""
+    # (imported here: scipy.signal takes about a second to import, and the server imports this
+    # module at start for ``voices``)
+    from scipy.signal import lfilter  # type: ignore[import-untyped]
+
     ac = instrument.acoustics
     n = max(1, round(min(max(ac.splash_s, 0.02), 0.05) * sample_rate))
     seed = np.array([(65536 * bell_number + seq) % 2**32], dtype=np.uint32)
@@ -432,8 +471,10 @@ def render(strikes: Iterable[Mapping[str, Any]], instrument: profiles.Instrument
         if bell not in tables:
             continue
         for lo, hi in ranges:
-            events.append((max(0, math.ceil(lo * sr)), 0, bell, 1))
-            events.append((max(0, math.ceil(hi * sr)), 0, bell, 0))
+            on, off = max(0, math.ceil(lo * sr)), max(0, math.ceil(hi * sr))
+            if on < off:  # (one within a sample would sort as "off, on": damped for good)
+                events.append((on, 0, bell, 1))
+                events.append((off, 0, bell, 0))
     for k, s in enumerate(parsed):
         events.append((math.ceil(s.t * sr), 1, k, 0))
     events.sort()

@@ -113,7 +113,12 @@ def test_late_joiner_gets_welcome_then_the_state(served: ServeProcess) -> None:
         assert first.wait(lambda: len(first.frames) >= 1)
         late = peer(served, "editor")
         assert late.wait(lambda: bool(late.messages) and bool(late.frames))
-        assert late.messages[0]["type"] == "welcome"
+        welcome = late.messages[0]
+        assert welcome["type"] == "welcome"
+        holds = {b["bell"]: b["hold_force_n"] for b in welcome["instrument"]["bells"]}
+        # the force to hold each baton at full stroke: tens of N at the bass, a few at the top
+        assert 40.0 < holds[1] < 150.0 and 0.5 < holds[55] < 5.0
+        assert all(holds[b] > holds[55] for b in range(1, 50))
         late.close()
     finally:
         first.close()
