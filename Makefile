@@ -44,10 +44,11 @@ test: $(STAMP) chromium
 	$(PY) -m pytest -q
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -m nojit_ok tests/dynamics
 
-bench: $(STAMP)
+bench: $(STAMP) chromium
 	$(VENV)/bin/carillon bench dynamics
 	$(VENV)/bin/carillon bench loop
 	$(VENV)/bin/carillon bench fanout
+	$(VENV)/bin/carillon bench sound
 
 screenshots: $(STAMP) chromium
 	$(VENV)/bin/carillon screenshots

@@ -28,7 +28,8 @@ VIEWPORT: Any = {"width": 1280, "height": 860}
 # A carillon tune (the Westminster quarters, then a descending scale), as scale degrees of the
 # clavier's naturals counted from a middle bell.
 TUNE = [4, 2, 3, -1, -1, 3, 4, 2, 4, 3, 2, -1, 7, 6, 5, 4, 3, 2, 1, 0]
-NOTE_EVERY_S = 0.35
+BPM = 100
+NOTE_EVERY_S = 60.0 / BPM  # on the teacher's metronome (its phase is the engine's)
 
 
 class Performance:
@@ -41,9 +42,17 @@ class Performance:
         naturals = [b["key_midi"] for b in welcome["instrument"]["bells"] if not b["sharp"]]
         middle = len(naturals) // 2
         self.keys = [naturals[middle + d] for d in TUNE]
+        self.ws.send(json.dumps({"type": "subscribe", "state": False}))
         self.stopped = threading.Event()
         self._thread = threading.Thread(target=self._play, daemon=True)
         self._thread.start()
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _drain(self) -> None:
+        """Read what the room sends (its strikes): a reader that stops is cut off."""
+        with contextlib.suppress(Exception):
+            for _ in self.ws:
+                pass
 
     def _first(self, kind: str) -> dict[str, Any]:
         while True:
@@ -84,6 +93,7 @@ def _player(page: Any) -> None:
     page.evaluate("carillon.showView()")
     _until(page, "() => carillon.strikes.length > 4 && carillon.frames > 10")
     _view_drawn(page.frame_locator("iframe.view3d"))
+    _until(page, "() => carillon.strikes.length > 12")  # a few more notes: the view has drawn
 
 
 def _listener(page: Any) -> None:
@@ -93,6 +103,8 @@ def _listener(page: Any) -> None:
 
 
 def _teacher(page: Any) -> None:
+    page.fill("#bpm", str(BPM))
+    page.click("#cue-metronome")
     _until(page, "() => carillon.strikes.length > 6 && carillon.loops.drawn > 0 "
                  "&& carillon.timing.offsets.length > 3")
 
@@ -103,12 +115,13 @@ def _editor(page: Any) -> None:
 
 def _view3d(page: Any) -> None:
     _view_drawn(page)
-    _click_if(page, "×", exact=False)  # the "software WebGL" notice of a GPU-less browser
 
 
 def _view_drawn(where: Any) -> None:
     with contextlib.suppress(Exception):
         where.locator("canvas[width]:not([width='0'])").first.wait_for(timeout=30_000)
+    with contextlib.suppress(Exception):  # the "software WebGL" notice of a GPU-less browser
+        where.locator("[class*=closeButton]").first.click(timeout=5_000)
 
 
 # name: (role, path, what a person does before the shot)
@@ -151,9 +164,6 @@ def take(out_dir: Path, pages: list[str] | None = None) -> list[Path]:
     with _server(None) as served, sync_playwright() as p:
         browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         performance = Performance(served)
-        teacher = connect(served.ws_url("teacher"), origin=served.origin,  # type: ignore[arg-type]
-                          compression=None, open_timeout=10)
-        teacher.send(json.dumps({"type": "cue", "kind": "metronome", "bpm": 84}))
         try:
             for name in pages or list(PAGES):
                 role, path, prepare = PAGES[name]
@@ -166,7 +176,6 @@ def take(out_dir: Path, pages: list[str] | None = None) -> list[Path]:
                 written.append(target)
                 context.close()
         finally:
-            teacher.close()
             performance.close()
             browser.close()
     return written
