@@ -107,8 +107,13 @@ async def recording_trace(rec_id: int, request: Request, who: Annotated[Principa
     kept), a null force where a frame has none."""
     _recording(request, rec_id, who)
     times, angles, forces = await asyncio.to_thread(_store(request).trace_with_force, rec_id)
-    return {"t": times.tolist(), "baton_rad": _nulls(angles),
-            "force_n": None if forces.size and np.isnan(forces).all() else _nulls(forces)}
+    return {"t": times.tolist(), "baton_rad": _nulls(angles), "force_n": _forces(forces)}
+
+
+def _forces(forces: np.ndarray) -> list[list[float | None]] | None:
+    """Forces for JSON: null for frames none of which has any (recorded before they were
+    kept), else per frame with null where a frame has none."""
+    return None if forces.size and np.isnan(forces).all() else _nulls(forces)
 
 
 def _nulls(values: np.ndarray) -> list[list[float | None]]:

@@ -16,6 +16,8 @@ import pytest
 from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
 
 from server.serve_process import ServeProcess
+from tests.server.test_serve import peer
+from tests.server.wsclient import Peer
 
 CHROMIUM = Path("/usr/bin/chromium")
 SECRET = "test-secret-of-the-browser-suite-0123"
@@ -47,6 +49,15 @@ def chromium() -> Iterator[Browser]:
 def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
     with ServeProcess(tmp_path_factory.mktemp("browser"), "--no-realtime", secret=SECRET) as s:
         yield s
+
+
+@pytest.fixture
+def performer(served: ServeProcess) -> Iterator[Peer]:
+    """A performer's WebSocket (a browser stand-in), welcomed."""
+    p = peer(served, "performer")
+    p.wait_for("welcome")
+    yield p
+    p.close()
 
 
 class PageErrors(list[str]):

@@ -5,24 +5,14 @@ the engine's intervals, it reconnects and resyncs by seq, and the square delays 
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
 from playwright.sync_api import Page, WebSocketRoute
 
-from server.serve_process import ServeProcess
 from tests.browser.conftest import OpenPage
-from tests.server.test_serve import peer, play
+from tests.server.test_serve import play
 from tests.server.wsclient import Peer
-
-
-@pytest.fixture
-def performer(served: ServeProcess) -> Iterator[Peer]:
-    p = peer(served, "performer")
-    p.wait_for("welcome")
-    yield p
-    p.close()
 
 
 def listening(open_page: OpenPage) -> Page:

@@ -5,7 +5,6 @@ views; and web/js/strokes.js on synthetic frames."""
 from __future__ import annotations
 
 import uuid
-from collections.abc import Iterator
 from typing import Any
 
 import pytest
@@ -13,16 +12,7 @@ from playwright.sync_api import Page, expect
 
 from server.serve_process import ServeProcess
 from tests.browser.conftest import OpenPage
-from tests.server.test_serve import peer
 from tests.server.wsclient import Peer
-
-
-@pytest.fixture
-def performer(served: ServeProcess) -> Iterator[Peer]:
-    p = peer(served, "performer")
-    p.wait_for("welcome")
-    yield p
-    p.close()
 
 
 def teacher(open_page: OpenPage) -> Page:

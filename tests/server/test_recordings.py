@@ -379,3 +379,10 @@ def test_a_failed_write_is_reported(store: RecordingStore) -> None:
         store.add_strike(rid, strike(1))
     with pytest.raises(RecordingError):
         store.close()
+
+
+def test_a_bell_a_frame_lacks_is_null_not_a_failure() -> None:
+    from server.api_recordings import _nulls
+
+    nan = float("nan")
+    assert _nulls(np.array([[0.1, nan]], dtype=np.float32)) == [[pytest.approx(0.1), None]]

@@ -4,6 +4,7 @@
 // Times: engine time t (s) → local time (performance.now() s) by the connection's EngineClock →
 // + the jitter buffer's delay → AudioContext time through a stamp of the audio and local clocks
 // (getOutputTimestamp: the sample at the speaker now) → sound.strike(msg, when).
+import { PeakMeter } from "./meter.js";
 import { connect, roomOf, token } from "./connection.js";
 import { JitterBuffer, toAudioTime } from "./jitter_buffer.js";
 import { CLOSE_CODES } from "./protocol.js";
@@ -25,12 +26,10 @@ const squareSettings = { enabled: false, distanceM: Number($("distance").value),
 let conn = null;
 let sound = null;        // BellSound, after the Listen click
 let square = null;       // Square, in sound's context
-let analyser = null;
-let meterData = null;
+let meter = null;  // a PeakMeter on the final output
 let stamp = null;        // {contextTime, performanceTime}: the audio clock against the local one
 let lastStrikeLocal = -Infinity;
 let engineConnected = null;
-const peaks = [];        // [local s, max |sample|] of recent meter reads
 
 const carillon = {
   role: "listener",
@@ -99,9 +98,9 @@ async function startListening() {
     sound.output.disconnect();
     square = new Square(ctx, squareSettings);
     const master = ctx.createGain();
-    analyser = ctx.createAnalyser();
+    const analyser = ctx.createAnalyser();
     analyser.fftSize = 4096;
-    meterData = new Float32Array(analyser.fftSize);
+    meter = new PeakMeter(analyser, PEAK_WINDOW_S);
     sound.output.connect(square.input);
     square.output.connect(master).connect(analyser).connect(ctx.destination);
     stamp = audioStamp();
@@ -137,14 +136,8 @@ function showListen() {
 }
 
 function readMeter() {
-  if (!analyser) return;
-  analyser.getFloatTimeDomainData(meterData);
-  let m = 0;
-  for (let i = 0; i < meterData.length; i += 1) m = Math.max(m, Math.abs(meterData[i]));
-  const now = nowS();
-  peaks.push([now, m]);
-  while (peaks.length && peaks[0][0] < now - PEAK_WINDOW_S) peaks.shift();
-  carillon.peak = peaks.reduce((a, [, p]) => Math.max(a, p), 0);
+  if (!meter) return;
+  carillon.peak = meter.read(nowS());
 }
 
 // ---- strikes -------------------------------------------------------------------------------

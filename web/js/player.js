@@ -1,6 +1,7 @@
 // The performer's page: the clavier (computer keyboard, mouse, touch and pen, Web MIDI), each
 // baton's live motion, the player's own strikes heard at once, latency, health lights, the 3D
 // view and the room's recording. docs/player.md describes the key map and the force mapping.
+import { PeakMeter } from "./meter.js";
 import { BellSound } from "./bell_sound.js";
 import { Clavier, showKey } from "./clavier.js";
 import { api, connect, roomOf, token } from "./connection.js";
@@ -89,13 +90,11 @@ const heldKeys = new Map();    // event.code → {key, bell}
 const pointerPress = new Map(); // pointerId → {bell, force, sentAt}
 const pendingInput = new Map(); // bell → performance.now() of the press waiting for its strike
 const latencies = [];
-const peaks = [];              // [ms, max |sample|]
 let latestFrame = null;
 let drawnSeq = -1;
 let sound = null;
 let soundStarting = null;
-let analyser = null;
-let meterData = null;
+let meter = null;  // a PeakMeter on the sound's output
 let midiAccess = null;
 
 const carillon = {
@@ -446,9 +445,9 @@ function startSound() {
   $("sound-on").disabled = true;
   $("sound-on").textContent = "Starting…";
   soundStarting = BellSound.create({ room, token: tok, context }).then((s) => {
-    analyser = context.createAnalyser();
+    const analyser = context.createAnalyser();
     analyser.fftSize = 2048;
-    meterData = new Float32Array(analyser.fftSize);
+    meter = new PeakMeter(analyser, PEAK_WINDOW_MS);
     s.output.disconnect();
     s.output.connect(analyser).connect(context.destination);
     sound = s;
@@ -478,16 +477,10 @@ function showAudioLatency() {
     `(base ${baseMs.toFixed(1)} + output ${outMs.toFixed(1)}; ${ctx.state})`;
 }
 
-function meter() {
-  if (!analyser) return;
-  analyser.getFloatTimeDomainData(meterData);
-  let m = 0;
-  for (let i = 0; i < meterData.length; i += 1) m = Math.max(m, Math.abs(meterData[i]));
-  const t = nowMs();
-  peaks.push([t, m]);
-  while (peaks.length && peaks[0][0] < t - PEAK_WINDOW_MS) peaks.shift();
-  carillon.peak = peaks.reduce((a, [, p]) => Math.max(a, p), 0);
-  carillon.peakMax = Math.max(carillon.peakMax, m);
+function readMeter() {
+  if (!meter) return;
+  carillon.peak = meter.read(nowMs());
+  carillon.peakMax = meter.max;
   $("level").textContent = carillon.peak > 0
     ? `${(20 * Math.log10(carillon.peak)).toFixed(1)} dBFS` : "silent";
 }
@@ -578,7 +571,7 @@ function draw() {
       if (drawn > (carillon.travelPeak[b.bell] ?? 0)) carillon.travelPeak[b.bell] = drawn;
     }
   }
-  meter();
+  readMeter();
   requestAnimationFrame(draw);
 }
 requestAnimationFrame(draw);
