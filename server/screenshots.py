@@ -21,9 +21,11 @@ from websockets.sync.client import connect
 from .serve_process import ServeProcess
 
 CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--autoplay-policy=no-user-gesture-required", "--use-angle=swiftshader",
-                 "--enable-unsafe-swiftshader", "--disable-background-timer-throttling",
-                 "--disable-renderer-backgrounding"]
+CHROMIUM_ARGS = [  # (the browser tests launch it the same way)
+    "--autoplay-policy=no-user-gesture-required",  # the pages still ask for a click first
+    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",  # WebGL without a GPU
+    "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
+]
 VIEWPORT: Any = {"width": 1280, "height": 860}
 # A carillon tune (the Westminster quarters, then a descending scale), as scale degrees of the
 # clavier's naturals counted from a middle bell.
@@ -149,11 +151,12 @@ def _server(data_dir: Path | None) -> Iterator[ServeProcess]:
         yield served
 
 
-def take(out_dir: Path, pages: list[str] | None = None) -> list[Path]:
-    """Shoot ``pages`` (default all) into ``out_dir``; the files written."""
+def take(out_dir: Path, pages: list[str] | None = None, browser: Any = None) -> list[Path]:
+    """Shoot ``pages`` (default all) into ``out_dir`` with ``browser`` (a Playwright Browser;
+    default: Debian's Chromium, launched here); the files written."""
     from playwright.sync_api import sync_playwright
 
-    if not CHROMIUM.exists():
+    if browser is None and not CHROMIUM.exists():
         raise RuntimeError(f"{CHROMIUM} is missing: install Debian's chromium "
                            "(apt-get install chromium)")
     unknown = sorted(set(pages or ()) - set(PAGES))
@@ -161,8 +164,12 @@ def take(out_dir: Path, pages: list[str] | None = None) -> list[Path]:
         raise ValueError(f"unknown page(s) {', '.join(unknown)} (pages: {', '.join(PAGES)})")
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    with _server(None) as served, sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    with contextlib.ExitStack() as stack:
+        served = stack.enter_context(_server(None))
+        if browser is None:
+            p = stack.enter_context(sync_playwright())
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+            stack.callback(browser.close)
         performance = Performance(served)
         try:
             for name in pages or list(PAGES):
@@ -177,5 +184,4 @@ def take(out_dir: Path, pages: list[str] | None = None) -> list[Path]:
                 context.close()
         finally:
             performance.close()
-            browser.close()
     return written

@@ -9,23 +9,17 @@ fails at teardown if any page logged a console error or threw).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from pathlib import Path
 from typing import Any
 
 import pytest
 from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
 
+from server.screenshots import CHROMIUM, CHROMIUM_ARGS
 from server.serve_process import ServeProcess
 from tests.server.test_serve import peer
 from tests.server.wsclient import Peer
 
-CHROMIUM = Path("/usr/bin/chromium")
 SECRET = "test-secret-of-the-browser-suite-0123"
-CHROMIUM_ARGS = [
-    "--autoplay-policy=no-user-gesture-required",  # the pages still ask for a click first
-    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",  # WebGL without a GPU
-    "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
-]
 
 
 def launch(playwright: Any) -> Browser:

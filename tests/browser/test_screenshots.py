@@ -7,16 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from playwright.sync_api import Browser
 
 from server.cli import main
+from server.screenshots import take
 
 
-def test_the_command_shoots_a_page_from_a_real_run(tmp_path: Path,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["screenshots", "--out", str(tmp_path), "listener"]) == 0
-    shot = tmp_path / "listener.png"
-    assert capsys.readouterr().out.split() == [str(shot)]
-    pixels = np.asarray(Image.open(shot).convert("RGB"))
+def test_a_page_is_shot_from_a_real_run(tmp_path: Path, chromium: Browser) -> None:
+    # the browser of this folder's tests (one Playwright per process), as the command's own
+    assert take(tmp_path, ["listener"], browser=chromium) == [tmp_path / "listener.png"]
+    pixels = np.asarray(Image.open(tmp_path / "listener.png").convert("RGB"))
     assert pixels.shape[1] == 1280 and pixels.shape[0] >= 700
     assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 100  # a drawn page, not a blank
 

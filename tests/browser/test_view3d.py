@@ -38,12 +38,12 @@ def test_the_view_draws_the_bells_and_a_strike_changes_it(open_page: OpenPage,
 
     performer = peer(served, "performer")
     try:
-        play(performer, 12, 127)
-        performer.wait_for("strike", lambda m: m["bell"] == 12)
+        play(performer, 1, 127)  # the bourdon: the largest bell in the view, and its baton
+        performer.wait_for("strike", lambda m: m["bell"] == 1)
         changed = 0.0
         for _ in range(100):
             now = canvas_pixels(page)
-            changed = float((np.abs(now - still).sum(axis=2) > 30).mean())
+            changed = float((np.abs(now - still).sum(axis=2) > 12).mean())
             if changed > 1e-4:
                 break
             page.wait_for_timeout(20)

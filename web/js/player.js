@@ -28,9 +28,8 @@ const ACCENT_VELOCITY = 127;
 
 // -- the force of a pointer press (docs/player.md) ----------------------------------------------
 // force = scale × (LOW + (HIGH − LOW) · x), x the depth on the baton (0 back … 1 front) or the
-// device's pressure; scale is the bell's full-stroke holding force (`hold_force_n` when the server
-// sends it, otherwise estimated from the profile's break-force anchors). Once the bell sounds the
-// press eases to EASE × scale (a constant push would let the clapper's kick-back lift the baton and
+// device's pressure; scale is the bell's full-stroke holding force (`hold_force_n` in
+// welcome.instrument). Once the bell sounds the press eases to EASE × scale (a constant push would let the clapper's kick-back lift the baton and
 // strike again); sliding the pointer SLIDE_AGAIN or more pushes again.
 export const FORCE_LOW = 2.2;
 export const FORCE_HIGH = 5.0;
@@ -44,36 +43,11 @@ const STRIKES_SHOWN = 12;
 const STRIKES_KEPT = 500;
 const PEAK_WINDOW_MS = 1500;
 
-// Break force (N) of a bell of `weightKg` from (weight kg, force N) anchors, log–log between them
-// and constant beyond (as dynamics.calibrate.break_force_targets).
-export function breakForceN(weightKg, anchors) {
-  const pts = [...anchors].map(([w, f]) => [Number(w), Number(f)]).sort((a, b) => a[0] - b[0]);
-  if (pts.length < 2 || pts.some(([w, f]) => !(w > 0 && f > 0))) {
-    throw new RangeError("break_force_anchors need two or more (weight_kg > 0, force_n > 0) pairs");
-  }
-  if (!(weightKg > 0)) throw new RangeError(`weight_kg must be positive, not ${weightKg}`);
-  const lw = Math.log(weightKg);
-  if (lw <= Math.log(pts[0][0])) return pts[0][1];
-  if (lw >= Math.log(pts[pts.length - 1][0])) return pts[pts.length - 1][1];
-  let i = 0;
-  while (Math.log(pts[i + 1][0]) < lw) i += 1;
-  const [w0, f0] = pts[i];
-  const [w1, f1] = pts[i + 1];
-  const u = (lw - Math.log(w0)) / (Math.log(w1) - Math.log(w0));
-  return Math.exp(Math.log(f0) + u * (Math.log(f1) - Math.log(f0)));
-}
-
-// The full-stroke holding force estimated from the break force: the ratio the shipped profiles'
-// calibrated springs give (1.4–1.6 for bells under 300 kg, up to 3.7 for forward-sprung bass
-// bells; within ±11 % on Canberra and Loughborough).
-export const holdFromBreakN = (breakN, weightKg) => breakN * Math.min(3.6, 1.45 + weightKg / 1100);
-
 export function pressForceN(scaleN, x) {
   const u = Math.min(1, Math.max(0, Number.isFinite(x) ? x : 0.5));
   return Math.min(MAX_FORCE_N, scaleN * (FORCE_LOW + (FORCE_HIGH - FORCE_LOW) * u));
 }
 
-const DEFAULT_ANCHORS = [[6000, 25], [3044, 10], [96.3, 1.5], [7, 1.1]];  // canberra's
 
 // -- page state -----------------------------------------------------------------------------------
 const room = roomOf();
@@ -112,7 +86,6 @@ const carillon = {
   travel: {},           // bell → drawn fraction of full stroke
   travelPeak: {},       // bell → the largest drawn since that bell's last press by this page
   forceScaleN: {},      // bell → the scale of pointer forces (N)
-  forceSource: null,    // "server" (hold_force_n) or "profile" (break-force anchors) or "default"
   forcesReady: false,   // the profile was read (or could not be)
   peak: 0,              // largest |sample| at the output over the last 1.5 s
   peakMax: 0,           // largest since the sound was started
@@ -183,34 +156,24 @@ function setInstrument(inst) {
   loadForces(inst);
 }
 
-// each bell's force scale and full stroke, from the room's profile
+// each bell's force scale (the server's hold_force_n: the static force holding full stroke) and
+// full stroke (from the room's profile)
 async function loadForces(inst) {
-  const fallback = (anchors, source) => {
-    scaleN = new Map(inst.bells.map((b) => [b.bell,
-      b.hold_force_n ?? holdFromBreakN(breakForceN(b.weight_kg, anchors), b.weight_kg)]));
-    const fromServer = inst.bells.every((b) => Number.isFinite(b.hold_force_n));
-    carillon.forceSource = fromServer ? "server" : source;
-    carillon.forceScaleN = Object.fromEntries(scaleN);
-  };
+  scaleN = new Map(inst.bells.map((b) => [b.bell, b.hold_force_n]));
+  carillon.forceScaleN = Object.fromEntries(scaleN);
   carillon.forcesReady = false;
-  fallback(DEFAULT_ANCHORS, "default");
   fullStroke = new Map(inst.bells.map((b) => [b.bell, DEFAULT_FULL_STROKE_RAD]));
   let doc;
   try {
     doc = await api(`/api/profiles/${encodeURIComponent(inst.id)}`);
   } catch (err) {
     if (instrument !== inst) return;
-    showError(`forces: profile ${inst.id} could not be read (${err.message}); ` +
-      "pointer forces use Canberra's break forces");
+    showError(`profile ${inst.id} could not be read (${err.message}): batons drawn with a ` +
+      `${DEFAULT_FULL_STROKE_RAD} rad full stroke`);
     carillon.forcesReady = true;
     return;
   }
   if (instrument !== inst) return;  // a newer profile came meanwhile
-  try {
-    fallback(doc.calibration.break_force_anchors, "profile");
-  } catch (err) {
-    showError(`forces: profile ${inst.id}: calibration.break_force_anchors: ${err.message}`);
-  }
   const defaultStroke = doc.defaults?.baton?.full_stroke_rad ?? DEFAULT_FULL_STROKE_RAD;
   const own = new Map((doc.bells || []).map((b) => [b.bell, b.baton?.full_stroke_rad]));
   fullStroke = new Map(inst.bells.map((b) => [b.bell, own.get(b.bell) ?? defaultStroke]));
