@@ -12,6 +12,7 @@ each message naming the bell and field. Storage is ``profile_library``; the simu
 
 from __future__ import annotations
 
+import errno
 import json
 import re
 import threading
@@ -190,6 +191,9 @@ def failure(exc: Exception) -> Response | None:
     return None
 
 
+DISK_FULL = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
 def _respond(action: Callable[[], Any], status: int = 200) -> Response:
     try:
         value = action()
@@ -198,6 +202,12 @@ def _respond(action: Callable[[], Any], status: int = 200) -> Response:
         if response is None:
             raise
         return response
+    except OSError as e:  # the write failed; the library left the old files as they were
+        if e.errno in DISK_FULL:
+            return _error(507, f"not saved: the data directory's disk is full ({e.strerror}); "
+                               "the profile is as it was")
+        return _error(503, f"not saved: the data directory could not be written "
+                           f"({e.strerror or e}); the profile is as it was")
     return JSONResponse(jsonable(value), status_code=status)
 
 

@@ -52,6 +52,8 @@ def _room(request: Request, room_id: str) -> Room:
 
 
 def _recording(request: Request, rec_id: int, who: Principal) -> dict[str, Any]:
+    if not 0 < rec_id < 2**63:  # beyond SQLite's integers: no recording has such an id
+        raise HTTPException(404, f"there is no recording {rec_id}")
     try:
         rec = _store(request).get(rec_id)
     except KeyError:

@@ -11,7 +11,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, HTTPException, Request
 from pydantic import BaseModel, ConfigDict, Field
 
-from .auth import ROLES, Authority, Principal, require
+from .auth import ROLES, AuthError, Authority, Principal, require
 from .rooms import ROOM_ID, RoomManager
 
 router = APIRouter(prefix="/api/rooms", tags=["rooms"])
@@ -23,6 +23,14 @@ class NewRoom(BaseModel):
     model_config = ConfigDict(extra="forbid")
     id: str = Field(pattern=ROOM_ID)
     profile: str = Field(pattern=r"^[a-z0-9][a-z0-9_-]{0,63}$")
+
+
+class Revocation(BaseModel):
+    """The invite to revoke: the token itself, or (editors only) its id."""
+
+    model_config = ConfigDict(extra="forbid")
+    token: str | None = Field(default=None, min_length=1, max_length=4096)
+    id: str | None = Field(default=None, pattern=r"^[A-Za-z0-9_-]{1,64}$")
 
 
 def invites_for(app: Any, room: str) -> dict[str, str]:
@@ -72,6 +80,43 @@ async def listener_invite(room: str, request: Request,
     if _rooms(request).get(room) is None:
         raise HTTPException(404, f"there is no room {room!r}")
     return {"listener": invites_for(request.app, room)["listener"]}
+
+
+@router.post("/{room}/invites/revoke")
+async def revoke_invite(room: str, body: Revocation, request: Request,
+                        who: Annotated[Principal, require("performer", "editor")]
+                        ) -> dict[str, Any]:
+    """Refuse an invite of ``room`` from now on, on every route, and close its open WebSockets
+    (4401). A performer names the invite by its token and may not revoke an editor's; an
+    editor may name it by token or by id. Kept across restarts (``revoked.json``)."""
+    authority: Authority = request.app.state.authority
+    if (body.token is None) == (body.id is None):
+        raise HTTPException(422, "give the invite to revoke as 'token' or as 'id' (one of them)")
+    if body.token is not None:
+        try:
+            target = authority.claims(body.token)
+        except AuthError as e:
+            raise HTTPException(422, f"token: {e}") from None
+        if target.room != room:
+            raise HTTPException(403, f"the token to revoke is for room {target.room!r}, "
+                                     f"not {room!r}")
+        if target.role == "editor" and who.role != "editor":
+            raise HTTPException(403, "a performer may not revoke an editor's invite")
+        token_id, role, expires_at = target.token_id, target.role, target.expires_at
+    else:
+        if who.role != "editor":
+            raise HTTPException(403, "a performer names the invite to revoke by its token "
+                                     "(only an editor may revoke by id)")
+        assert body.id is not None
+        token_id, role, expires_at = body.id, None, None
+    already = authority.is_revoked(token_id)
+    try:
+        closed = authority.revoke(token_id, expires_at)
+    except OSError as e:
+        raise HTTPException(503, f"the revocation could not be saved ({e.strerror}); "
+                                 f"it was not made") from None
+    return {"revoked": token_id, "role": role, "room": room, "already": already,
+            "closed": closed}
 
 
 @router.get("/{room}")

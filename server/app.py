@@ -25,6 +25,7 @@ import web
 from . import api_profiles, api_recordings, api_rooms, api_sound, streams, viser_relay, wire
 from .auth import Authority, Principal, require
 from .profile_library import ProfileLibrary
+from .ratelimit import RestLimiter
 from .recordings import RecordingStore
 from .rooms import Room, RoomManager
 from .settings import Settings
@@ -62,7 +63,9 @@ def create_app(settings: Settings) -> FastAPI:
     app = FastAPI(title="Haptic Carillon", version="1", lifespan=lifespan, docs_url=None,
                   redoc_url=None, openapi_url="/api/openapi.json")
     app.state.settings = settings
-    app.state.authority = Authority(settings.secret, settings.token_ttl_s)
+    app.state.authority = Authority(settings.secret, settings.token_ttl_s,
+                                    data_dir / "revoked.json")
+    app.state.limiter = RestLimiter()
     app.state.library = ProfileLibrary(data_dir)
     app.state.scenes = _Scenes(app)
     for router in (streams.router, api_rooms.router, api_profiles.router,

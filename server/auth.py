@@ -5,6 +5,13 @@ timestamp): ``{"role", "room", "id", "exp"}``. ``Authority.verify`` refuses a fo
 expired or revoked token, naming why. Every HTTP route and WebSocket also checks the request's
 ``Origin`` against the server's own: a page from elsewhere cannot drive a room.
 
+Revocations (``Authority.revoke``) are kept in ``revoked.json`` in the data directory, written
+atomically (temporary file, fsync, rename), so a restart with the same ``CARILLON_SECRET`` keeps
+them; entries are dropped once the token they name has expired anyway. Open WebSockets
+register with ``Authority.watching`` and are told when their token is revoked (they close 4401).
+Every REST route's ``require`` dependency also takes one request from the caller's bucket in
+``server.ratelimit`` (429 with ``Retry-After`` past it).
+
 Exceptions::
 
     Exception
@@ -14,10 +21,14 @@ Exceptions::
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
 import secrets
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException
@@ -53,10 +64,14 @@ class Principal:
 class Authority:
     """Issues and checks the invite tokens of one server (one secret)."""
 
-    def __init__(self, secret: str, ttl_s: float) -> None:
+    def __init__(self, secret: str, ttl_s: float, revoked_path: Path | None = None) -> None:
         self._signer = URLSafeTimedSerializer(secret, salt=_SALT)
         self.ttl_s = ttl_s
-        self._revoked: set[str] = set()
+        self._revoked: dict[str, float | None] = {}  # token id: its expiry (None: not known)
+        self._watchers: dict[str, set[Callable[[], None]]] = {}
+        self._path = revoked_path
+        if revoked_path is not None and revoked_path.exists():
+            self._revoked = _load_revoked(revoked_path)
 
     def issue(self, role: str, room: str, ttl_s: float | None = None) -> str:
         if role not in ROLES:
@@ -67,6 +82,15 @@ class Authority:
         return token
 
     def verify(self, token: str | None) -> Principal:
+        who = self.claims(token)
+        if who.expires_at < time.time():
+            raise AuthError("the token has expired")
+        if who.token_id in self._revoked:
+            raise AuthError("the token has been revoked")
+        return who
+
+    def claims(self, token: str | None) -> Principal:
+        """What a token this server signed says, expired or revoked as it may be."""
         if not token:
             raise AuthError("no token: open the invite link you were given")
         try:
@@ -79,14 +103,68 @@ class Authority:
                 and isinstance(claims.get("room"), str) and isinstance(claims.get("id"), str)
                 and isinstance(claims.get("exp"), int | float)):
             raise AuthError("the token's claims are malformed")
-        if claims["exp"] < time.time():
-            raise AuthError("the token has expired")
-        if claims["id"] in self._revoked:
-            raise AuthError("the token has been revoked")
         return Principal(claims["role"], claims["room"], claims["id"], float(claims["exp"]))
 
-    def revoke(self, token_id: str) -> None:
-        self._revoked.add(token_id)
+    def is_revoked(self, token_id: str) -> bool:
+        return token_id in self._revoked
+
+    def revoke(self, token_id: str, expires_at: float | None = None) -> int:
+        """Refuse the token ``token_id`` from now on (kept on disk first, so a revocation
+        that was answered survives a crash), and tell its open connections; how many."""
+        now = time.time()
+        kept = {k: v for k, v in self._revoked.items() if v is None or v >= now}
+        kept[token_id] = expires_at
+        if self._path is not None:
+            _save_revoked(self._path, kept)
+        self._revoked = kept
+        watchers = list(self._watchers.get(token_id, ()))
+        for tell in watchers:
+            tell()
+        return len(watchers)
+
+    @contextlib.contextmanager
+    def watching(self, token_id: str, on_revoked: Callable[[], None]) -> Iterator[None]:
+        """Call ``on_revoked`` (on the event loop's thread) if ``token_id`` is revoked while
+        the block runs."""
+        self._watchers.setdefault(token_id, set()).add(on_revoked)
+        try:
+            yield
+        finally:
+            mine = self._watchers.get(token_id, set())
+            mine.discard(on_revoked)
+            if not mine:
+                self._watchers.pop(token_id, None)
+
+
+def _load_revoked(path: Path) -> dict[str, float | None]:
+    """The revocation list; a file that is not one is an error naming it (it is written
+    atomically, so this is damage: failing to start beats forgetting revocations)."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        entries = doc["revoked"]
+        if doc.get("version") != 1 or not isinstance(entries, dict) or not all(
+                isinstance(k, str) and (v is None or isinstance(v, int | float))
+                for k, v in entries.items()):
+            raise ValueError("not a revocation list")
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"{path}: cannot read the revoked tokens ({e}); restore or remove "
+                         f"it (removing it un-revokes them)") from None
+    return {k: None if v is None else float(v) for k, v in entries.items()}
+
+
+def _save_revoked(path: Path, revoked: dict[str, float | None]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        json.dump({"version": 1, "revoked": revoked}, f, indent=0, sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def check_origin(conn: HTTPConnection, settings: Settings) -> None:
@@ -134,8 +212,12 @@ def require(*roles: str) -> Any:
     def dependency(conn: HTTPConnection, settings: Annotated[Settings, Depends(get_settings)],
                    authority: Annotated[Authority, Depends(get_authority)]) -> Principal:
         try:
-            return authorize(conn, settings, authority, allowed, conn.path_params.get("room"))
+            who = authorize(conn, settings, authority, allowed, conn.path_params.get("room"))
         except AuthError as e:
             raise HTTPException(e.status, str(e)) from None
+        limiter = getattr(conn.app.state, "limiter", None)
+        if limiter is not None:
+            limiter.check(who, conn)
+        return who
 
     return Depends(dependency)

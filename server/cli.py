@@ -233,7 +233,7 @@ def _profile_parsers(sub: Any) -> None:
 def _bench_parsers(sub: Any) -> None:
     bench = sub.add_parser("bench", help="timings")
     cmds = bench.add_subparsers(dest="what", required=True,
-                                metavar="dynamics|loop|fanout|sound")
+                                metavar="dynamics|loop|fanout|soak|sound")
     p = cmds.add_parser("dynamics", help="ns per bell-step: numba, numpy, solve_ivp")
     p.add_argument("--profile", default="canberra", metavar="NAME")
     p.add_argument("--seconds", type=positive_float, default=0.5, metavar="S",
@@ -263,6 +263,25 @@ def _bench_parsers(sub: Any) -> None:
                         "handshake (default), or the websockets asyncio client")
     _output_options(p, plot=False)
     p.set_defaults(run=run_bench_fanout)
+    p = cmds.add_parser("soak", help="a long performance to 200 listeners and a teacher: "
+                                     "nothing lost, memory flat, loop lateness steady")
+    p.add_argument("--minutes", type=positive_float, default=10.0, metavar="M",
+                   help="length of the performance (default 10, at most 120)")
+    p.add_argument("--listeners", type=int, default=200, metavar="N",
+                   help="listener connections (default 200, at most 2000)")
+    p.add_argument("--rate", type=positive_float, default=6.0, metavar="R",
+                   help="notes a second across the clavier (default 6, at most 50)")
+    p.add_argument("--viser", action="store_true", help="serve with the 3D view (default off)")
+    p.add_argument("--client", choices=("light", "asyncio"), default="light",
+                   help="the listeners' load generator (as bench fanout's; default light)")
+    p.add_argument("--sample-s", type=positive_float, default=5.0, metavar="S",
+                   help="memory and CPU sampled every S seconds (default 5)")
+    p.add_argument("--warmup-s", type=float, default=None, metavar="S",
+                   help="memory slope fitted after this (default 60)")
+    p.add_argument("--window-s", type=float, default=None, metavar="S",
+                   help="table rows: lateness, CPU, memory per window (default 60)")
+    p.add_argument("--json", action="store_true", help="print only the JSON line on stdout")
+    p.set_defaults(run=_lazy("bench_soak", "run"))
     p = cmds.add_parser("sound", help="ringing strikes the AudioWorklet renders in real time "
                                       "in Chromium; the Python renderer's real-time factor")
     p.add_argument("--strikes", default="15,30,60,90,120,180,240,360,480,720",

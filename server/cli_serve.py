@@ -2,6 +2,7 @@
 
     carillon serve [--host 127.0.0.1] [--port 8000] [--profile canberra] [--device URL]
                    [--device-bells 1,4,28,55] [--data-dir data] [--no-viser] [--no-realtime]
+                   [--outbox-events 4096]
 
 Binds loopback unless told otherwise (and then warns that TLS should front it), spawns the
 default room's engine (browser and MIDI input; ``--device`` adds a haptic actuator), starts
@@ -46,6 +47,9 @@ def add_parser(sub: Any) -> None:
                                                                "SCHED_FIFO")
     p.add_argument("--token-ttl-h", type=float, default=12.0,
                    help="how long invite links stay valid (hours)")
+    p.add_argument("--outbox-events", type=int, default=4096,
+                   help="strikes and other events a client may fall behind before it is cut "
+                        "off (close 4408)")
     p.add_argument("--log-level", default="warning")
     p.set_defaults(run=run)
 
@@ -77,16 +81,23 @@ def run(args: argparse.Namespace) -> int:
     except OSError as e:
         raise CommandError(f"cannot bind {args.host}:{args.port}: {e.strerror}") from None
     port = sock.getsockname()[1]
+    if not 16 <= args.outbox_events <= 1_000_000:
+        raise CommandError(f"--outbox-events must be within 16..1000000, got "
+                           f"{args.outbox_events}")
     secret = os.environ.get("CARILLON_SECRET") or None
     if secret is not None and len(secret) < 16:
         raise CommandError("CARILLON_SECRET must be at least 16 characters")
     settings = Settings(host=args.host, port=port, data_dir=args.data_dir,
                         profile=args.profile, device=args.device,
                         device_bells=args.device_bells, viser=not args.no_viser,
-                        realtime=not args.no_realtime, token_ttl_s=args.token_ttl_h * 3600)
+                        realtime=not args.no_realtime, token_ttl_s=args.token_ttl_h * 3600,
+                        outbox_events=args.outbox_events)
     if secret:
         settings = dataclasses.replace(settings, secret=secret)
-    app = create_app(settings)
+    try:
+        app = create_app(settings)
+    except ValueError as e:  # a damaged file of the data dir (revoked.json): name it
+        raise CommandError(str(e)) from None
     try:  # a bad profile is the user's mistake: say so before starting anything
         app.state.library.instrument(args.profile)
     except KeyError as e:

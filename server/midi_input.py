@@ -43,8 +43,9 @@ class MidiFilePlayer:
     def __init__(self, path: str | Path, sink: NoteSink) -> None:
         try:
             self.file = mido.MidiFile(str(path))
-        except (OSError, EOFError, ValueError, KeyError) as e:
-            raise ValueError(f"{path}: not a readable MIDI file: {e}") from None
+        except (OSError, EOFError, ValueError, KeyError, IndexError, TypeError) as e:
+            # (mido raises IndexError for a meta message shorter than its kind: fuzzed bytes)
+            raise ValueError(f"{path}: not a readable MIDI file: {e!r}") from None
         self.sink = sink
         self.done = threading.Event()
         self._stop = threading.Event()

@@ -296,8 +296,12 @@ class ProfileLibrary:
             except FileNotFoundError:
                 raise ProfileNotFound(f"no profile {name!r}") from None
             if old != text:
-                self._keep_version(name, old, st.st_mode & 0o777, st.st_mtime_ns)
-                profiles.save(inst, path)
+                kept = self._keep_version(name, old, st.st_mode & 0o777, st.st_mtime_ns)
+                try:
+                    profiles.save(inst, path)
+                except BaseException:  # not saved (a full disk): the current file is the old
+                    kept.unlink(missing_ok=True)  # one, so it is not a version as well
+                    raise
         return _parse(text, name)  # as stored: JSON types, not tuples
 
     def patch(self, name: str, changes: Any) -> dict[str, Any]:
@@ -325,12 +329,14 @@ class ProfileLibrary:
         return {"id": name, "archived_as": str(archive.relative_to(self.data_dir)),
                 "versions": count}
 
-    def _keep_version(self, name: str, data: bytes, mode: int, mtime_ns: int) -> None:
+    def _keep_version(self, name: str, data: bytes, mode: int, mtime_ns: int) -> Path:
         folder = self._versions / name
         folder.mkdir(parents=True, exist_ok=True)
         numbers = self._version_numbers(name)
         n = numbers[-1] + 1 if numbers else 1
-        _write_atomic(folder / f"{n:04d}.json", data, mode, mtime_ns)
+        target = folder / f"{n:04d}.json"
+        _write_atomic(target, data, mode, mtime_ns)
+        return target
 
     def _retire(self, name: str) -> Path:
         """Move ``versions/NAME`` into ``deleted/``; the new folder."""

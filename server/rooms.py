@@ -101,6 +101,19 @@ def hold_forces(instrument: profiles.Instrument) -> dict[int, float]:
             for i, b in enumerate(instrument.bells)}
 
 
+def describe(instrument: profiles.Instrument, hold_force_n: dict[int, float]
+             ) -> dict[str, Any]:
+    """The instrument as pages see it (``welcome`` and ``profile_applied``)."""
+    keys = {k["bell"]: k for k in profiles.keyboard(instrument)}
+    return {"id": instrument.id, "name": instrument.name, "place": instrument.place,
+            "transposition_semitones": instrument.keyboard.transposition_semitones,
+            "bells": [{"bell": b.bell, "note": b.note, "midi": b.midi,
+                       "key": keys[b.bell]["key"], "key_midi": keys[b.bell]["key_midi"],
+                       "sharp": keys[b.bell]["sharp"], "weight_kg": b.weight_kg,
+                       "diameter_m": b.diameter_m, "hold_force_n": hold_force_n.get(b.bell)}
+                      for b in instrument.bells]}
+
+
 class Room:
     def __init__(self, room_id: str, instrument: profiles.Instrument, data_dir: Path,
                  outbox_events: int = 4096, recordings: RecordingStore | None = None,
@@ -296,16 +309,7 @@ class Room:
                 "resync_kept": M.RESYNC_KEPT}
 
     def describe(self) -> dict[str, Any]:
-        keys = {k["bell"]: k for k in profiles.keyboard(self.instrument)}
-        return {"id": self.instrument.id, "name": self.instrument.name,
-                "place": self.instrument.place,
-                "transposition_semitones": self.instrument.keyboard.transposition_semitones,
-                "bells": [{"bell": b.bell, "note": b.note, "midi": b.midi,
-                           "key": keys[b.bell]["key"], "key_midi": keys[b.bell]["key_midi"],
-                           "sharp": keys[b.bell]["sharp"], "weight_kg": b.weight_kg,
-                           "diameter_m": b.diameter_m,
-                           "hold_force_n": self.hold_force_n.get(b.bell)}
-                          for b in self.instrument.bells]}
+        return describe(self.instrument, self.hold_force_n)
 
     def _keys(self) -> frozenset[int]:
         """The clavier's written keys (kept per instrument: a performer sends many notes)."""

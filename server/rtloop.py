@@ -58,10 +58,15 @@ class Summary:
     lateness_us: dict[str, float]
     step_us: dict[str, float]
     sched: str
+    recent: dict[str, object] | None = None  # ``live``: the ticks since the previous ``live``
 
     def as_dict(self) -> dict[str, object]:
-        return {"ticks": self.ticks, "missed_ticks": self.missed_ticks,
-                "lateness_us": self.lateness_us, "step_us": self.step_us, "sched": self.sched}
+        out: dict[str, object] = {
+            "ticks": self.ticks, "missed_ticks": self.missed_ticks,
+            "lateness_us": self.lateness_us, "step_us": self.step_us, "sched": self.sched}
+        if self.recent is not None:
+            out["recent"] = self.recent
+        return out
 
 
 def _hist_percentiles(hist: np.ndarray, top: float) -> dict[str, float]:
@@ -112,25 +117,39 @@ class TickStats:
         self.missed = 0
         self.max_lateness_us = 0.0
         self.max_step_us = 0.0
+        self.recent_hist = np.zeros(_BINS, dtype=np.int64)  # since the previous ``live``
+        self.recent_max_us = 0.0
+        self.recent_missed = 0
 
     def record(self, lateness_us: float, step_us: float) -> None:
         k = self.ticks % self.lateness_us.size
         self.lateness_us[k] = lateness_us
         self.step_us[k] = step_us
-        self.late_hist[_bin(lateness_us)] += 1
+        b = _bin(lateness_us)
+        self.late_hist[b] += 1
+        self.recent_hist[b] += 1
         self.step_hist[_bin(step_us)] += 1
         self.ticks += 1
         if lateness_us > self.max_lateness_us:
             self.max_lateness_us = lateness_us
+        if lateness_us > self.recent_max_us:
+            self.recent_max_us = lateness_us
         if step_us > self.max_step_us:
             self.max_step_us = step_us
 
     def live(self, sched: str) -> Summary:
         """The summary from the histograms (percentiles to the bin: about 6 %), cheap enough to
-        compute on the loop's own thread."""
+        compute on the loop's own thread. Its ``recent``: the ticks since the previous call
+        (their count, the missed ones, their lateness), so a change shows however long the run."""
+        recent = {"ticks": int(self.recent_hist.sum()),
+                  "missed_ticks": self.missed - self.recent_missed,
+                  "lateness_us": _hist_percentiles(self.recent_hist, self.recent_max_us)}
+        self.recent_hist[:] = 0
+        self.recent_max_us = 0.0
+        self.recent_missed = self.missed
         return Summary(self.ticks, self.missed,
                        _hist_percentiles(self.late_hist, self.max_lateness_us),
-                       _hist_percentiles(self.step_hist, self.max_step_us), sched)
+                       _hist_percentiles(self.step_hist, self.max_step_us), sched, recent)
 
 
     def summary(self, sched: str) -> Summary:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import os
 import queue
+import resource
 import signal
 import subprocess
 import sys
@@ -20,14 +21,20 @@ ROLES = ("performer", "teacher", "listener", "editor")
 
 class ServeProcess:
     def __init__(self, data_dir: Path, *extra: str, secret: str | None = None,
-                 ready_timeout_s: float = 120.0) -> None:
+                 ready_timeout_s: float = 120.0, file_size_limit: int | None = None) -> None:
+        """``file_size_limit``: RLIMIT_FSIZE (bytes) for the server, so a larger write fails
+        with EFBIG (Python ignores SIGXFSZ): a full disk for fault tests without root."""
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         if secret is not None:
             env["CARILLON_SECRET"] = secret
         self.argv = [sys.executable, "-m", "server", "serve", "--port", "0", "--data-dir",
                      str(data_dir), *extra]
+        def limit() -> None:
+            if file_size_limit is not None:
+                resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
+
         self.proc = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     text=True, env=env)
+                                     text=True, env=env, preexec_fn=limit)
         self.invites: dict[str, str] = {}
         self.lines: list[str] = []
         self.stderr_lines: list[str] = []

@@ -6,7 +6,8 @@ go first), then *live* until either side closes. Every message is size-limited, 
 (a token bucket per connection), validated against ``server.messages`` and checked against the
 role's permissions; a refused message gets an ``error`` back and changes nothing. A client that
 keeps flooding far past the limit is closed (4429); one that falls too far behind the strikes
-is closed (4408) and resynchronises when it reconnects.
+is closed (4408) and resynchronises when it reconnects. Revoking the connection's token
+(``POST /api/rooms/{room}/invites/revoke``) closes it (4401).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ log = logging.getLogger("carillon.streams")
 router = APIRouter()
 
 FLOOD_CLOSE_AFTER = 500  # messages refused in a row for the rate before the connection closes
+TOO_SLOW_CLOSE_S = 2.0  # then a too-slow client's connection is dropped with its buffers
 RATE_ERRORS_EVERY_S = 1.0  # at most one rate-limit error a second (no echo amplification)
 
 
@@ -72,18 +74,30 @@ async def stream(websocket: WebSocket, room: str) -> None:
     client = the_room.join(who, outbox)
     sender = asyncio.create_task(outbox.run(), name=f"send-{who.role}")
     receiver = asyncio.create_task(_receive(websocket, the_room, client.who, outbox, settings))
+    revoked = asyncio.Event()
+    revocation = asyncio.create_task(revoked.wait())
     try:
-        done, _ = await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
-        if sender in done and isinstance(sender.exception(), TooSlow):
-            await _close(websocket, M.CLOSE_CODES["too_slow"],
-                         f"too slow: {sender.exception()}; reconnect and resync")
+        with authority.watching(who.token_id, revoked.set):
+            done, _ = await asyncio.wait({sender, receiver, revocation},
+                                         return_when=asyncio.FIRST_COMPLETED)
+        if revocation in done:
+            await _close(websocket, M.CLOSE_CODES["unauthorised"], "the token has been revoked")
+        elif sender in done and isinstance(sender.exception(), TooSlow):
+            the_room.leave(client)  # off the fan-out at once, not when the close is written
+            try:  # a client that stopped reading cannot take the close frame either
+                await asyncio.wait_for(_close(websocket, M.CLOSE_CODES["too_slow"],
+                                              f"too slow: {sender.exception()}; reconnect "
+                                              "and resync"), TOO_SLOW_CLOSE_S)
+            except TimeoutError:
+                wire.abort(websocket.scope)
         elif receiver in done and isinstance(receiver.exception(), _Flooding):
             await _close(websocket, M.CLOSE_CODES["flooding"], "flooding: too many messages")
         elif sender in done and outbox.closed:
             await _close(websocket, M.CLOSE_CODES["shutdown"], "the room was closed")
     finally:
-        the_room.leave(client)
-        for task in (sender, receiver):
+        if client in the_room.clients:
+            the_room.leave(client)
+        for task in (sender, receiver, revocation):
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task

@@ -15,7 +15,7 @@ closes with 1003), at most ``MAX_VIEWER_MESSAGE_BYTES`` (else 1009), rate-limite
 settings, and only the message types in ``VIEWER_MESSAGES``: the view is read-only, so a share
 URL request, an upload or a GUI edit is dropped here (and the share handler is gone in viser).
 viser → viewer: everything, as it comes; a slow viewer backs up its own socket only, and viser
-keeps just the newest pose for it.
+keeps just the newest pose for it. Revoking the viewer's token closes the stream (4401).
 """
 
 from __future__ import annotations
@@ -121,7 +121,7 @@ async def view_stream(websocket: WebSocket, room: str) -> None:
     requested = [p for p in websocket.scope.get("subprotocols", []) if p.startswith("viser-v")]
     offered = requested[0] if requested else None
     try:
-        authorize(websocket, app.state.settings, app.state.authority, ROLES, room)
+        who = authorize(websocket, app.state.settings, app.state.authority, ROLES, room)
     except AuthError as e:
         await _refuse(websocket, e.close_code, str(e), offered)
         return
@@ -142,13 +142,20 @@ async def view_stream(websocket: WebSocket, room: str) -> None:
         bucket = _Bucket(settings.rate_per_s, settings.rate_burst)
         down = asyncio.create_task(_downstream(upstream, websocket))
         up = asyncio.create_task(_upstream(websocket, upstream, bucket))
+        revoked = asyncio.Event()
+        revocation = asyncio.create_task(revoked.wait())
         try:
-            done, _ = await asyncio.wait((down, up), return_when=asyncio.FIRST_COMPLETED)
+            with app.state.authority.watching(who.token_id, revoked.set):
+                done, _ = await asyncio.wait((down, up, revocation),
+                                             return_when=asyncio.FIRST_COMPLETED)
         finally:
-            for task in (down, up):
+            for task in (down, up, revocation):
                 task.cancel()
-            await asyncio.gather(down, up, return_exceptions=True)
-        code, reason = (down if down in done else up).result()
+            await asyncio.gather(down, up, revocation, return_exceptions=True)
+        if revocation in done:
+            code, reason = 4401, "the token has been revoked"
+        else:
+            code, reason = (down if down in done else up).result()
         await upstream.close()
         with contextlib.suppress(RuntimeError, WebSocketDisconnect):
             await websocket.close(code=code, reason=reason[:120])

@@ -56,3 +56,13 @@ def raw_writer(scope: Any) -> RawWrite | None:
         return True
 
     return write
+
+
+def abort(scope: Any) -> bool:
+    """Drop this WebSocket's connection at once, with whatever its buffers hold (a client that
+    stopped reading: even a close frame cannot reach it); False where it cannot be done."""
+    transport = getattr(getattr(scope.get(SCOPE_KEY), "__self__", None), "transport", None)
+    if transport is None or not hasattr(transport, "abort"):
+        return False
+    transport.abort()
+    return True

@@ -15,6 +15,7 @@ import pytest
 from playwright.sync_api import Browser, Page, WebSocketRoute
 
 import profiles
+from server import rooms
 from server.serve_process import ServeProcess
 from tests.browser.conftest import OpenPage, PageErrors
 from tests.server.test_serve import peer
@@ -274,13 +275,7 @@ def test_web_midi_notes_play_the_clavier(open_page: OpenPage) -> None:
 def describe(name: str) -> dict[str, Any]:
     """An instrument as the server describes it in `welcome` and `profile_applied`."""
     inst = profiles.load(name)
-    keys = {k["bell"]: k for k in profiles.keyboard(inst)}
-    return {"id": inst.id, "name": inst.name, "place": inst.place,
-            "transposition_semitones": inst.keyboard.transposition_semitones,
-            "bells": [{"bell": b.bell, "note": b.note, "midi": b.midi, "key": keys[b.bell]["key"],
-                       "key_midi": keys[b.bell]["key_midi"], "sharp": keys[b.bell]["sharp"],
-                       "weight_kg": b.weight_kg, "diameter_m": b.diameter_m}
-                      for b in inst.bells]}
+    return rooms.describe(inst, rooms.hold_forces(inst))
 
 
 @pytest.fixture

@@ -83,7 +83,9 @@ def test_a_stroke_draws_its_traces_loop_and_velocity(open_page: OpenPage,
     newest = loops["strokes"][0]
     assert_goes_down_and_back(newest, min_depth_m=0.03, min_force_n=20.0)
     assert newest["velocity_m_s"] == pytest.approx(strike["velocity_m_s"], rel=1e-9)
-    assert newest["peak_force_n"] == pytest.approx(40.0, abs=4.0)
+    # the 40 N peak as the ~60 Hz state frames caught it (a busy machine drops frames: newest
+    # wins, so the sampled peak may fall short of the command, never exceed it)
+    assert 20.0 < newest["peak_force_n"] <= 40.0 * 1.02
     # the trace: force rose above 20 N and the tip went down and came back, within the window
     trace = page.evaluate("window.carillon.trace")
     series = trace["series"][0]

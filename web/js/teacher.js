@@ -183,7 +183,12 @@ function buildStrip(bells) {
     button.dataset.bell = b.bell;
     button.title = `bell ${b.bell}: ${b.note}${b.weight_kg ? `, ${Math.round(b.weight_kg)} kg` : ""}`;
     button.setAttribute("role", "option");
-    button.innerHTML = `<span class="n">${b.bell}</span><span class="note">${b.note}</span>`;
+    const n = document.createElement("span"), note = document.createElement("span");
+    n.className = "n";
+    n.textContent = b.bell;
+    note.className = "note";
+    note.textContent = b.note;  // a profile's text: never parsed as HTML
+    button.append(n, note);
     button.addEventListener("click", (e) => choose(b.bell, { add: e.shiftKey || e.ctrlKey || e.metaKey }));
     strip.append(button);
   }

@@ -1,0 +1,54 @@
+"""The engine killed under open pages (issue 6): the listener and player pages in Chromium show
+the instrument offline, then, once the server has restarted the engine, hear a performer's next
+strike over the same WebSocket, without a reload."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+from server.serve_process import ServeProcess
+from tests.browser.conftest import OpenPage
+from tests.server.test_faults import ENGINE_RESTART_S, room_state, wait_engine_back
+from tests.server.test_serve import play
+from tests.server.wsclient import Peer
+
+
+def test_pages_survive_a_killed_engine_without_a_reload(open_page: OpenPage,
+                                                        served: ServeProcess,
+                                                        performer: Peer) -> None:
+    listener = open_page("listener")
+    player = open_page("performer")
+    for page in (listener, player):
+        page.wait_for_function("window.carillon && window.carillon.connected")
+        page.evaluate("window.__notReloaded = true")
+    listener.wait_for_function("carillon.engine && carillon.engine.connected")
+    pid = int(room_state(served)["engine"]["pid"])
+    seen = len(performer.of("engine"))
+    try:
+        os.kill(pid, signal.SIGKILL)
+        listener.wait_for_function("carillon.engine && carillon.engine.connected === false",
+                                   timeout=5000)
+        assert "offline" in (listener.text_content("#engine-light") or "")
+        # the server restarts the engine; the open pages are told on the same socket
+        player.wait_for_function("carillon.health.engine.level === 'bad'", timeout=5000)
+        listener.wait_for_function("carillon.engine.connected === true",
+                                   timeout=ENGINE_RESTART_S * 1000)
+        player.wait_for_function("carillon.health.engine.level === 'ok'", timeout=10000)
+    finally:  # the package's server must be playing again for the tests that follow
+        performer.wait(lambda: any(m["connected"] for m in performer.of("engine")[seen:]),
+                       ENGINE_RESTART_S)
+    assert room_state(served)["engine"]["pid"] != pid
+    # a strike played after the restart reaches both pages, which never reloaded
+    before = time.monotonic()
+    play(performer, 16)
+    struck = performer.wait_for("strike", lambda m: m["bell"] == 16, 10.0)
+    seq = struck["seq"]
+    listener.wait_for_function(f"carillon.seqs.includes({seq})", timeout=10000)
+    player.wait_for_function(f"carillon.strikes.some(s => s.seq === {seq})", timeout=10000)
+    for page in (listener, player):
+        assert page.evaluate("window.__notReloaded === true && carillon.connected")
+    listener.wait_for_function(f"carillon.drawn.some(d => d.seq === {seq})", timeout=5000)
+    assert time.monotonic() - before < 10.0
+    wait_engine_back(performer, 1.0)

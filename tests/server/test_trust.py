@@ -1,0 +1,570 @@
+"""Trust, against a real ``carillon serve`` (issue 6, part 4): bad tokens refused on every route
+and stream (viser's relay included), revocation (closing open streams, kept across a restart),
+roles that cannot climb, other origins kept out, REST rate limits, loopback-only sockets.
+
+Already elsewhere, not repeated here: the WebSocket token bucket and the flooding cut-off
+(test_serve.py ``test_flooding_...``), a performer's new room carrying no editor invite
+(test_serve.py ``test_a_second_room_...``), the relay dropping a share request and closing on
+malformed or oversized frames (test_viser_relay.py).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection, connect
+
+from server import messages as M
+from server.auth import Authority
+from server.ratelimit import COSTLY, GENERAL
+from server.serve_process import ServeProcess
+
+from .test_scene import VISER_SUBPROTOCOL
+from .test_serve import SECRET
+from .wsclient import Peer
+
+SIGNER = Authority(SECRET, 3600)  # the server's own secret: tokens it will take as its own
+PARAMS = {"room": "main", "name": "canberra", "n": "1", "kind": "static", "rec_id": "1"}
+PUBLIC = {"/view/{room}/{asset}"}  # viser's own static files
+PAGES = ["/play/{room}", "/teach/{room}", "/listen/{room}", "/edit/{room}"]
+# every REST write, and who may make it (a new write route fails test_roles_... until added)
+WRITERS = {
+    ("POST", "/api/rooms"): {"performer", "editor"},
+    ("DELETE", "/api/rooms/{room}"): {"performer", "editor"},
+    ("POST", "/api/rooms/{room}/invites/revoke"): {"performer", "editor"},
+    ("POST", "/api/rooms/{room}/profile"): {"editor"},
+    ("POST", "/api/rooms/{room}/recording"): {"performer", "teacher"},
+    ("PUT", "/api/profiles/{name}"): {"editor"},
+    ("PATCH", "/api/profiles/{name}"): {"editor"},
+    ("DELETE", "/api/profiles/{name}"): {"editor"},
+    ("POST", "/api/profiles/{name}/fork"): {"editor"},
+    ("POST", "/api/profiles/{name}/simulate/{kind}"): {"editor"},
+    ("DELETE", "/api/recordings/{rec_id}"): {"performer", "teacher"},
+    ("POST", "/api/recordings/{rec_id}/replay"): {"performer", "teacher"},
+}
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
+    with ServeProcess(tmp_path_factory.mktemp("trust"), "--no-realtime", secret=SECRET) as s:
+        yield s
+
+
+def bearer(token: str, origin: str | None = None) -> dict[str, str]:
+    headers = {"Authorization": f"Bearer {token}"}
+    if origin is not None:
+        headers["Origin"] = origin
+    return headers
+
+
+def routes(s: ServeProcess) -> list[tuple[str, str]]:
+    """(method, path template) of every route: the OpenAPI document's and the pages."""
+    doc = httpx.get(f"{s.base_url}/api/openapi.json").json()
+    found = [(m.upper(), p) for p, ops in doc["paths"].items() for m in ops if p not in PUBLIC]
+    return found + [("GET", p) for p in PAGES]
+
+
+def fill(template: str) -> str:
+    return template.format(**PARAMS)
+
+
+def call(client: httpx.Client, method: str, template: str, headers: dict[str, str]
+         ) -> httpx.Response:
+    body: dict[str, object] | None = {} if method in ("POST", "PUT", "PATCH") else None
+    return client.request(method, fill(template), json=body, headers=headers)
+
+
+def revoke(s: ServeProcess, by: str, **body: str) -> httpx.Response:
+    return httpx.post(f"{s.base_url}/api/rooms/main/invites/revoke", json=body,
+                      headers=bearer(by))
+
+
+class Stream:
+    """One WebSocket (``/ws`` or viser's relay), read on demand until it closes."""
+
+    def __init__(self, url: str, origin: str | None, viser: bool = False) -> None:
+        self.ws: ClientConnection = connect(
+            url, origin=origin, open_timeout=10, max_size=None,  # type: ignore[arg-type]
+            subprotocols=[VISER_SUBPROTOCOL] if viser else None)
+        self.received = 0
+
+    def closed(self, timeout_s: float = 10.0) -> tuple[int | None, str | None]:
+        """Read until the server closes; its code and reason (None, None on time out)."""
+        deadline = time.monotonic() + timeout_s
+        try:
+            while time.monotonic() < deadline:
+                self.ws.recv(timeout=max(0.01, deadline - time.monotonic()))
+                self.received += 1
+        except ConnectionClosed:
+            return self.ws.close_code, self.ws.close_reason
+        except TimeoutError:
+            pass
+        return None, None
+
+    def close(self) -> None:
+        self.ws.close()
+
+
+def ws_url(s: ServeProcess, token: str, relay: bool = False, room: str = "main") -> str:
+    host = s.base_url.removeprefix("http://")
+    path = f"/view/{room}/ws" if relay else f"/ws/{room}"
+    return f"ws://{host}{path}?token={token}"
+
+
+# -- tokens -------------------------------------------------------------------------------------
+
+
+def bad_tokens(s: ServeProcess) -> dict[str, tuple[str, int, str]]:
+    """Each kind of bad editor token of room main: (token, status, what the reason says)."""
+    revoked = SIGNER.issue("editor", "main")
+    r = revoke(s, s.token("editor"), token=revoked)
+    assert r.status_code == 200, r.text
+    return {"none": ("", 401, "no token"),
+            "forged": (Authority("not-this-servers-secret", 3600).issue("editor", "main"), 401,
+                       "not one this server signed"),
+            "expired": (SIGNER.issue("editor", "main", ttl_s=-1), 401, "expired"),
+            "revoked": (revoked, 401, "revoked")}
+
+
+def test_bad_tokens_are_refused_on_every_route(served: ServeProcess) -> None:
+    found = routes(served)
+    assert len(found) >= 28 and ("GET", "/view/{room}/") in found
+    tried = 0
+    with httpx.Client(base_url=served.base_url) as client:
+        for case, (token, status, why) in bad_tokens(served).items():
+            for method, template in found:
+                r = call(client, method, template, bearer(token) if token else {})
+                tried += 1
+                assert r.status_code == status, (case, method, template, r.text)
+                assert why in r.json()["detail"], (case, method, template, r.text)
+                # ?token= (a page's link) is refused just as the header is
+                if token and method == "GET":
+                    r = client.get(fill(template), params={"token": token})
+                    assert r.status_code == status, (case, template, r.text)
+    assert tried == 4 * len(found)
+    # the server's own tokens still work: the refusals were for the tokens, not the routes
+    ok = httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(served.token("editor")))
+    assert ok.status_code == 200
+
+
+def test_another_rooms_token_is_refused_on_every_route_of_this_room(served: ServeProcess
+                                                                     ) -> None:
+    scoped = [(m, p) for m, p in routes(served) if "{room}" in p]
+    assert len(scoped) >= 12
+    with httpx.Client(base_url=served.base_url) as client:
+        for role in M.ROLES:
+            token = SIGNER.issue(role, "elsewhere")
+            for method, template in scoped:
+                r = call(client, method, template, bearer(token))
+                assert r.status_code == 403, (role, method, template, r.text)
+                detail = r.json()["detail"]
+                assert "room 'elsewhere'" in detail or f"a {role} may not" in detail, detail
+        # with the right role, the reason is the room
+        r = client.get("/api/rooms/main", headers=bearer(SIGNER.issue("listener", "elsewhere")))
+        assert r.json()["detail"] == "the token is for room 'elsewhere', not 'main'"
+
+
+@pytest.mark.parametrize("relay", [False, True], ids=["ws", "viser-relay"])
+@pytest.mark.parametrize("case", ["forged", "expired", "revoked", "other_room"])
+def test_bad_tokens_are_refused_by_the_streams(served: ServeProcess, case: str,
+                                               relay: bool) -> None:
+    if case == "revoked":
+        token = SIGNER.issue("listener", "main")
+        assert revoke(served, served.token("performer"), token=token).status_code == 200
+        code, why = 4401, "revoked"
+    else:
+        token, code, why = {
+            "forged": (Authority("not-this-servers-secret", 60).issue("listener", "main"), 4401,
+                       "not one this server signed"),
+            "expired": (SIGNER.issue("listener", "main", ttl_s=-1), 4401, "expired"),
+            "other_room": (SIGNER.issue("listener", "elsewhere"), 4403, "room 'elsewhere'"),
+        }[case]
+    stream = Stream(ws_url(served, token, relay), served.origin, viser=relay)
+    try:
+        got, reason = stream.closed()
+        assert got == code and reason is not None and why in reason
+        assert stream.received == 0  # not a byte of the room before the refusal
+    finally:
+        stream.close()
+
+
+# -- revocation ---------------------------------------------------------------------------------
+
+
+def test_revoking_an_invite_closes_its_streams_and_refuses_it_everywhere(served: ServeProcess
+                                                                         ) -> None:
+    link = httpx.get(f"{served.base_url}/api/rooms/main/invites/listener",
+                     headers=bearer(served.token("teacher"))).json()["listener"]
+    token = link.split("token=")[1]
+    other = SIGNER.issue("listener", "main")  # another invite of the same room: untouched
+    listener, bystander = Peer(ws_url(served, token), served.origin), \
+        Peer(ws_url(served, other), served.origin)
+    view = Stream(ws_url(served, token, relay=True), served.origin, viser=True)
+    try:
+        listener.wait_for("welcome")
+        bystander.wait_for("welcome")
+        assert view.ws.recv(timeout=15)  # the relay is open: viser's first message came through
+        r = revoke(served, served.token("performer"), token=token)
+        assert r.status_code == 200, r.text
+        answer = r.json()
+        assert answer["role"] == "listener" and answer["closed"] == 2 and not answer["already"]
+        assert listener.wait_closed() == 4401 and listener.close_reason is not None
+        assert "revoked" in listener.close_reason
+        assert view.closed(15.0) == (4401, "the token has been revoked")
+        bystander.round_trip()  # the other invite plays on
+        assert httpx.get(link).status_code == 401
+        assert httpx.get(f"{served.base_url}/api/rooms/main",
+                         headers=bearer(token)).json()["detail"] == "the token has been revoked"
+        again = Peer(ws_url(served, token), served.origin)
+        assert again.wait_closed() == 4401 and again.messages == []
+        again.close()
+        # revoking again is harmless and says so
+        assert revoke(served, served.token("performer"), token=token).json()["already"]
+    finally:
+        listener.close()
+        bystander.close()
+        view.close()
+
+
+def test_who_may_revoke_what(served: ServeProcess, tmp_path: Path) -> None:
+    data = Path(served.argv[served.argv.index("--data-dir") + 1])
+    kept = data / "revoked.json"
+    revoke(served, served.token("editor"), id="warm-up-entry")  # so the file exists
+    before = kept.read_bytes()
+    victim = SIGNER.issue("teacher", "main")
+    refused = [
+        (served.token("listener"), {"token": victim}, 403, "a listener may not"),
+        (served.token("teacher"), {"token": victim}, 403, "a teacher may not"),
+        (served.token("performer"), {"token": SIGNER.issue("editor", "main")}, 403,
+         "may not revoke an editor's"),
+        (served.token("performer"), {"id": "abc"}, 403, "only an editor may revoke by id"),
+        (served.token("editor"), {"token": SIGNER.issue("listener", "elsewhere")}, 403,
+         "for room 'elsewhere'"),
+        (served.token("editor"), {"token": "not.a.token"}, 422, "token: the token is not one"),
+        (served.token("editor"), {"token": victim, "id": "abc"}, 422, "one of them"),
+        (served.token("editor"), {}, 422, "one of them"),
+        (served.token("editor"), {"id": "../../etc"}, 422, "id"),
+        (SIGNER.issue("performer", "elsewhere"), {"token": victim}, 403, "room 'elsewhere'"),
+    ]
+    for by, body, status, why in refused:
+        r = revoke(served, by, **body)
+        assert r.status_code == status, (body, r.text)
+        assert why in json.dumps(r.json()), (body, r.text)
+    assert kept.read_bytes() == before  # nothing written when refused
+    # the victim still works; a performer may revoke it by its token, an editor by its id
+    assert httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(victim)).is_success
+    victim_id = SIGNER.claims(victim).token_id
+    r = revoke(served, served.token("editor"), id=victim_id)
+    assert r.status_code == 200 and r.json() == {"revoked": victim_id, "role": None,
+                                                 "room": "main", "already": False,
+                                                 "closed": 0}
+    assert httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(victim)
+                     ).status_code == 401
+    assert victim_id in json.loads(kept.read_text())["revoked"]
+    assert not [p for p in data.iterdir() if p.name.endswith(".tmp")]
+
+
+@pytest.fixture(scope="module")
+def restarted(tmp_path_factory: pytest.TempPathFactory
+              ) -> Iterator[tuple[ServeProcess, str, str, Path]]:
+    """A server that revoked one of two invites and stopped, then the same data directory and
+    secret served again, this time asked for all interfaces (``--host 0.0.0.0``, viser on):
+    the server, the revoked token, the other one, the data directory."""
+    data = tmp_path_factory.mktemp("restart")
+    revoked, kept = SIGNER.issue("performer", "main"), SIGNER.issue("performer", "main")
+    with ServeProcess(data, "--no-realtime", "--no-viser", secret=SECRET) as first:
+        assert revoke(first, first.token("editor"), token=revoked).status_code == 200
+    with ServeProcess(data, "--no-realtime", "--host", "0.0.0.0", secret=SECRET) as again:
+        yield again, revoked, kept, data
+
+
+def test_revocations_survive_a_restart_with_the_same_secret(
+        restarted: tuple[ServeProcess, str, str, Path]) -> None:
+    s, revoked, kept, data = restarted
+    doc = json.loads((data / "revoked.json").read_text())
+    assert doc["version"] == 1 and SIGNER.claims(revoked).token_id in doc["revoked"]
+    r = httpx.get(f"{s.base_url}/api/rooms/main", headers=bearer(revoked))
+    assert r.status_code == 401 and r.json()["detail"] == "the token has been revoked"
+    for relay in (False, True):
+        stream = Stream(ws_url(s, revoked, relay), s.origin, viser=relay)
+        try:
+            assert stream.closed() == (4401, "the token has been revoked")
+        finally:
+            stream.close()
+    assert httpx.get(f"{s.base_url}/api/rooms/main", headers=bearer(kept)).is_success
+
+
+def test_a_damaged_revocation_list_stops_the_server_saying_which_file(tmp_path: Path) -> None:
+    """Failing to start beats silently forgetting revocations."""
+    (tmp_path / "revoked.json").write_text("{\"version\": 1, \"revoked\": [")
+    done = subprocess.run([sys.executable, "-m", "server", "serve", "--port", "0", "--no-viser",
+                           "--data-dir", str(tmp_path)], capture_output=True, text=True,
+                          timeout=60, env={**os.environ, "CARILLON_SECRET": SECRET})
+    assert done.returncode == 2, done.stderr
+    assert "revoked.json: cannot read the revoked tokens" in done.stderr
+    assert "Traceback" not in done.stderr and done.stdout == ""
+
+
+# -- roles --------------------------------------------------------------------------------------
+
+
+def replying_to(kind: str) -> Callable[[dict[str, Any]], bool]:
+    return lambda m: bool(m.get("in_reply_to") == kind)
+
+
+def test_no_role_may_send_a_message_outside_its_permissions(served: ServeProcess) -> None:
+    before = httpx.get(f"{served.base_url}/api/rooms/main",
+                       headers=bearer(served.token("listener"))).json()
+    tried = 0
+    for role in M.ROLES:
+        p = Peer(served.ws_url(role), served.origin)
+        try:
+            assert p.wait_for("welcome")["may_send"] == list(M.PERMISSIONS[role])
+            for kind in M.CLIENT_TYPES:
+                if kind in M.PERMISSIONS[role]:
+                    continue
+                # a well-formed message of the kind: refused for the role, not the shape
+                p.send({"type": kind, "bell": 4, "action": "start", "force_n": 50.0,
+                        "peak_n": 40.0, "press_s": 0.1, "key": 60, "velocity": 100,
+                        "kind": "tick"})
+                err = p.wait_for("error", replying_to(kind))
+                assert f"a {role} may not send '{kind}'" in err["message"]
+                tried += 1
+            p.round_trip()
+        finally:
+            p.close()
+    assert tried == sum(len(M.CLIENT_TYPES) - len(M.PERMISSIONS[r]) for r in M.ROLES) >= 14
+    after = httpx.get(f"{served.base_url}/api/rooms/main",
+                      headers=bearer(served.token("listener"))).json()
+    assert after["strikes"] == before["strikes"] and after["recording"] is None
+
+
+def test_roles_without_a_write_are_refused_it(served: ServeProcess) -> None:
+    found = {(m, p) for m, p in routes(served) if m != "GET"}
+    assert found == set(WRITERS), found ^ set(WRITERS)
+    tried = 0
+    with httpx.Client(base_url=served.base_url) as client:
+        for (method, template), allowed in WRITERS.items():
+            for role in set(M.ROLES) - allowed:
+                r = call(client, method, template, bearer(SIGNER.issue(role, "main")))
+                assert r.status_code == 403, (role, method, template, r.text)
+                assert f"a {role} may not do this" in r.json()["detail"]
+                tried += 1
+        assert tried == sum(len(M.ROLES) - len(a) for a in WRITERS.values()) >= 25
+        # a listener gets no invites at all; a teacher only a listener's
+        for role, status in (("listener", 403), ("teacher", 200)):
+            r = client.get("/api/rooms/main/invites/listener",
+                           headers=bearer(served.token(role)))
+            assert r.status_code == status
+        assert set(r.json()) == {"listener"}
+        r = client.post("/api/rooms", json={"id": "climb", "profile": "canberra"},
+                        headers=bearer(served.token("listener")))
+        assert r.status_code == 403
+        rooms = client.get("/api/rooms", headers=bearer(served.token("listener"))).json()
+        assert "climb" not in {room["id"] for room in rooms}
+
+
+# -- other origins ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("origin", ["http://evil.example", "null", "http://127.0.0.1.evil.example",
+                                    "https://127.0.0.1:{port}", "http://127.0.0.1:1"])
+def test_pages_of_other_origins_cannot_open_the_streams_nor_write(served: ServeProcess,
+                                                                 origin: str) -> None:
+    origin = origin.format(port=served.base_url.rsplit(":", 1)[1])
+    for relay in (False, True):
+        stream = Stream(ws_url(served, served.token("performer"), relay), origin, viser=relay)
+        try:
+            code, reason = stream.closed()
+            assert code == 4403 and reason is not None and "origin" in reason
+            assert stream.received == 0
+        finally:
+            stream.close()
+    with httpx.Client(base_url=served.base_url) as client:
+        for (method, template), allowed in WRITERS.items():
+            role = sorted(allowed)[0]
+            r = call(client, method, template, bearer(served.token(role), origin))
+            assert r.status_code == 403, (method, template, r.text)
+            assert f"origin {origin!r} may not use this server" == r.json()["detail"]
+            assert "access-control-allow-origin" not in r.headers
+        # nothing happened: no recording, no new room
+        r = client.post("/api/rooms/main/recording", json={"action": "start"},
+                        headers=bearer(served.token("performer"), origin))
+        assert r.status_code == 403
+        room = client.get("/api/rooms/main", headers=bearer(served.token("listener"))).json()
+        assert room["recording"] is None
+        # a CORS preflight is granted nothing
+        pre = client.options("/api/rooms", headers={
+            "Origin": origin, "Access-Control-Request-Method": "POST",
+            "Access-Control-Request-Headers": "authorization,content-type"})
+        assert not any(h.startswith("access-control-allow") for h in pre.headers), pre.headers
+        assert pre.status_code >= 400
+
+
+def test_this_servers_own_origins_may(served: ServeProcess) -> None:
+    port = served.base_url.rsplit(":", 1)[1]
+    for origin in (served.origin, f"http://localhost:{port}"):
+        p = Peer(served.ws_url("listener"), origin)
+        try:
+            p.wait_for("welcome")
+        finally:
+            p.close()
+        r = httpx.get(f"{served.base_url}/api/rooms/main",
+                      headers=bearer(served.token("listener"), origin))
+        assert r.status_code == 200
+
+
+# -- rate limits --------------------------------------------------------------------------------
+
+
+def _hammer(client: httpx.Client, method: str, path: str, token: str, n: int
+            ) -> tuple[list[httpx.Response], float]:
+    t0 = time.monotonic()
+    answers = [client.request(method, path, headers=bearer(token),
+                              json={} if method == "POST" else None) for _ in range(n)]
+    return answers, time.monotonic() - t0
+
+
+def test_rest_rate_limit_holds_per_token(served: ServeProcess) -> None:
+    rate, burst = GENERAL
+    token, other = SIGNER.issue("listener", "main"), SIGNER.issue("listener", "main")
+    with httpx.Client(base_url=served.base_url) as client:
+        answers, took = _hammer(client, "GET", "/api/rooms/main", token, 3 * burst)
+        passed = [r for r in answers if r.status_code == 200]
+        limited = [r for r in answers if r.status_code == 429]
+        assert len(passed) + len(limited) == len(answers)
+        assert burst <= len(passed) <= burst + rate * took + 1
+        assert limited, f"{len(answers)} requests in {took:.2f} s, none limited"
+        first = limited[0]
+        assert int(first.headers["retry-after"]) >= 1
+        assert first.json()["detail"].startswith(f"rate limit: at most {rate:g} requests")
+        # another token (another browser) is untouched
+        assert client.get("/api/rooms/main", headers=bearer(other)).status_code == 200
+    assert served.proc.poll() is None
+
+
+def test_costly_routes_have_a_tighter_bucket(served: ServeProcess) -> None:
+    rate, burst = COSTLY
+    token = SIGNER.issue("editor", "main")
+    with httpx.Client(base_url=served.base_url) as client:
+        # an unknown kind is refused quickly (404) after the bucket: the bucket is what is tested
+        answers, took = _hammer(client, "POST", "/api/profiles/canberra/simulate/nonsense",
+                                token, burst + 20)
+        codes = [r.status_code for r in answers]
+        assert set(codes) <= {404, 422, 429}, codes
+        assert burst <= codes.count(404) + codes.count(422) <= burst + rate * took + 1
+        limited = [r for r in answers if r.status_code == 429]
+        assert limited and "costly requests" in limited[0].json()["detail"]
+        # the general bucket of the same token is not spent: reads go on
+        assert client.get("/api/profiles", headers=bearer(token)).status_code == 200
+
+
+def test_a_page_load_at_browser_pace_is_never_limited(served: ServeProcess) -> None:
+    """What an editor's page does on opening and through a few edits (editor.js): nowhere
+    near a limit."""
+    token = SIGNER.issue("editor", "main")
+    session = ["/edit/main", "/api/rooms/main", "/api/rooms/main/sound", "/api/profiles",
+               "/api/profiles/schema", "/api/profiles/canberra", "/api/recordings",
+               "/api/profiles/canberra/versions"] * 3
+    with httpx.Client(base_url=served.base_url, timeout=60) as client:
+        for path in session:
+            assert client.get(path, headers=bearer(token)).status_code == 200, path
+        for _ in range(3):  # each edit: two curves and a strike
+            for kind in ("static", "free", "strike"):
+                r = client.post(f"/api/profiles/canberra/simulate/{kind}",
+                                json={"bell": 4, "changes": {}, "compare": True},
+                                headers=bearer(token))
+                assert r.status_code == 200, r.text
+
+
+# -- sockets ------------------------------------------------------------------------------------
+
+
+def _family(pid: int) -> list[int]:
+    """``pid`` and all its descendants (by the parent in each ``/proc/N/stat``)."""
+    parents: dict[int, int] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            parents[int(entry.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    found, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        found.append(p)
+        todo.extend(c for c, parent in parents.items() if parent == p)
+    return found
+
+
+def _decode(hex_addr: str) -> str:
+    addr, port = hex_addr.split(":")
+    raw = bytes.fromhex(addr)
+    if len(raw) == 4:
+        ip = ".".join(str(b) for b in reversed(raw))
+    else:  # four little-endian 32-bit words
+        words = [raw[i:i + 4][::-1] for i in range(0, 16, 4)]
+        import ipaddress
+        ip = str(ipaddress.IPv6Address(b"".join(words)))
+    return f"{ip}:{int(port, 16)}"
+
+
+def listening(pid: int) -> dict[int, set[str]]:
+    """Each process's listening TCP sockets and bound-but-unconnected UDP ones, by address."""
+    table: dict[str, str] = {}
+    for name, wanted in (("tcp", "0A"), ("tcp6", "0A"), ("udp", "07"), ("udp6", "07")):
+        with open(f"/proc/net/{name}") as f:
+            for line in f.readlines()[1:]:
+                cols = line.split()
+                remote_port = int(cols[2].split(":")[1], 16)
+                if cols[3] == wanted and (name.startswith("tcp") or remote_port == 0):
+                    table[cols[9]] = _decode(cols[1])
+    found: dict[int, set[str]] = {}
+    for p in _family(pid):
+        inodes = set()
+        for fd in Path(f"/proc/{p}/fd").iterdir():
+            try:
+                target = os.readlink(fd)
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+        found[p] = {table[i] for i in inodes if i in table}
+    return found
+
+
+def _loopback(addr: str) -> bool:
+    host = addr.rsplit(":", 1)[0]
+    return host.startswith("127.") or host == "::1"
+
+
+def test_nothing_listens_beyond_loopback(served: ServeProcess) -> None:
+    port = int(served.base_url.rsplit(":", 1)[1])
+    sockets = listening(served.proc.pid)
+    everything = set().union(*sockets.values())
+    assert f"127.0.0.1:{port}" in everything
+    assert len(sockets) >= 2 and len(everything) >= 3  # the app, the engine's link, viser
+    assert all(_loopback(a) for a in everything), sockets
+
+
+def test_asked_for_all_interfaces_only_the_app_binds_there_with_a_warning(
+        restarted: tuple[ServeProcess, str, str, Path]) -> None:
+    s = restarted[0]
+    port = int(s.base_url.rsplit(":", 1)[1])
+    sockets = listening(s.proc.pid)
+    everything = set().union(*sockets.values())
+    assert {a for a in everything if not _loopback(a)} == {f"0.0.0.0:{port}"}, sockets
+    assert len(everything) >= 3
+    warned = [line for line in s.stderr_lines if "warning" in line]
+    assert warned and "TLS" in warned[0] and "0.0.0.0" in warned[0]
