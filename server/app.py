@@ -32,6 +32,10 @@ from .settings import Settings
 
 log = logging.getLogger("carillon.app")
 
+# On every HTTP response: no MIME sniffing, and no Referer (invite tokens ride in page URLs).
+SECURITY_HEADERS = ((b"x-content-type-options", b"nosniff"),
+                    (b"referrer-policy", b"no-referrer"))
+
 PAGE_FILES = {"play": ("performer", "player.html"), "teach": ("teacher", "teacher.html"),
               "listen": ("listener", "listener.html"), "edit": ("editor", "editor.html")}
 
@@ -73,7 +77,68 @@ def create_app(settings: Settings) -> FastAPI:
         app.include_router(router)
     _pages(app)
     app.add_middleware(wire.capture_send)
+    app.add_middleware(_SecurityHeaders)
+    _document_refusals(app)
     return app
+
+
+REFUSAL_SCHEMA: dict[str, Any] = {
+    "title": "Refusal", "type": "object", "required": ["detail"],
+    "properties": {
+        "detail": {"type": "string", "description": "what was wrong"},
+        "errors": {"type": "array", "items": {
+            "type": "object", "required": ["loc", "msg"],
+            "properties": {"loc": {"type": "array", "items": {
+                "anyOf": [{"type": "string"}, {"type": "integer"}]}},
+                "msg": {"type": "string"}}}}}}
+
+
+def _document_refusals(app: FastAPI) -> None:
+    """The OpenAPI document declares the app's refusals as they are (docs/api.md): every 4xx
+    an operation documents, FastAPI's default 422 included, is a ``Refusal``."""
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = FastAPI.openapi(app)
+        schemas = schema.setdefault("components", {}).setdefault("schemas", {})
+        schemas.pop("HTTPValidationError", None)
+        schemas.pop("ValidationError", None)
+        schemas["Refusal"] = REFUSAL_SCHEMA
+        for item in schema.get("paths", {}).values():
+            for operation in item.values():
+                for code, response in operation.get("responses", {}).items():
+                    if str(code).startswith("4"):
+                        if str(code) == "422":
+                            response["description"] = "Refused: what was wrong, and where"
+                        response["content"] = {"application/json": {
+                            "schema": {"$ref": "#/components/schemas/Refusal"}}}
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
+
+
+class _SecurityHeaders:
+    """Adds ``SECURITY_HEADERS`` to every HTTP response that lacks them (pure ASGI)."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def send_with_headers(message: Any) -> None:
+            if message["type"] == "http.response.start":
+                headers = list(message.get("headers", []))
+                present = {name.lower() for name, _ in headers}
+                headers += [(k, v) for k, v in SECURITY_HEADERS if k not in present]
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
 
 
 def _make_scene(instrument: profiles.Instrument) -> Any:

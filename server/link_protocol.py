@@ -88,11 +88,15 @@ def loads(text: str | bytes, max_bytes: int = MAX_TEXT_BYTES,
           error: type[ValueError] = LinkError) -> dict[str, Any]:
     """Parse a text message into a dict with a string ``type``; ``error`` (``LinkError``)
     naming what is wrong otherwise. The browser protocol parses its messages with it too."""
-    if len(text) > max_bytes:
-        raise error(f"message of {len(text)} bytes exceeds {max_bytes}")
+    size = len(text) if isinstance(text, bytes) or text.isascii() else len(
+        text.encode("utf-8", "surrogatepass"))  # the limit is in bytes, not characters
+    if size > max_bytes:
+        raise error(f"message of {size} bytes exceeds {max_bytes}")
     try:
         msg = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except RecursionError:
+        raise error("not JSON: nested too deeply") from None
+    except ValueError as e:  # bad JSON, bad UTF-8, an integer of more than 4300 digits
         raise error(f"not JSON: {e}") from None
     if not isinstance(msg, dict) or not isinstance(msg.get("type"), str):
         raise error("a message is a JSON object with a string 'type'")

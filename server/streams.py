@@ -159,7 +159,7 @@ def _type_of(text: str) -> str | None:
 
     try:
         raw = json.loads(text)
-    except ValueError:
+    except (ValueError, RecursionError):
         return None
     kind = raw.get("type") if isinstance(raw, dict) else None
     return kind[:40] if isinstance(kind, str) else None

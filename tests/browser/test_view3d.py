@@ -4,15 +4,18 @@ their action (a non-blank WebGL canvas), and a strike visibly changes it."""
 from __future__ import annotations
 
 import io
+from collections.abc import Iterator
 
 import numpy as np
+import pytest
 from PIL import Image
-from playwright.sync_api import Page
+from playwright.sync_api import Browser, Page
 
+from server.screenshots import CHROMIUM, CHROMIUM_ARGS
 from server.serve_process import ServeProcess
 from tests.server.test_serve import peer, play
 
-from .conftest import OpenPage
+from .conftest import PageErrors
 
 SCENE_CANVAS = "canvas[width]:not([width='0'])"
 
@@ -22,9 +25,25 @@ def canvas_pixels(page: Page) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
 
 
-def test_the_view_draws_the_bells_and_a_strike_changes_it(open_page: OpenPage,
+@pytest.fixture
+def view_page(chromium: Browser, served: ServeProcess) -> Iterator[Page]:
+    """The view in a browser of its own: after the suite's many pages, the shared browser's
+    software GPU process has been seen to stop redrawing WebGL canvases on this VM."""
+    browser = chromium.browser_type.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+    errors = PageErrors()
+    try:
+        page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
+        errors.watch(page)
+        page.goto(f"{served.base_url}/view/main/?token={served.token('listener')}")
+        yield page
+    finally:
+        browser.close()
+    assert not errors, "\n".join(errors)
+
+
+def test_the_view_draws_the_bells_and_a_strike_changes_it(view_page: Page,
                                                           served: ServeProcess) -> None:
-    page = open_page("listener", path="/view/main/")
+    page = view_page
     page.wait_for_function("() => [...document.querySelectorAll('canvas')]"
                            ".some((c) => c.width > 100)", timeout=30_000)
     still = canvas_pixels(page)

@@ -180,3 +180,35 @@ def test_a_stalled_host_leaves_the_device_safe_then_recovers(canberra: profiles.
     rig.engine.submit({"type": "stroke", "bell": 28, "peak_n": 14.0, "press_s": 0.1})
     assert rig.server.wait_for(lambda: len(rig.server.strikes) >= 1, 5.0)
     assert Fault.COMMUNICATION not in Fault(rig.host.health.faults)
+
+
+def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
+        canberra: profiles.Instrument, rigs: list[Rig]) -> None:
+    finger = Finger(repeated(0, 0.3, 16, 0.4, 14.0, 0.1))  # a stroke every 0.4 s on bell 28
+    rig = _rig(canberra, "delay", finger, latency_s=0.002, jitter_s=0.001, seed=3)
+    rigs.append(rig)
+    stale_after_s = rig.host.stale_after_s
+    # a small delay (a tenth of the host's staleness threshold): no fault, the finger plays
+    assert rig.wait(lambda: len(rig.server.strikes) >= 3)
+    assert rig.host.health.stale_events == 0 and not _raised(rig, "COMMUNICATION")
+    assert not rig.host.health.stale and rig.wire.counters.sent > 100
+    # every state held back 25 times the threshold: the host hears nothing in time, says so,
+    # stops commanding and makes the device start a fresh session, its batons limp
+    seen, hellos = len(rig.events), rig.device.counters.hellos
+    rig.wire.latency_s, rig.wire.jitter_s = 25 * stale_after_s, 0.0
+    assert rig.wait(lambda: rig.host.health.stale
+                    and all(a.current_a == 0.0 for a in rig.device.actuators))
+    assert rig.wait(lambda: _raised(rig, "COMMUNICATION", seen))
+    assert rig.wait(lambda: rig.device.counters.hellos > hellos)
+    # the delay is visible in the health the clients get: the round trip includes it
+    assert rig.wait(lambda: (rig.host.health.round_trip_ms or 0.0) >= 25e3 * stale_after_s)
+    # the delay removed: the queued states drain in order, the fault clears, the finger plays
+    rig.wire.latency_s = 0.0
+    assert rig.wait(lambda: rig.wire.counters.queued <= 2
+                    and (rig.host.health.round_trip_ms or 1e9) < 100.0)
+    assert rig.wait(lambda: not rig.host.health.stale and _cleared(rig, "COMMUNICATION", seen))
+    strikes_before = len(rig.server.strikes)
+    assert rig.wait(lambda: len(rig.server.strikes) >= strikes_before + 2)
+    assert rig.wait(lambda: bool(rig.host.status[0] & Status.ENABLED))
+    assert _seqs(rig) == list(range(1, len(_seqs(rig)) + 1))
+    assert rig.server.link.counters.gaps == 0

@@ -122,10 +122,10 @@ def test_schemathesis_finds_no_server_error(served: Served, op: Any) -> None:
             _known(served, case, known)
         response = case.call(base_url=served.base, headers=served.headers(role), timeout=60)
         seen[response.status_code] = seen.get(response.status_code, 0) + 1
-        case.validate_response(response, checks=[not_a_server_error] + (
-            # the app's 422 is {detail: text, errors: [{loc, msg}]} (docs/api.md), not the
-            # FastAPI validation error its OpenAPI document declares
-            [] if response.status_code == 422 else [response_schema_conformance]))
+        # every status, 422 included: the document declares the app's refusals as they are
+        # ({detail: text, errors: [{loc, msg}]}, docs/api.md; server.app._document_refusals)
+        case.validate_response(response, checks=[not_a_server_error,
+                                                 response_schema_conformance])
         if response.status_code >= 400 and "application/json" in str(
                 response.headers.get("content-type")):
             assert response.json()["detail"], response.text  # always says what was wrong

@@ -1,0 +1,56 @@
+"""The security headers of a real ``carillon serve``: nosniff and no-referrer (invite tokens ride
+in page URLs) on every page, static file, API answer and viser's view page. The pages carry no
+inline script or style, so a Content-Security-Policy of 'self' can come (docs/security.md)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from server.app import PAGE_FILES
+from server.serve_process import ServeProcess
+
+SECRET = "test-secret-of-the-csp-suite-0123456789"
+STATIC = ["/static/js/player.js", "/static/js/bell_worklet.js", "/static/css/carillon.css",
+          "/static/vendor/uplot/uPlot.esm.js", "/static/favicon.svg", "/favicon.ico"]
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
+    with ServeProcess(tmp_path_factory.mktemp("headers"), "--no-realtime", "--no-viser",
+                      secret=SECRET) as s:
+        yield s
+
+
+def assert_headers(response: httpx.Response) -> None:
+    assert response.headers["x-content-type-options"] == "nosniff", response.url
+    assert response.headers["referrer-policy"] == "no-referrer", response.url
+
+
+def test_every_page_static_file_and_api_answer_has_the_headers(served: ServeProcess) -> None:
+    urls = [f"{served.base_url}/{kind}/main?token={served.token(role)}"
+            for kind, (role, _) in PAGE_FILES.items()]
+    urls += [served.base_url + path for path in STATIC]
+    urls += [f"{served.base_url}/api/openapi.json", f"{served.base_url}/static/nothing.js",
+             f"{served.base_url}/play/main"]  # a 404 and a 401 carry them too
+    for url in urls:
+        r = httpx.get(url, timeout=10)
+        assert r.status_code in (200, 401, 404), (url, r.status_code)
+        assert_headers(r)
+    redirect = httpx.get(f"{served.base_url}/view/main/?token={served.token('listener')}",
+                         timeout=10)
+    assert_headers(redirect)
+
+
+def test_the_pages_have_no_inline_script_or_style() -> None:
+    """What would let a policy's script-src and style-src be 'self' alone."""
+    import web
+
+    for page in Path(web.asset_dir()).glob("*.html"):
+        html = page.read_text(encoding="utf-8")
+        assert "<style" not in html and " style=" not in html, page
+        for tag in html.split("<script")[1:]:
+            assert 'src="/static/' in tag.split(">")[0], (page, tag[:80])
