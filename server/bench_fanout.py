@@ -105,6 +105,20 @@ def _pcts(values: np.ndarray) -> dict[str, float]:
     return {"p50": float(p50), "p99": float(p99), "max": float(values.max())}
 
 
+async def results(children: list[_Child], final: int, t0: float, t1: float
+                  ) -> list[dict[str, Any]]:
+    """Tell the load processes the last strike and the measured span; their reports."""
+    for c in children:
+        c.say(f"stop {final} {t0!r} {t1!r}")
+    reports = []
+    for c in children:
+        (text,) = await c.expect("result", DRAIN_TIMEOUT_S + 60.0)
+        reports.append(json.loads(text))
+    for c in children:
+        await asyncio.wait_for(c.proc.wait(), 30.0)
+    return reports
+
+
 def bench_fanout(listeners: int = 1000, viewers: int = 10, seconds: float = 20.0,
                  rate: float = 8.0, viser: bool = True, client: str = "light"
                  ) -> dict[str, Any]:
@@ -221,14 +235,7 @@ async def _drive(server: Any, listeners: int, viewers: int, seconds: float, rate
             cpu1 = {k: cpu_s(p) for k, p in pids.items()}
             final = heard.last_seq
             hearing.cancel()
-        for c in children:
-            c.say(f"stop {final} {t0!r} {t1!r}")
-        reports = []
-        for c in children:
-            (text,) = await c.expect("result", DRAIN_TIMEOUT_S + 60.0)
-            reports.append(json.loads(text))
-        for c in children:
-            await asyncio.wait_for(c.proc.wait(), 30.0)
+        reports = await results(children, final, t0, t1)
     finally:
         for c in children:
             await c.stop()

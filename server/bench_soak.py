@@ -47,6 +47,7 @@ from .bench_fanout import (
     open_files_limit,
     performance,
     raise_open_files,
+    results,
 )
 
 MAX_MINUTES = 120.0
@@ -221,14 +222,7 @@ async def _drive(server: Any, seconds: float, listeners: int, rate: float, clien
             async with httpx.AsyncClient(base_url=server.base_url, headers={
                     "Authorization": f"Bearer {server.token('listener')}"}) as http:
                 room1 = (await http.get("/api/rooms/main")).json()
-        for c in children:
-            c.say(f"stop {final} {t0!r} {t1!r}")
-        reports = []
-        for c in children:
-            (text,) = await c.expect("result", DRAIN_TIMEOUT_S + 60.0)
-            reports.append(json.loads(text))
-        for c in children:
-            await asyncio.wait_for(c.proc.wait(), 30.0)
+        reports = await results(children, final, t0, t1)
     finally:
         for c in children:
             await c.stop()

@@ -5,17 +5,17 @@ from __future__ import annotations
 
 import io
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 from playwright.sync_api import Browser, Page
 
-from server.screenshots import CHROMIUM, CHROMIUM_ARGS
 from server.serve_process import ServeProcess
 from tests.server.test_serve import peer, play
 
-from .conftest import PageErrors
+from .conftest import SECRET, PageErrors
 
 SCENE_CANVAS = "canvas[width]:not([width='0'])"
 
@@ -26,23 +26,30 @@ def canvas_pixels(page: Page) -> np.ndarray:
 
 
 @pytest.fixture
-def view_page(chromium: Browser, served: ServeProcess) -> Iterator[Page]:
-    """The view in a browser of its own: after the suite's many pages, the shared browser's
-    software GPU process has been seen to stop redrawing WebGL canvases on this VM."""
-    browser = chromium.browser_type.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+def view_server(tmp_path: Path) -> Iterator[ServeProcess]:
+    """A server of its own. Known defect (docs/scene.md): in the shared server, after the player
+    page's tests (which embed the view) the canvas of a newly opened view page stopped changing
+    on strikes; the cause is not yet found."""
+    with ServeProcess(tmp_path, "--no-realtime", secret=SECRET) as s:
+        yield s
+
+
+@pytest.fixture
+def view_page(chromium: Browser, view_server: ServeProcess) -> Iterator[Page]:
+    context = chromium.new_context(viewport={"width": 1280, "height": 800})
     errors = PageErrors()
     try:
-        page = browser.new_context(viewport={"width": 1280, "height": 800}).new_page()
+        page = context.new_page()
         errors.watch(page)
-        page.goto(f"{served.base_url}/view/main/?token={served.token('listener')}")
+        page.goto(f"{view_server.base_url}/view/main/?token={view_server.token('listener')}")
         yield page
     finally:
-        browser.close()
+        context.close()
     assert not errors, "\n".join(errors)
 
 
 def test_the_view_draws_the_bells_and_a_strike_changes_it(view_page: Page,
-                                                          served: ServeProcess) -> None:
+                                                          view_server: ServeProcess) -> None:
     page = view_page
     page.wait_for_function("() => [...document.querySelectorAll('canvas')]"
                            ".some((c) => c.width > 100)", timeout=30_000)
@@ -55,7 +62,7 @@ def test_the_view_draws_the_bells_and_a_strike_changes_it(view_page: Page,
     assert still.std() > 3.0, "the 3D view's canvas is blank"
     assert len(np.unique(still.reshape(-1, 3), axis=0)) > 50  # shaded meshes, not a flat fill
 
-    performer = peer(served, "performer")
+    performer = peer(view_server, "performer")
     try:
         play(performer, 1, 127)  # the bourdon: the largest bell in the view, and its baton
         performer.wait_for("strike", lambda m: m["bell"] == 1)
