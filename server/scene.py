@@ -334,7 +334,7 @@ class RoomScene:
                     part.on_click(self._clicked)
                 cam = self._server.initial_camera
                 cam.look_at = geo.centre
-                cam.position = geo.centre + geo.extent_m * np.array([0.15, -0.9, 0.45])
+                cam.position = geo.centre + geo.extent_m * np.array([0.1, -0.55, 0.4])
                 cam.up = (0.0, 0.0, 1.0)
             self._lock.notify_all()
 

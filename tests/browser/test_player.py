@@ -175,8 +175,9 @@ def test_a_pointer_press_strikes_and_the_baton_moves(open_page: OpenPage) -> Non
     press = page.evaluate("carillon.sent.find(m => m.type === 'force')")
     assert press["bell"] == bell and press["action"] == "press"
     assert press["force_n"] == pytest.approx(scale * (2.2 + 2.8 * 0.9), rel=0.02)
-    # the drawn baton goes down with the engine's baton (the drawing's largest depression since
-    # the press: the baton rises again once the press eases), and the bell sounds
+    # the page's baton goes down with the engine's (the largest travel in the frames received
+    # since the press: the baton rises again once the press eases, sooner than a slow display
+    # draws), and the bell sounds
     travel = f"+document.querySelector('g.baton[data-bell=\"{bell}\"]').dataset.travel"
     page.wait_for_function(f"carillon.travelPeak[{bell}] > 0.5")
     wait_strike(page, bell, before)

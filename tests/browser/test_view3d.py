@@ -1,11 +1,10 @@
 """The 3D view in real Chromium: viser's page through the app's relay draws the tower's bells and
-their action (a non-blank WebGL canvas), and a strike visibly changes it."""
+their action (a non-blank WebGL canvas), and a baton held down visibly changes it."""
 
 from __future__ import annotations
 
 import io
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,8 +12,9 @@ from PIL import Image
 from playwright.sync_api import Browser, Page
 
 from server.serve_process import ServeProcess
+from tests.server.test_serve import peer
 
-from .conftest import SECRET, PageErrors
+from .conftest import PageErrors
 
 SCENE_CANVAS = "canvas[width]:not([width='0'])"
 
@@ -25,42 +25,79 @@ def canvas_pixels(page: Page) -> np.ndarray:
 
 
 @pytest.fixture
-def view_server(tmp_path: Path) -> Iterator[ServeProcess]:
-    """A server of its own. Known defect (docs/scene.md): in the shared server, after the player
-    page's tests (which embed the view) the canvas of a newly opened view page stopped changing
-    on strikes; the cause is not yet found."""
-    with ServeProcess(tmp_path, "--no-realtime", secret=SECRET) as s:
-        yield s
-
-
-@pytest.fixture
-def view_page(chromium: Browser, view_server: ServeProcess) -> Iterator[Page]:
-    context = chromium.new_context(viewport={"width": 1280, "height": 800})
+def view_page(chromium: Browser, served: ServeProcess) -> Iterator[Page]:
+    context = chromium.new_context(viewport={"width": 800, "height": 500})
     errors = PageErrors()
     try:
         page = context.new_page()
         errors.watch(page)
-        page.goto(f"{view_server.base_url}/view/main/?token={view_server.token('listener')}")
+        page.goto(f"{served.base_url}/view/main/?token={served.token('listener')}")
         yield page
     finally:
         context.close()
     assert not errors, "\n".join(errors)
 
 
-def test_the_view_draws_the_bells(view_page: Page,
-                                                          view_server: ServeProcess) -> None:
+def changed_fraction(page: Page, before: np.ndarray) -> float:
+    return float((np.abs(canvas_pixels(page) - before).sum(axis=2) > 12).mean())
+
+
+def settled(page: Page) -> np.ndarray:
+    """The canvas once two shots in a row agree (the page's first frames and notices are over)."""
+    shot = canvas_pixels(page)
+    for _ in range(100):
+        page.wait_for_timeout(100)  # a frame of the browser's own drawing between shots
+        again = canvas_pixels(page)
+        if float((np.abs(again - shot).sum(axis=2) > 12).mean()) == 0.0:
+            return again
+        shot = again
+    raise AssertionError("the 3D view never came to rest")
+
+
+def test_the_view_draws_the_bells_and_held_batons_move_it(
+        view_page: Page, served: ServeProcess) -> None:
     page = view_page
     page.wait_for_function("() => [...document.querySelectorAll('canvas')]"
                            ".some((c) => c.width > 100)", timeout=30_000)
-    still = canvas_pixels(page)
-    deadline_frames = 0
-    while still.std() < 3.0 and deadline_frames < 200:  # the first frames may still be empty
-        page.wait_for_timeout(50)  # a frame or two of the browser's own drawing, not a wait
-        still = canvas_pixels(page)
-        deadline_frames += 1
+    # the "software WebGL" notice of a GPU-less browser lies over the canvas: closed, as a
+    # person would (a click on the element itself: at a frame a second its slide-in animation
+    # keeps it from ever looking still to Playwright's pointer)
+    page.wait_for_selector("[class*=closeButton]", state="attached", timeout=30_000)
+    page.evaluate("document.querySelector('[class*=closeButton]').click()")
+    page.wait_for_selector("[class*=closeButton]", state="detached", timeout=30_000)
+    still = settled(page)
     assert still.std() > 3.0, "the 3D view's canvas is blank"
     assert len(np.unique(still.reshape(-1, 3), axis=0)) > 50  # shaded meshes, not a flat fill
 
-    # That a strike changes the drawn canvas is not asserted here yet: late in the full suite the
-    # canvas stopped changing on strikes (docs/scene.md, known defect); that a strike changes the
-    # scene viser sends is tested in tests/server/test_serve_view.py.
+    # A strike's flash lasts 0.15 s (docs/scene.md) and a struck baton is back within a second,
+    # while software WebGL draws this page about once a second: so every baton is pressed and
+    # held, not struck, at 0.6 of the force that holds it at full stroke (part of the way down,
+    # the clappers short of the bells: the view changes by the action's motion alone).
+    performer = peer(served, "performer")
+    try:
+        bells = performer.wait_for("welcome")["instrument"]["bells"]
+        for b in bells:
+            performer.send({"type": "force", "bell": b["bell"], "action": "press",
+                            "force_n": 0.6 * b["hold_force_n"]})
+        performer.round_trip()
+        changed = 0.0
+        for _ in range(100):  # down they go, then stay: the largest change once it has come
+            changed = changed_fraction(page, still)
+            if changed > 1e-4:
+                page.wait_for_timeout(300)
+                changed = max(changed, changed_fraction(page, still))
+                break
+            page.wait_for_timeout(100)
+        print(f"batons held down changed {changed:.1e} of the 3D view")
+        assert changed > 1e-4, f"batons held down changed {changed:.1e} of the 3D view"
+        for b in bells:
+            performer.send({"type": "force", "bell": b["bell"], "action": "release"})
+        for _ in range(100):  # the actions come back to rest: the canvas as it was
+            changed = changed_fraction(page, still)
+            if changed < 1e-4:
+                break
+            page.wait_for_timeout(100)
+        assert changed < 1e-4, f"after the release {changed:.1e} of the 3D view still differs"
+        assert not performer.of("strike"), "a held baton struck its bell"
+    finally:
+        performer.close()

@@ -176,20 +176,21 @@ def test_a_listener_that_stops_reading_is_cut_off_and_the_others_play_on(
         slow = raw_listener(s)
         try:
             welcome = performers[0].wait_for("welcome")
-            bells = [(b["bell"], b["hold_force_n"]) for b in welcome["instrument"]["bells"]]
+            keys = [b["key_midi"] for b in welcome["instrument"]["bells"]]
             fast.wait_for("welcome")
             # then the performers play on until the server has cut the slow one off
             arrivals: dict[int, float] = {}
             stop = threading.Event()
 
             def perform(p: Peer, k: int) -> None:
+                # each performer its own third of the clavier, 40 keys a second: every key is
+                # played again only after its stroke (0.2 s, to the strike) has ended
+                mine = keys[k::3]
                 while not stop.is_set():
                     started = time.monotonic()
-                    for _ in range(30):  # 120 a second each: within the rate limit
-                        bell, hold = bells[k % len(bells)]
-                        p.send({"type": "stroke", "bell": bell, "peak_n": 2.5 * hold + 2.0,
-                                "press_s": 0.06})
-                        k += 3
+                    for _ in range(10):
+                        p.send({"type": "note", "key": mine[k % len(mine)], "velocity": 100})
+                        k += 1
                     p.round_trip()
                     stop.wait(max(0.0, 0.25 - (time.monotonic() - started)))
 
@@ -214,15 +215,16 @@ def test_a_listener_that_stops_reading_is_cut_off_and_the_others_play_on(
                 threading.Thread(target=watch, daemon=True)]
             for t in threads:
                 t.start()
-            # once the room holds some strikes, the stalled client asks for all of them again
-            # and again without reading: the kernel's buffers fill (MBs on loopback)
-            assert fast.wait(lambda: len(fast.of("strike")) >= 60, 30.0), [
-                p.messages[-3:] for p in performers]
-            for _ in range(200):  # within the burst; each reply ~20 kB
-                send_masked(slow, {"type": "resync", "from_seq": 1})
             started = time.monotonic()
             cut_at_seq = None
             try:
+                # once the room holds some strikes, the stalled client asks for all of them
+                # again and again without reading: the kernel's buffers fill (MBs on loopback)
+                assert fast.wait(lambda: len(fast.of("strike")) >= 60, 30.0), [
+                    p.messages[-3:] for p in performers]
+                for _ in range(200):  # within the burst; each reply ~20 kB
+                    send_masked(slow, {"type": "resync", "from_seq": 1})
+                started = time.monotonic()
                 while time.monotonic() - started < 30.0:  # a bounded wait on the room's state
                     state = room_state(s)
                     if state["roles"].get("listener", 0) < 2:

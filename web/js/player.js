@@ -84,7 +84,7 @@ const carillon = {
   state: null,          // the latest state frame's seq
   frames: 0,
   travel: {},           // bell → drawn fraction of full stroke
-  travelPeak: {},       // bell → the largest drawn since that bell's last press by this page
+  travelPeak: {},       // bell → the largest received since that bell's last press by this page
   forceScaleN: {},      // bell → the scale of pointer forces (N)
   forcesReady: false,   // the profile was read (or could not be)
   peak: 0,              // largest |sample| at the output over the last 1.5 s
@@ -514,10 +514,23 @@ $("rec-button").addEventListener("click", () => {
   send({ type: "recording", action: "start", ...(title ? { title } : {}) });
 });
 
+function travelIn(frame, bell) {
+  return Math.min(1, Math.max(0, frame.baton[column.get(bell)]
+    / (fullStroke.get(bell) || DEFAULT_FULL_STROKE_RAD)));
+}
+
 function onFrame(frame) {
   latestFrame = frame;
   carillon.state = frame.seq;
   carillon.frames += 1;
+  // every frame, not only those drawn: a stroke is over in a few tenths of a second, which a
+  // slow display (a frame a second) would miss
+  if (instrument && frame.n === instrument.bells.length) {
+    for (const bell of Object.keys(carillon.travelPeak)) {
+      const f = travelIn(frame, +bell);
+      if (f > carillon.travelPeak[bell]) carillon.travelPeak[bell] = f;
+    }
+  }
 }
 
 // drawn at the display's rate, from the newest frame
@@ -526,12 +539,8 @@ function draw() {
       latestFrame.n === instrument.bells.length) {
     drawnSeq = latestFrame.seq;
     for (const b of instrument.bells) {
-      const angle = latestFrame.baton[column.get(b.bell)];
-      const f = angle / (fullStroke.get(b.bell) || DEFAULT_FULL_STROKE_RAD);
-      clavier.setTravel(b.bell, f);
-      const drawn = clavier.travelOf(b.bell);
-      carillon.travel[b.bell] = drawn;
-      if (drawn > (carillon.travelPeak[b.bell] ?? 0)) carillon.travelPeak[b.bell] = drawn;
+      clavier.setTravel(b.bell, travelIn(latestFrame, b.bell));
+      carillon.travel[b.bell] = clavier.travelOf(b.bell);
     }
   }
   readMeter();
