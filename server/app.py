@@ -32,9 +32,17 @@ from .settings import Settings
 
 log = logging.getLogger("carillon.app")
 
-# On every HTTP response: no MIME sniffing, and no Referer (invite tokens ride in page URLs).
+# The pages' Content-Security-Policy: scripts, styles, connections and frames of this origin
+# only (the pages hold no inline script or style); audio and images may be made in the page.
+PAGE_POLICY = ("default-src 'self'; script-src 'self'; style-src 'self'; "
+               "img-src 'self' data: blob:; media-src 'self' blob:; connect-src 'self'; "
+               "worker-src 'self' blob:; frame-src 'self'; frame-ancestors 'self'; "
+               "base-uri 'none'; form-action 'self'; object-src 'none'")
+# On every HTTP response that lacks them: no MIME sniffing, no Referer (invite tokens ride in
+# page URLs), the policy (viser's page brings its own: server/viser_relay.py).
 SECURITY_HEADERS = ((b"x-content-type-options", b"nosniff"),
-                    (b"referrer-policy", b"no-referrer"))
+                    (b"referrer-policy", b"no-referrer"),
+                    (b"content-security-policy", PAGE_POLICY.encode()))
 
 PAGE_FILES = {"play": ("performer", "player.html"), "teach": ("teacher", "teacher.html"),
               "listen": ("listener", "listener.html"), "edit": ("editor", "editor.html")}

@@ -215,6 +215,11 @@ def require(*roles: str) -> Any:
             who = authorize(conn, settings, authority, allowed, conn.path_params.get("room"))
         except AuthError as e:
             raise HTTPException(e.status, str(e)) from None
+        rooms = getattr(conn.app.state, "rooms", None)
+        if "room" not in conn.path_params and rooms is not None and rooms.get(who.room) is None:
+            # a deleted room's invites open nothing, not even the routes that name no room (a
+            # route naming the room answers 404 for it)
+            raise HTTPException(401, f"the token is for room {who.room!r}, which is closed")
         limiter = getattr(conn.app.state, "limiter", None)
         if limiter is not None:
             limiter.check(who, conn)

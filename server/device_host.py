@@ -3,7 +3,11 @@
 The real-time loop calls ``poll`` once a tick (non-blocking reads: the newest force and position
 of every baton), then reads ``forces`` and sends ``command``. The host's watchdog: no state for
 ``stale_after_s`` marks the device stale; the host then stops commanding it and reports a
-communication fault, and starts again, with a fresh handshake, once states return. A broken
+communication fault, and starts again, with a fresh handshake, once states return. States that
+do come but late (the command they echo was sent more than ``max_round_trip_s`` ago: a steady
+delay on the line) count as none. While stale the device's forces are unheard and each tick
+the host sends an all-limp command instead of set-points; a state echoing one of those
+promptly makes it heard again. A broken
 channel is reopened every ``reopen_s`` without anyone restarting anything. A baton with no hand
 sensed contributes no force (a released baton is not pushed by sensor noise)."""
 
@@ -52,6 +56,7 @@ class DeviceHealth:
     reopens: int = 0
     stale_events: int = 0
     handshakes: int = 0
+    late_states: int = 0  # states that came too late to be believed (a steady delay)
     round_trip_ms: float = 0.0
     decoder: dict[str, int] = field(default_factory=dict)
 
@@ -67,7 +72,7 @@ class DeviceHost:
 
     def __init__(self, url: str, columns: list[int], limits: list[BatonLimits],
                  watchdog_ms: int = 5, stale_after_s: float = 0.005, reopen_s: float = 0.2,
-                 hand_threshold_n: float = 0.3) -> None:
+                 hand_threshold_n: float = 0.3, max_round_trip_s: float | None = None) -> None:
         if len(limits) != len(columns):
             raise ValueError("one BatonLimits per baton")
         self.url = url
@@ -75,6 +80,8 @@ class DeviceHost:
         self.limits = limits
         self.watchdog_ms = watchdog_ms
         self.stale_after_s = stale_after_s
+        self.max_round_trip_s = 4 * stale_after_s if max_round_trip_s is None \
+            else max_round_trip_s
         self.reopen_s = reopen_s
         self.hand_threshold_n = hand_threshold_n
         n = len(columns)
@@ -88,6 +95,7 @@ class DeviceHost:
         self._seq = 0
         self._last_state = 0.0
         self._sent_at: dict[int, float] = {}
+        self._late = False  # the newest measured round trip was over max_round_trip_s
         self._stop = threading.Event()
         self._reopener = threading.Thread(target=self._reopen_loop, name="device-reopen",
                                           daemon=True)
@@ -146,9 +154,13 @@ class DeviceHost:
         self._send(encode(Hello(self._next_seq(), self._now_us(), self.watchdog_ms)))
         self._send(encode(Limits(self._next_seq(), self._now_us(), tuple(self.limits))))
 
-    def _send_disable(self) -> None:
+    def _send_disable(self, timed: bool = False) -> None:
+        """Every baton limp; ``timed``: its echo measures the round trip (a probe)."""
         batons = tuple(BatonCommand(i, False, 0.0) for i in range(len(self.columns)))
-        self._send(encode(Command(self._next_seq(), self._now_us(), batons)))
+        seq = self._next_seq()
+        if timed:
+            self._sent_at[seq] = time.monotonic()
+        self._send(encode(Command(seq, self._now_us(), batons)))
 
     def _lose(self) -> None:
         with self._lock:
@@ -196,11 +208,23 @@ class DeviceHost:
         now = time.monotonic()
         if isinstance(msg, State):
             self.health.lost_states += self._seqs.observe(msg.seq)
-            faults = 0
+            sent = self._sent_at.pop(msg.echo_seq, None)
+            prompt = None  # unknown: this state echoes a command already measured, or none
+            if sent is not None:
+                self.health.round_trip_ms = (now - sent) * 1e3
+                prompt = now - sent <= self.max_round_trip_s
+                self._late = not prompt
+            if self._late:
+                self.health.late_states += 1
+            # a stale device is believed again only on a prompt echo of one of the limp
+            # commands sent meanwhile: a late line's first states must not pass for prompt
+            heard = not self._late and (not self.health.stale or prompt is True)
+            faults = 0 if heard else int(Fault.COMMUNICATION)
             for b in msg.batons:
                 if 0 <= b.index < self.force_n.size:
                     hand = bool(b.status & Status.HAND) or b.force_n > self.hand_threshold_n
-                    self.force_n[b.index] = b.force_n if hand else 0.0
+                    # an unheard state's force is a hand of long ago: not felt
+                    self.force_n[b.index] = b.force_n if hand and heard else 0.0
                     self.position_m[b.index] = b.position_m
                     self.status[b.index] = int(b.status)
                     faults |= int(b.faults)
@@ -208,15 +232,16 @@ class DeviceHost:
                     if latched and b.status & Status.LIMP:
                         self._reset.add(b.index)  # an enable 0 → 1 edge re-arms it
             self.health.faults = faults
-            sent = self._sent_at.pop(msg.echo_seq, None)
-            if sent is not None:
-                self.health.round_trip_ms = (now - sent) * 1e3
             self.health.states += 1
             was_stale = self.health.stale
             self._last_state = now
-            self.health.stale = False
-            if was_stale and self.health.states > 1:
-                self._handshake()  # a fresh session after a gap
+            if heard:
+                self.health.stale = False
+                if was_stale and self.health.states > 1:
+                    self._handshake()  # a fresh session after a gap
+            elif not was_stale:
+                self.health.stale = True
+                self.health.stale_events += 1
         elif isinstance(msg, Capabilities):
             self._seqs.observe(msg.seq)  # one sequence across all the device's messages
             self.health.name = msg.name
@@ -243,9 +268,13 @@ class DeviceHost:
             self.force_n[:] = 0.0
 
     def command(self, positions_m: np.ndarray, velocities_m_s: np.ndarray) -> bool:
-        """Send one tick's set-points (m, m/s; one per baton). Not sent while stale: the host
-        stops commanding a device it cannot hear. Returns whether it was sent."""
-        if self.health.stale or self._channel is None:
+        """Send one tick's set-points (m, m/s; one per baton). Not sent while stale: a device
+        the host cannot hear in time gets every baton limp instead. Returns whether the
+        set-points were sent."""
+        if self._channel is None:
+            return False
+        if self.health.stale:  # every baton limp, and does the device hear us promptly again?
+            self._send_disable(timed=True)
             return False
         seq = self._next_seq()
         now = time.monotonic()

@@ -30,6 +30,7 @@ CLOSE_CODES = {
     "too_slow": 4408,  # fell too far behind the strikes: reconnect and resync
     "flooding": 4429,  # kept sending far over the rate limit
     "shutdown": 1001,
+    "too_big": 1009,  # a frame over the WebSocket layer's limit (1 MiB), before it is read
 }
 
 

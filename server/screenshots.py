@@ -174,7 +174,7 @@ def take(out_dir: Path, pages: list[str] | None = None, browser: Any = None) -> 
         try:
             for name in pages or list(PAGES):
                 role, path, prepare = PAGES[name]
-                context = browser.new_context(viewport=VIEWPORT)
+                context = browser.new_context(viewport=VIEWPORT, bypass_csp=True)  # its waits: eval
                 page = context.new_page()
                 page.goto(f"{served.base_url}{path}?token={served.token(role)}")
                 prepare(page)

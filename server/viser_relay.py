@@ -21,9 +21,13 @@ keeps just the newest pose for it. Revoking the viewer's token closes the stream
 from __future__ import annotations
 
 import asyncio
+import base64
 import contextlib
+import functools
+import hashlib
 import time
 from collections.abc import Mapping
+from html.parser import HTMLParser
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote, urlencode
@@ -41,6 +45,44 @@ from .auth import ROLES, AuthError, authorize, require, token_of
 from .scene import RoomScene
 
 CLIENT_BUILD_DIR = Path(viser.__file__).resolve().parent / "client" / "build"
+
+
+class _InlineScripts(HTMLParser):
+    """The text of each ``<script>`` without a ``src`` (an attribute may hold any '>')."""
+
+    def __init__(self) -> None:
+        super().__init__(convert_charrefs=False)
+        self.bodies: list[str] = []
+        self._inside = False
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        if tag == "script" and not any(name == "src" for name, _ in attrs):
+            self._inside = True
+            self.bodies.append("")
+
+    def handle_endtag(self, tag: str) -> None:
+        if tag == "script":
+            self._inside = False
+
+    def handle_data(self, data: str) -> None:
+        if self._inside:
+            self.bodies[-1] += data
+
+
+@functools.cache
+def view_policy() -> str:
+    """The Content-Security-Policy of viser's page: its inline loader by hash (any other
+    inline script is refused), the eval and WebAssembly its unpacked bundle needs, the inline
+    styles its components inject; connections, frames and forms to this origin only."""
+    inline = _InlineScripts()
+    inline.feed((CLIENT_BUILD_DIR / "index.html").read_text(encoding="utf-8"))
+    hashes = " ".join("'sha256-" + base64.b64encode(hashlib.sha256(
+        body.encode()).digest()).decode() + "'" for body in inline.bodies)
+    return ("default-src 'self'; "
+            f"script-src 'self' {hashes} 'strict-dynamic' 'unsafe-eval' 'wasm-unsafe-eval' blob:; "
+            "style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
+            "font-src 'self' data:; connect-src 'self' data: blob:; worker-src 'self' blob:; "
+            "frame-ancestors 'self'; base-uri 'none'; form-action 'self'; object-src 'none'")
 MAX_VIEWER_MESSAGE_BYTES = 1 << 20
 VIEWER_MESSAGES = frozenset({"ViewerCameraMessage", "ScenePointerMessage",
                              "SceneNodeClickMessage"})
@@ -77,7 +119,8 @@ async def view_page(room: str, request: Request) -> Response:
     if sorted(request.query_params.multi_items()) != sorted(canonical):
         return RedirectResponse(str(request.url.replace(query=urlencode(canonical))), 307)
     return FileResponse(CLIENT_BUILD_DIR / "index.html", media_type="text/html",
-                        headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"})
+                        headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer",
+                                 "Content-Security-Policy": view_policy()})
 
 
 @router.get("/view/{room}/{asset:path}")

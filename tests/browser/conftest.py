@@ -12,7 +12,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
-from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
+from playwright.sync_api import Browser, BrowserContext, ConsoleMessage, Page, sync_playwright
 
 from server.screenshots import CHROMIUM, CHROMIUM_ARGS
 from server.serve_process import ServeProcess
@@ -29,6 +29,13 @@ def launch(playwright: Any) -> Browser:
     browser: Browser = playwright.chromium.launch(executable_path=str(CHROMIUM),
                                                   args=CHROMIUM_ARGS)
     return browser
+
+
+def new_context(browser: Browser, width: int = 1280, height: int = 800) -> BrowserContext:
+    """A test's browser context. Playwright runs string predicates (``wait_for_function``) as
+    evaluated JavaScript, which the pages' Content-Security-Policy refuses, so tests bypass
+    it; ``test_csp_live.py`` opens every page under the policy."""
+    return browser.new_context(viewport={"width": width, "height": height}, bypass_csp=True)
 
 
 @pytest.fixture(scope="package")
@@ -78,7 +85,7 @@ def open_page(chromium: Browser, served: ServeProcess) -> Iterator[OpenPage]:
               viewport: tuple[int, int] = (1280, 800), token: str | None = None) -> Page:
         """A role's page: its invite link, or ``path`` (``/teach/main``) with the role's token
         (``token``: another room's invite token, say)."""
-        context = chromium.new_context(viewport={"width": viewport[0], "height": viewport[1]})
+        context = new_context(chromium, *viewport)
         contexts.append(context)
         page = context.new_page()
         errors.watch(page)

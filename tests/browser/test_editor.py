@@ -17,7 +17,7 @@ from playwright.sync_api import Browser, Page, WebSocketRoute, expect
 
 from server.serve_process import ServeProcess
 
-from .conftest import OpenPage, PageErrors
+from .conftest import OpenPage, PageErrors, new_context
 
 BELL = 40  # a small bell: its simulations are among the quicker ones
 # Chromium logs every refused request as a console error: those the test provokes on purpose
@@ -70,7 +70,7 @@ class EditorPage:
 def editor_page(chromium: Browser, room: dict[str, Any]) -> Iterator[EditorPage]:
     """The editor page of the test's room; at the end, no console error but the refusals the
     test asked for."""
-    context = chromium.new_context(viewport={"width": 1280, "height": 900})
+    context = new_context(chromium, 1280, 900)
     page = context.new_page()
     errors = PageErrors()
     errors.watch(page)

@@ -17,7 +17,7 @@ from playwright.sync_api import Browser, Page, WebSocketRoute
 import profiles
 from server import rooms
 from server.serve_process import ServeProcess
-from tests.browser.conftest import OpenPage, PageErrors
+from tests.browser.conftest import OpenPage, PageErrors, new_context
 from tests.server.test_serve import peer
 from tests.server.wsclient import Peer
 
@@ -283,7 +283,7 @@ def describe(name: str) -> dict[str, Any]:
 def relayed(chromium: Browser, served: ServeProcess) -> Iterator[tuple[Page, list[WebSocketRoute]]]:
     """The performer's page with its WebSocket relayed by Playwright, so that a test can send it
     messages as if from the server; no console error at the end."""
-    context = chromium.new_context(viewport={"width": 1280, "height": 800})
+    context = new_context(chromium, 1280, 800)
     page = context.new_page()
     errors = PageErrors()
     errors.watch(page)

@@ -14,7 +14,7 @@ from playwright.sync_api import Browser, Page
 from server.serve_process import ServeProcess
 from tests.server.test_serve import peer
 
-from .conftest import PageErrors
+from .conftest import PageErrors, new_context
 
 SCENE_CANVAS = "canvas[width]:not([width='0'])"
 
@@ -26,7 +26,7 @@ def canvas_pixels(page: Page) -> np.ndarray:
 
 @pytest.fixture
 def view_page(chromium: Browser, served: ServeProcess) -> Iterator[Page]:
-    context = chromium.new_context(viewport={"width": 800, "height": 500})
+    context = new_context(chromium, 800, 500)
     errors = PageErrors()
     try:
         page = context.new_page()

@@ -39,6 +39,10 @@ class Rooms:
         self.calls: list[tuple[str, profiles.Instrument]] = []
         self.refusal: str | None = None
 
+    def get(self, room: str) -> object | None:
+        """The rooms that are open (a token's room must be)."""
+        return self if room == "main" else None
+
     async def apply_profile(self, room: str, instrument: profiles.Instrument
                             ) -> dict[str, Any]:
         if room != "main":

@@ -1,6 +1,7 @@
-"""The security headers of a real ``carillon serve``: nosniff and no-referrer (invite tokens ride
-in page URLs) on every page, static file, API answer and viser's view page. The pages carry no
-inline script or style, so a Content-Security-Policy of 'self' can come (docs/security.md)."""
+"""The security headers of a real ``carillon serve``: nosniff, no-referrer (invite tokens ride in
+page URLs) and a Content-Security-Policy on every page, static file, API answer and viser's view
+page, which has a policy of its own. The pages carry no inline script or style, so theirs is
+'self' alone (docs/security.md); tests/browser/test_csp_live.py opens them under it."""
 
 from __future__ import annotations
 
@@ -10,8 +11,9 @@ from pathlib import Path
 import httpx
 import pytest
 
-from server.app import PAGE_FILES
+from server.app import PAGE_FILES, PAGE_POLICY
 from server.serve_process import ServeProcess
+from server.viser_relay import view_policy
 
 SECRET = "test-secret-of-the-csp-suite-0123456789"
 STATIC = ["/static/js/player.js", "/static/js/bell_worklet.js", "/static/css/carillon.css",
@@ -25,9 +27,10 @@ def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
         yield s
 
 
-def assert_headers(response: httpx.Response) -> None:
+def assert_headers(response: httpx.Response, policy: str = PAGE_POLICY) -> None:
     assert response.headers["x-content-type-options"] == "nosniff", response.url
     assert response.headers["referrer-policy"] == "no-referrer", response.url
+    assert response.headers["content-security-policy"] == policy, response.url
 
 
 def test_every_page_static_file_and_api_answer_has_the_headers(served: ServeProcess) -> None:
@@ -54,3 +57,14 @@ def test_the_pages_have_no_inline_script_or_style() -> None:
         assert "<style" not in html and " style=" not in html, page
         for tag in html.split("<script")[1:]:
             assert 'src="/static/' in tag.split(">")[0], (page, tag[:80])
+
+
+def test_the_view_pages_policy_trusts_its_loader_alone() -> None:
+    """viser's page: its one inline loader by hash, what that loader adds by 'strict-dynamic'
+    (so 'self' and any injected inline script are not trusted), nothing inline besides."""
+    directives = dict(d.strip().split(" ", 1) for d in view_policy().split(";"))
+    script = directives["script-src"].split()
+    assert [s for s in script if s.startswith("'sha256-")] and "'strict-dynamic'" in script
+    assert "'unsafe-inline'" not in script
+    assert directives["object-src"] == "'none'" and directives["base-uri"] == "'none'"
+    assert directives["frame-ancestors"] == "'self'"  # the player page may embed it

@@ -188,10 +188,13 @@ def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
     rig = _rig(canberra, "delay", finger, latency_s=0.002, jitter_s=0.001, seed=3)
     rigs.append(rig)
     stale_after_s = rig.host.stale_after_s
-    # a small delay (a tenth of the host's staleness threshold): no fault, the finger plays
+    # a small delay (a tenth of the host's staleness threshold): no state comes late, the
+    # finger plays. (This rig runs device, host and engine as threads of one process: when
+    # the OS leaves them unscheduled for 20 ms a state is missed, the host stale for a
+    # moment, and the device's own watchdog may trip; the real device is its own machine.)
     assert rig.wait(lambda: len(rig.server.strikes) >= 3)
-    assert rig.host.health.stale_events == 0 and not _raised(rig, "COMMUNICATION")
-    assert not rig.host.health.stale and rig.wire.counters.sent > 100
+    assert rig.wait(lambda: not rig.host.health.stale)
+    assert rig.host.health.late_states == 0 and rig.wire.counters.sent > 100
     # every state held back 25 times the threshold: the host hears nothing in time, says so,
     # stops commanding and makes the device start a fresh session, its batons limp
     seen, hellos = len(rig.events), rig.device.counters.hellos
@@ -202,6 +205,17 @@ def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
     assert rig.wait(lambda: rig.device.counters.hellos > hellos)
     # the delay is visible in the health the clients get: the round trip includes it
     assert rig.wait(lambda: (rig.host.health.round_trip_ms or 0.0) >= 25e3 * stale_after_s)
+    # and while it lasts the states keep coming, late: none is believed, the device stays
+    # stale (one stale event, not a flicker), its batons limp, its forces unheard
+    late, struck = rig.host.health.late_states, len(rig.server.strikes)
+    stale_events = rig.host.health.stale_events
+    assert rig.wait(lambda: rig.host.health.late_states >= late + 500)
+    assert len(rig.server.strikes) == struck  # the finger goes on pressing, unheard
+    assert rig.host.health.stale and rig.host.health.stale_events == stale_events
+    assert Fault.COMMUNICATION in Fault(rig.host.health.faults)
+    assert all(a.current_a == 0.0 for a in rig.device.actuators)
+    assert not rig.host.forces().any()
+    assert not rig.host.status[0] & Status.ENABLED
     # the delay removed: the queued states drain in order, the fault clears, the finger plays
     rig.wire.latency_s = 0.0
     assert rig.wait(lambda: rig.wire.counters.queued <= 2

@@ -260,7 +260,10 @@ def test_the_engine_command_runs_and_reports(tmp_path: Path) -> None:
     assert [s["bell"] for s in strikes] == [28]
     summary = json.loads(lines[-1])
     assert summary["type"] == "summary" and summary["strikes"] == 1
-    assert summary["ticks"] >= 900 and summary["sched"] == "other"
+    # a second of 1 ms periods: each one ticked or, on a busy machine, counted missed and
+    # caught up (simulated time kept to the wall clock)
+    assert summary["ticks"] + summary["missed_ticks"] >= 990 and summary["sched"] == "other"
+    assert summary["missed_ticks"] < summary["ticks"]
     bad = subprocess.run([sys.executable, "-m", "server.cli", "engine", "--device",
                           "sim://x", "--device-bells", "1,99", "--seconds", "1"],
                          capture_output=True, text=True, timeout=60, cwd=tmp_path)

@@ -181,6 +181,19 @@ def test_messages_near_and_over_the_size_limit(peers: dict[str, Peer], role: str
         assert errors == [f"message of {size} bytes exceeds {M.MAX_MESSAGE_BYTES}"]
 
 
+def test_a_frame_over_a_mebibyte_closes_that_connection_only(served: ServeProcess,
+                                                             peers: dict[str, Peer]) -> None:
+    big = Peer(served.ws_url("listener"), served.origin)
+    try:
+        big.wait_for("welcome")
+        big.send(_padded((1 << 20) + 1, "x"))
+        assert big.wait_closed() == M.CLOSE_CODES["too_big"] == 1009
+    finally:
+        big.close()
+    for p in peers.values():  # the others carry on
+        assert p.round_trip()["type"] == "pong"
+
+
 def _deep(open_: str, close: str, depth: int) -> str:
     return open_ * depth + close * depth
 

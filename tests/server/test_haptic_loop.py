@@ -7,6 +7,7 @@ strikes must match the model driven directly by the finger's force profile.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import socket
 import subprocess
@@ -54,8 +55,8 @@ class Loop:
     thread: threading.Thread
 
 
-@pytest.fixture
-def loop(canberra: profiles.Instrument, tmp_path: Path) -> Iterator[Loop]:
+@contextlib.contextmanager
+def running_loop(canberra: profiles.Instrument, tmp_path: Path) -> Iterator[Loop]:
     """The simulated actuator in its own process (as a device is its own machine), over UDP.
     The engine is warm before the device starts, whose finger begins 0.4 s later."""
     limits = Engine.limits_for(canberra, BELLS, max_force_n=120.0, max_velocity_m_s=3.5)
@@ -79,29 +80,51 @@ def loop(canberra: profiles.Instrument, tmp_path: Path) -> Iterator[Loop]:
     host.start()
     thread = threading.Thread(target=engine.run, kwargs={"duration_s": 3.0}, daemon=True)
     thread.start()
-    yield Loop(engine, host, device, strikes, thread)
-    engine.stop()
-    thread.join(10.0)
-    host.stop()
-    device.send_signal(signal.SIGINT)
-    device.communicate(timeout=10)
+    try:
+        yield Loop(engine, host, device, strikes, thread)
+    finally:
+        engine.stop()
+        thread.join(10.0)
+        host.stop()
+        device.send_signal(signal.SIGINT)
+        device.communicate(timeout=10)
     assert device.returncode == 0
 
 
-def test_virtual_finger_strikes_agree_with_pure_simulation(loop: Loop,
-                                                           canberra: profiles.Instrument) -> None:
-    loop.thread.join(10.0)
-    assert not loop.thread.is_alive()
-    health = dict(loop.host.health.__dict__)  # as it was while the engine ran
+def disagreements(loop: Loop, canberra: profiles.Instrument) -> list[str]:
+    """Where the played strikes differ from the model driven by the finger's force alone."""
     params = canberra.params()
+    out = []
     for baton, bell in enumerate(BELLS):
         mine = [s for s in STROKES if s.baton == baton]
         pure = pure_first_strikes(params, canberra.bell_index(bell), mine, 3.0)
-        played = [s["velocity_m_s"] for s in loop.strikes if s["bell"] == bell]
         assert pure, bell
-        assert len(played) == len(pure), (bell, played, pure)
-        for got, want in zip(played, pure, strict=True):
-            assert got == pytest.approx(want, rel=0.05), (bell, played, pure)
+        played = [s["velocity_m_s"] for s in loop.strikes if s["bell"] == bell]
+        if len(played) != len(pure) or any(got != pytest.approx(want, rel=0.05)
+                                           for got, want in zip(played, pure, strict=True)):
+            out.append(f"bell {bell}: played {played}, the model {pure}")
+    return out
+
+
+RUNS = 3  # a run the machine disturbed (the device heard late) is repeated, at most this often
+
+
+def test_virtual_finger_strikes_agree_with_pure_simulation(canberra: profiles.Instrument,
+                                                           tmp_path: Path) -> None:
+    for run in range(RUNS):
+        (tmp_path / f"run{run}").mkdir()
+        with running_loop(canberra, tmp_path / f"run{run}") as loop:
+            loop.thread.join(10.0)
+            assert not loop.thread.is_alive()
+            health = dict(loop.host.health.__dict__)  # as it was while the engine ran
+            summary = loop.engine.summary
+            wrong = disagreements(loop, canberra)
+        # A stale moment (no state within 5 ms, or one late) zeroes the player's force for it:
+        # the stroke is weaker, rightly. Only a run the machine left undisturbed must agree.
+        disturbed = health["stale_events"] > 0 or health["late_states"] > 0
+        if not wrong or not disturbed:
+            break
+    assert not wrong, (wrong, health)
     # (under the normal scheduler on a shared machine a state can be late now and then)
     assert health["states"] > 2500 and health["lost_states"] < 0.01 * health["states"]
     assert not health["stale"] and health["stale_events"] <= 2
@@ -109,5 +132,4 @@ def test_virtual_finger_strikes_agree_with_pure_simulation(loop: Loop,
     # the loop keeps time: under the normal scheduler on this shared two-core VM a tick is missed
     # now and then (counted and caught up; 0.1-1 % on a quiet machine, up to a fifth in its slow
     # phases); what matters above is that the strikes agree
-    summary = loop.engine.summary
     assert summary is not None and summary.missed_ticks < 0.25 * summary.ticks

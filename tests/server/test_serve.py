@@ -304,6 +304,16 @@ def test_a_second_room_has_its_own_engine_and_clients(served: ServeProcess) -> N
                          headers={"Authorization": f"Bearer {lesson_token}"})
         assert r.status_code == 204
         assert lesson_player.wait_closed(20.0) is not None
+        # the closed room's invites open nothing: not its stream, not the routes naming no room
+        r = httpx.get(f"{served.base_url}/api/profiles",
+                      headers={"Authorization": f"Bearer {lesson_token}"})
+        assert r.status_code == 401 and "room 'lesson', which is closed" in r.json()["detail"]
+        gone = Peer(room["invites"]["listener"].replace("http://", "ws://").replace(
+            "/listen/lesson?", "/ws/lesson?"), served.origin)
+        try:
+            assert gone.wait_closed() is not None
+        finally:
+            gone.close()
     finally:
         for p in (lesson_listener, lesson_player, main_listener):
             p.close()
@@ -335,12 +345,15 @@ def test_a_simulated_haptic_device_joins_the_engine(tmp_path: Path) -> None:
                       secret=SECRET) as s:
         p = Peer(s.ws_url("performer"), s.origin)
         try:
-            health = p.wait_for("health", lambda m: bool(m["device"]
-                                                         and m["device"]["connected"]))
+            # connected, heard and without a safety fault (a late tick, TIMER, may show now
+            # and then). Until the host's first commands, or when a busy machine leaves its
+            # threads unscheduled, the device's watchdog trips for a moment (COMMUNICATION,
+            # then re-armed): the health after that
+            health = p.wait_for("health", lambda m: bool(
+                m["device"] and m["device"]["connected"] and not m["device"]["stale"]
+                and set(m["device"]["faults"]) <= {"TIMER"}), 30.0)
             assert health["device"]["url"] == "sim://serve-test"
             assert health["device"]["states"] > 0 and health["device"]["handshakes"] >= 1
-            # no safety fault; a loaded machine may show a late tick (TIMER) now and then
-            assert set(health["device"]["faults"]) <= {"TIMER"}
         finally:
             p.close()
 
