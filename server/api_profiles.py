@@ -73,7 +73,7 @@ async def body_bytes(request: Request) -> bytes:
     what actually arrives (a chunked body has no Content-Length)."""
     declared = request.headers.get("content-length")
     if declared is not None:
-        if not declared.isdigit():
+        if not _digits(declared):
             raise HTTPException(400, "Content-Length is not a number")
         if int(declared) > MAX_BODY_BYTES:
             raise HTTPException(413, f"the body is over {MAX_BODY_BYTES} bytes")
@@ -140,7 +140,12 @@ _FIELD = re.compile(r"^(?P<field>[^:\s]+): ")
 
 
 def _loc(path: str) -> list[str | int]:
-    return [int(p) if p.isdigit() else p for p in path.split(".")]
+    return [int(p) if _digits(p) else p for p in path.split(".")]
+
+
+def _digits(text: str) -> bool:
+    """ASCII digits only: ``str.isdigit`` also takes "²", which ``int`` refuses."""
+    return text.isascii() and text.isdigit()
 
 
 def profile_errors(message: str) -> list[dict[str, Any]]:
@@ -160,7 +165,7 @@ def profile_errors(message: str) -> list[dict[str, Any]]:
         loc: list[str | int] = []
         if bell:
             number = bell.group("bell")
-            loc = ["bell", int(number) if number.isdigit() else number,
+            loc = ["bell", int(number) if _digits(number) else number,
                    *_loc(bell.group("field"))]
         elif field:
             loc = _loc(field.group("field"))
@@ -240,7 +245,7 @@ def list_versions(name: str, who: Reader, library: Library) -> Response:
 
 
 def _version_number(text: str, name: str) -> int:
-    if not text.isdigit() or len(text) > 9:
+    if not _digits(text) or len(text) > 9:
         raise ProfileNotFound(f"profile {name!r} has no version {text!r}")
     return int(text)
 

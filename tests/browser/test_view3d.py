@@ -1,10 +1,12 @@
 """The 3D view in real Chromium: viser's page through the app's relay draws the tower's bells and
-their action (a non-blank WebGL canvas), and a baton held down visibly changes it."""
+their action (a non-blank WebGL canvas); batons held part way down, and strikes with their
+batons held, visibly change it, and it comes back to rest."""
 
 from __future__ import annotations
 
 import io
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from playwright.sync_api import Browser, Page
 
 from server.serve_process import ServeProcess
 from tests.server.test_serve import peer
+from tests.server.wsclient import Peer
 
 from .conftest import PageErrors, new_context
 
@@ -54,7 +57,44 @@ def settled(page: Page) -> np.ndarray:
     raise AssertionError("the 3D view never came to rest")
 
 
-def test_the_view_draws_the_bells_and_held_batons_move_it(
+def press_every_baton(performer: Peer, bells: list[dict[str, Any]], factor: float) -> None:
+    """Every baton pressed and held at ``factor`` × the force that holds it at full stroke."""
+    for b in bells:
+        performer.send({"type": "force", "bell": b["bell"], "action": "press",
+                        "force_n": factor * b["hold_force_n"]})
+    performer.round_trip()
+
+
+def release_every_baton(performer: Peer, bells: list[dict[str, Any]]) -> None:
+    for b in bells:
+        performer.send({"type": "force", "bell": b["bell"], "action": "release"})
+    performer.round_trip()
+
+
+def until_changed(page: Page, still: np.ndarray) -> float:
+    """How much of the canvas differs from ``still`` once it does (down the batons go, then
+    stay: the larger of two looks), or 0 after a bounded wait."""
+    for _ in range(100):
+        changed = changed_fraction(page, still)
+        if changed > 1e-4:
+            page.wait_for_timeout(300)  # a frame of the browser's own drawing
+            return max(changed, changed_fraction(page, still))
+        page.wait_for_timeout(100)
+    return 0.0
+
+
+def until_at_rest(page: Page, still: np.ndarray) -> float:
+    """How much still differs once the canvas is back to ``still`` (bounded)."""
+    changed = 1.0
+    for _ in range(100):
+        changed = changed_fraction(page, still)
+        if changed < 1e-4:
+            break
+        page.wait_for_timeout(100)
+    return changed
+
+
+def test_the_view_draws_the_bells_and_held_batons_and_strikes_move_it(
         view_page: Page, served: ServeProcess) -> None:
     page = view_page
     page.wait_for_function("() => [...document.querySelectorAll('canvas')]"
@@ -70,34 +110,29 @@ def test_the_view_draws_the_bells_and_held_batons_move_it(
     assert len(np.unique(still.reshape(-1, 3), axis=0)) > 50  # shaded meshes, not a flat fill
 
     # A strike's flash lasts 0.15 s (docs/scene.md) and a struck baton is back within a second,
-    # while software WebGL draws this page about once a second: so every baton is pressed and
-    # held, not struck, at 0.6 of the force that holds it at full stroke (part of the way down,
-    # the clappers short of the bells: the view changes by the action's motion alone).
+    # while software WebGL draws this page about once a second: so the batons are held down.
     performer = peer(served, "performer")
     try:
         bells = performer.wait_for("welcome")["instrument"]["bells"]
-        for b in bells:
-            performer.send({"type": "force", "bell": b["bell"], "action": "press",
-                            "force_n": 0.6 * b["hold_force_n"]})
-        performer.round_trip()
-        changed = 0.0
-        for _ in range(100):  # down they go, then stay: the largest change once it has come
-            changed = changed_fraction(page, still)
-            if changed > 1e-4:
-                page.wait_for_timeout(300)
-                changed = max(changed, changed_fraction(page, still))
-                break
-            page.wait_for_timeout(100)
-        print(f"batons held down changed {changed:.1e} of the 3D view")
-        assert changed > 1e-4, f"batons held down changed {changed:.1e} of the 3D view"
-        for b in bells:
-            performer.send({"type": "force", "bell": b["bell"], "action": "release"})
-        for _ in range(100):  # the actions come back to rest: the canvas as it was
-            changed = changed_fraction(page, still)
-            if changed < 1e-4:
-                break
-            page.wait_for_timeout(100)
-        assert changed < 1e-4, f"after the release {changed:.1e} of the 3D view still differs"
-        assert not performer.of("strike"), "a held baton struck its bell"
+        # first at 0.6 of their holding force: part of the way down, the clappers short of the
+        # bells, so the view changes by the action's motion alone
+        press_every_baton(performer, bells, 0.6)
+        moved = until_changed(page, still)
+        print(f"batons held part way changed {moved:.1e} of the 3D view")
+        assert moved > 1e-4, f"batons held down changed {moved:.1e} of the 3D view"
+        release_every_baton(performer, bells)
+        back = until_at_rest(page, still)
+        assert back < 1e-4, f"after the release {back:.1e} of the 3D view still differs"
+        assert not performer.of("strike"), "a baton held part way struck its bell"
+        # then at 1.5: every bell struck, its baton held at full stroke, its clapper on it
+        press_every_baton(performer, bells, 1.5)
+        assert performer.wait(
+            lambda: len({m["bell"] for m in performer.of("strike")}) == len(bells), 30.0)
+        struck = until_changed(page, still)
+        print(f"batons struck and held changed {struck:.1e} of the 3D view")
+        assert struck > moved, (struck, moved)
+        release_every_baton(performer, bells)
+        back = until_at_rest(page, still)
+        assert back < 1e-4, f"after the strikes {back:.1e} of the 3D view still differs"
     finally:
         performer.close()

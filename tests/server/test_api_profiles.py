@@ -130,8 +130,9 @@ def test_unknown_profile_and_version(forked: Api) -> None:
     assert c.get("/api/profiles/nothing", headers=h).status_code == 404
     assert c.get("/api/profiles/nothing/versions", headers=h).status_code == 404
     assert c.get("/api/profiles/mine/versions/1", headers=h).status_code == 404
-    r = c.get("/api/profiles/mine/versions/one", headers=h)
-    assert r.status_code == 404 and "no version 'one'" in r.json()["detail"]
+    for version in ("one", "²", "١"):  # digits to str.isdigit, not to int or to us
+        r = c.get(f"/api/profiles/mine/versions/{version}", headers=h)
+        assert r.status_code == 404 and f"no version {version!r}" in r.json()["detail"]
 
 
 # --- fork, update, patch, delete --------------------------------------------------------------

@@ -127,7 +127,9 @@ def test_virtual_finger_strikes_agree_with_pure_simulation(canberra: profiles.In
     assert not wrong, (wrong, health)
     # (under the normal scheduler on a shared machine a state can be late now and then)
     assert health["states"] > 2500 and health["lost_states"] < 0.01 * health["states"]
-    assert not health["stale"] and health["stale_events"] <= 2
+    # (a stale moment, counted, when the machine leaves the host's thread unscheduled for
+    # more than the 5 ms threshold; a link that kept failing would count hundreds)
+    assert not health["stale"] and health["stale_events"] <= 10
     assert health["faults"] == 0  # no over-force, over-velocity or watchdog fault
     # the loop keeps time: under the normal scheduler on this shared two-core VM a tick is missed
     # now and then (counted and caught up; 0.1-1 % on a quiet machine, up to a fifth in its slow
