@@ -2,14 +2,13 @@
 
 The real-time loop calls ``poll`` once a tick (non-blocking reads: the newest force and position
 of every baton), then reads ``forces`` and sends ``command``. The host's watchdog: no state for
-``stale_after_s`` marks the device stale; the host then stops commanding it and reports a
-communication fault, and starts again, with a fresh handshake, once states return. States that
-do come but late (the command they echo was sent more than ``max_round_trip_s`` ago: a steady
-delay on the line) count as none. While stale the device's forces are unheard and each tick
-the host sends an all-limp command instead of set-points; a state echoing one of those
-promptly makes it heard again. A broken
-channel is reopened every ``reopen_s`` without anyone restarting anything. A baton with no hand
-sensed contributes no force (a released baton is not pushed by sensor noise)."""
+``stale_after_s`` marks the device stale, and so do states that come but late (the command
+they echo was sent more than ``max_round_trip_s`` ago: a steady delay on the line). While stale
+the host reports a communication fault, hears no force from the device, and each tick sends it
+an all-limp command instead of set-points; a state echoing one of those promptly makes the
+device heard again, with a fresh handshake. A broken channel is reopened every ``reopen_s``
+without anyone restarting anything. A baton with no hand sensed contributes no force (a
+released baton is not pushed by sensor noise)."""
 
 from __future__ import annotations
 
@@ -159,8 +158,14 @@ class DeviceHost:
         batons = tuple(BatonCommand(i, False, 0.0) for i in range(len(self.columns)))
         seq = self._next_seq()
         if timed:
-            self._sent_at[seq] = time.monotonic()
+            self._timed(seq)
         self._send(encode(Command(seq, self._now_us(), batons)))
+
+    def _timed(self, seq: int) -> None:
+        """Note when command ``seq`` went out (its echo gives the round trip); the newest 64."""
+        self._sent_at[seq] = time.monotonic()
+        if len(self._sent_at) > 64:
+            self._sent_at.pop(next(iter(self._sent_at)))
 
     def _lose(self) -> None:
         with self._lock:
@@ -287,9 +292,7 @@ class DeviceHost:
         batons = tuple(BatonCommand(i, i not in reset, float(positions_m[i]),
                                     float(velocities_m_s[i]))
                        for i in range(positions_m.size))
-        self._sent_at[seq] = time.monotonic()
-        if len(self._sent_at) > 64:
-            self._sent_at.pop(next(iter(self._sent_at)))
+        self._timed(seq)
         self._send(encode(Command(seq, self._now_us(), batons)))
         return True
 

@@ -117,13 +117,16 @@ def test_a_cut_cable_goes_safe_is_reported_and_recovers(canberra: profiles.Instr
     rig = _rig(canberra, "cut", finger)
     rigs.append(rig)
     assert rig.wait(lambda: len(rig.server.strikes) >= 2)
-    trips, seen = rig.device.counters.watchdog_trips, len(rig.events)
+    trips, seen, seq = rig.device.counters.watchdog_trips, len(rig.events), rig.host._seq
     rig.wire.cut()
     # the device's watchdog makes every baton safe; the host stops commanding and says why
     assert rig.wait(lambda: rig.device.counters.watchdog_trips > trips)
     assert rig.wait(lambda: _raised(rig, "COMMUNICATION", seen))
     assert rig.host.health.stale
     assert all(a.current_a == 0.0 for a in rig.device.actuators)  # limp: no current
+    # the host's limp probes into the void: their send times are kept, the newest 64 only
+    assert rig.wait(lambda: (rig.host._seq - seq) % 65536 > 200)
+    assert len(rig.host._sent_at) <= 64
     # meanwhile the instrument plays on from other inputs, still numbered without gaps
     rig.engine.submit({"type": "stroke", "bell": 40, "peak_n": 12.0, "press_s": 0.08})
     assert rig.server.wait_for(lambda: any(m["bell"] == 40 for m, _ in rig.server.strikes), 5)
