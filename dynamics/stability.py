@@ -8,6 +8,7 @@ hence ``OMEGA_DT_LIMIT``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,5 +70,6 @@ def stiffnesses(params: np.ndarray, dt_s: float) -> list[Stiffness]:
 
 def unstable(params: np.ndarray, dt_s: float, limit: float = OMEGA_DT_LIMIT) -> list[Stiffness]:
     """The elements whose ``omega · dt`` exceeds ``limit``, worst first."""
-    bad = [s for s in stiffnesses(params, dt_s) if not s.omega_dt <= limit]
-    return sorted(bad, key=lambda s: -s.omega_dt)
+    with np.errstate(all="ignore"):  # absurd values overflow to inf or nan: unstable, named
+        bad = [s for s in stiffnesses(params, dt_s) if not s.omega_dt <= limit]
+    return sorted(bad, key=lambda s: -s.omega_dt if s.omega_dt == s.omega_dt else -math.inf)

@@ -4,11 +4,11 @@ The real-time loop calls ``poll`` once a tick (non-blocking reads: the newest fo
 of every baton), then reads ``forces`` and sends ``command``. The host's watchdog: no state for
 ``stale_after_s`` marks the device stale, and so do states that come but late (the command
 they echo was sent more than ``max_round_trip_s`` ago: a steady delay on the line). While stale
-the host reports a communication fault, hears no force from the device, and each tick sends it
-an all-limp command instead of set-points; a state echoing one of those promptly makes the
-device heard again, with a fresh handshake. A broken channel is reopened every ``reopen_s``
-without anyone restarting anything. A baton with no hand sensed contributes no force (a
-released baton is not pushed by sensor noise)."""
+the host reports a communication fault, hears no force from the device and sends no set-points;
+a device gone silent is heard again on its next state that is not late, one heard late gets an
+all-limp command each tick until one of those comes back promptly; then a fresh handshake. A
+broken channel is reopened every ``reopen_s`` without anyone restarting anything. A baton with
+no hand sensed contributes no force (a released baton is not pushed by sensor noise)."""
 
 from __future__ import annotations
 
@@ -38,6 +38,8 @@ from hw_bridge.protocol import Decoder, SequenceTracker, encode
 log = logging.getLogger("carillon.device")
 
 RESET_S = 0.1
+TIMED_KEPT = 1024  # commands whose send time is kept: a second at 1 kHz (a longer round trip
+# is never measured, and the device, stale, stays so)
 HELLO_RETRY_S = 0.2
 
 
@@ -94,7 +96,8 @@ class DeviceHost:
         self._seq = 0
         self._last_state = 0.0
         self._sent_at: dict[int, float] = {}
-        self._late = False  # the newest measured round trip was over max_round_trip_s
+        self._late_since: float | None = None  # since when every measured echo is late
+        self._last_echo = -1
         self._stop = threading.Event()
         self._reopener = threading.Thread(target=self._reopen_loop, name="device-reopen",
                                           daemon=True)
@@ -162,9 +165,10 @@ class DeviceHost:
         self._send(encode(Command(seq, self._now_us(), batons)))
 
     def _timed(self, seq: int) -> None:
-        """Note when command ``seq`` went out (its echo gives the round trip); the newest 64."""
+        """Note when command ``seq`` went out (its echo gives the round trip); the newest
+        ``TIMED_KEPT`` only."""
         self._sent_at[seq] = time.monotonic()
-        if len(self._sent_at) > 64:
+        if len(self._sent_at) > TIMED_KEPT:
             self._sent_at.pop(next(iter(self._sent_at)))
 
     def _lose(self) -> None:
@@ -213,17 +217,32 @@ class DeviceHost:
         now = time.monotonic()
         if isinstance(msg, State):
             self.health.lost_states += self._seqs.observe(msg.seq)
-            sent = self._sent_at.pop(msg.echo_seq, None)
-            prompt = None  # unknown: this state echoes a command already measured, or none
+            # the age of the command this state echoes (kept, not popped: a state echoing an
+            # old command is a late state however often that command was echoed before)
+            sent = self._sent_at.get(msg.echo_seq)
+            prompt = None  # unknown: an echo of nothing we timed
             if sent is not None:
-                self.health.round_trip_ms = (now - sent) * 1e3
+                if msg.echo_seq != self._last_echo:
+                    self._last_echo = msg.echo_seq
+                    self.health.round_trip_ms = (now - sent) * 1e3
                 prompt = now - sent <= self.max_round_trip_s
-                self._late = not prompt
-            if self._late:
+                if prompt:
+                    self._late_since = None
+                elif self._late_since is None:
+                    self._late_since = now
+            late_for = None if self._late_since is None else now - self._late_since
+            late = late_for is not None
+            # A device gone stale for lateness is believed again only on a prompt echo of one
+            # of the limp commands sent meanwhile; one gone silent, on any state not late. One
+            # that is heard stops being so when its echoes have been late for
+            # max_round_trip_s: a steady delay, not the burst of late echoes that one
+            # unscheduled moment of this thread leaves.
+            if self.health.stale:
+                heard = prompt is True if late else prompt is not False
+            else:
+                heard = late_for is None or late_for < self.max_round_trip_s
+            if late and not heard:
                 self.health.late_states += 1
-            # a stale device is believed again only on a prompt echo of one of the limp
-            # commands sent meanwhile: a late line's first states must not pass for prompt
-            heard = not self._late and (not self.health.stale or prompt is True)
             faults = 0 if heard else int(Fault.COMMUNICATION)
             for b in msg.batons:
                 if 0 <= b.index < self.force_n.size:
@@ -278,8 +297,9 @@ class DeviceHost:
         set-points were sent."""
         if self._channel is None:
             return False
-        if self.health.stale:  # every baton limp, and does the device hear us promptly again?
-            self._send_disable(timed=True)
+        if self.health.stale:
+            if self._late_since is not None:  # heard late: all limp, and is it prompt again?
+                self._send_disable(timed=True)
             return False
         seq = self._next_seq()
         now = time.monotonic()

@@ -103,6 +103,12 @@ def _raised(rig: Rig, fault: str, since: int = 0) -> bool:
     return any(e["type"] == "fault" and fault in e["raised"] for e in rig.events[since:])
 
 
+def _reported(rig: Rig, fault: str) -> bool:
+    """The engine's reports have ``fault`` raised now (its last mention raised it)."""
+    told = [e for e in rig.events if e["type"] == "fault" and fault in e["raised"] + e["cleared"]]
+    return bool(told) and fault in told[-1]["raised"]
+
+
 def _cleared(rig: Rig, fault: str, since: int = 0) -> bool:
     return any(e["type"] == "fault" and fault in e["cleared"] for e in rig.events[since:])
 
@@ -117,16 +123,13 @@ def test_a_cut_cable_goes_safe_is_reported_and_recovers(canberra: profiles.Instr
     rig = _rig(canberra, "cut", finger)
     rigs.append(rig)
     assert rig.wait(lambda: len(rig.server.strikes) >= 2)
-    trips, seen, seq = rig.device.counters.watchdog_trips, len(rig.events), rig.host._seq
+    trips, seen = rig.device.counters.watchdog_trips, len(rig.events)
     rig.wire.cut()
     # the device's watchdog makes every baton safe; the host stops commanding and says why
     assert rig.wait(lambda: rig.device.counters.watchdog_trips > trips)
-    assert rig.wait(lambda: _raised(rig, "COMMUNICATION", seen))
+    assert rig.wait(lambda: _reported(rig, "COMMUNICATION"))
     assert rig.host.health.stale
     assert all(a.current_a == 0.0 for a in rig.device.actuators)  # limp: no current
-    # the host's limp probes into the void: their send times are kept, the newest 64 only
-    assert rig.wait(lambda: (rig.host._seq - seq) % 65536 > 200)
-    assert len(rig.host._sent_at) <= 64
     # meanwhile the instrument plays on from other inputs, still numbered without gaps
     rig.engine.submit({"type": "stroke", "bell": 40, "peak_n": 12.0, "press_s": 0.08})
     assert rig.server.wait_for(lambda: any(m["bell"] == 40 for m, _ in rig.server.strikes), 5)
@@ -204,7 +207,7 @@ def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
     rig.wire.latency_s, rig.wire.jitter_s = 25 * stale_after_s, 0.0
     assert rig.wait(lambda: rig.host.health.stale
                     and all(a.current_a == 0.0 for a in rig.device.actuators))
-    assert rig.wait(lambda: _raised(rig, "COMMUNICATION", seen))
+    assert rig.wait(lambda: _reported(rig, "COMMUNICATION"))  # (the device's own may be up)
     assert rig.wait(lambda: rig.device.counters.hellos > hellos)
     # the delay is visible in the health the clients get: the round trip includes it
     assert rig.wait(lambda: (rig.host.health.round_trip_ms or 0.0) >= 25e3 * stale_after_s)
