@@ -35,10 +35,14 @@ import resource
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .serve_process import ServeProcess
 
 MAX_LISTENERS = 2000
 MAX_VIEWERS = 100
@@ -86,6 +90,21 @@ def raise_open_files(need: int) -> int:
     return int(soft)
 
 
+@contextlib.contextmanager
+def load_server(need: int, viser: bool) -> Iterator[ServeProcess]:
+    """A ``carillon serve`` in a fresh directory for a load bench, allowed ``need`` open files
+    (this process's limit raised first: the server inherits it)."""
+    from .serve_process import ServeProcess
+
+    raise_open_files(need)
+    with tempfile.TemporaryDirectory() as tmp, ServeProcess(
+            Path(tmp), "--no-realtime", *(() if viser else ("--no-viser",))) as server:
+        if open_files_limit(server.proc.pid) < need:
+            raise RuntimeError(f"the server may open {open_files_limit(server.proc.pid)} "
+                               f"files, {need} are needed")
+        yield server
+
+
 def machine() -> str:
     """CPUs, CPU model, kernel and Python, for the record."""
     model = "unknown CPU"
@@ -125,7 +144,6 @@ def bench_fanout(listeners: int = 1000, viewers: int = 10, seconds: float = 20.0
     """One run: ``listeners`` and ``viewers`` connections, ``rate`` notes a second for
     ``seconds`` (s), the server with or without its viser scene, ``client`` one of
     ``CLIENTS``. Returns the figures: latencies in ms, CPU in % of one core, times in s."""
-    from .serve_process import ServeProcess
 
     if client not in CLIENTS:
         raise ValueError(f"client {client!r}: one of {', '.join(CLIENTS)}")
@@ -134,12 +152,7 @@ def bench_fanout(listeners: int = 1000, viewers: int = 10, seconds: float = 20.0
         raise ValueError(f"listeners 1..{MAX_LISTENERS}, viewers 0..{MAX_VIEWERS}, seconds "
                          f"up to {MAX_SECONDS:g}, rate up to {MAX_RATE:g} notes a second")
     need = listeners + viewers + 512  # sockets, plus the server's own files and viser's
-    raise_open_files(need)
-    with tempfile.TemporaryDirectory() as tmp, ServeProcess(
-            Path(tmp), "--no-realtime", *(() if viser else ("--no-viser",))) as server:
-        if open_files_limit(server.proc.pid) < need:
-            raise RuntimeError(f"the server may open {open_files_limit(server.proc.pid)} "
-                               f"files, {need} are needed")
+    with load_server(need, viser) as server:
         result = asyncio.run(_drive(server, listeners, viewers, seconds, rate, client))
     result["viser"] = viser
     result["client"] = client

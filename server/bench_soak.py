@@ -21,7 +21,6 @@ import argparse
 import asyncio
 import json
 import math
-import tempfile
 import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -43,10 +42,9 @@ from .bench_fanout import (
     _Heard,
     _pcts,
     cpu_s,
+    load_server,
     machine,
-    open_files_limit,
     performance,
-    raise_open_files,
     results,
 )
 
@@ -108,8 +106,6 @@ def bench_soak(minutes: float = 10.0, listeners: int = 200, rate: float = 6.0,
                progress: Any = None) -> dict[str, Any]:
     """One soak; returns its figures (memory in MB, lateness in µs, CPU in % of one core, times
     in s). ``progress``, if given, is called with a line of text once a window."""
-    from .serve_process import ServeProcess
-
     if client not in CLIENTS:
         raise ValueError(f"client {client!r}: one of {', '.join(CLIENTS)}")
     if not (0 < minutes <= MAX_MINUTES and 1 <= listeners <= MAX_LISTENERS
@@ -118,13 +114,7 @@ def bench_soak(minutes: float = 10.0, listeners: int = 200, rate: float = 6.0,
                          f"rate up to {MAX_RATE:g} notes a second")
     if not (0.2 <= sample_s <= 60.0 and warmup_s >= 0 and window_s >= 1.0):
         raise ValueError("sample_s 0.2..60 s, warmup_s >= 0, window_s >= 1 s")
-    need = listeners + 512
-    raise_open_files(need)
-    with tempfile.TemporaryDirectory() as tmp, ServeProcess(
-            Path(tmp), "--no-realtime", *(() if viser else ("--no-viser",))) as server:
-        if open_files_limit(server.proc.pid) < need:
-            raise RuntimeError(f"the server may open {open_files_limit(server.proc.pid)} "
-                               f"files, {need} are needed")
+    with load_server(listeners + 512, viser) as server:
         result = asyncio.run(_drive(server, minutes * 60.0, listeners, rate, client, sample_s,
                                     warmup_s, window_s, progress))
     result.update(viser=viser, client=client, minutes=minutes, rate=rate)
