@@ -28,6 +28,12 @@ Session and safety rules (per baton unless said):
 * ``HAND`` while the virtual finger touches the baton or the force estimate exceeds 0.5 N.
 * ``TIMER`` is set in a State (not latched) when its tick came more than a whole tick late.
 
+Lockstep (``lockstep=True``): the device's clock is its own, not the wall's. It starts at 0 and
+advances one tick for each ``Command`` received; while a session has had no Command since its
+Hello, one tick every ``LOCKSTEP_IDLE_S`` of waiting, so that a host can hear the device and
+begin. The host's commands then drive the device's time, and what it measures no longer depends
+on when either process is scheduled: for tests of the closed loop on a shared machine.
+
 The loop's health is in ``counters`` (a snapshot) and ``decoder_stats``.
 """
 
@@ -60,6 +66,7 @@ from .messages import (
 from .protocol import Decoder, DecoderStats, SequenceTracker, encode
 
 TICK_S = 1e-3
+LOCKSTEP_IDLE_S = 0.01  # lockstep, uncommanded: a tick after this long waiting (wall s)
 DEFAULT_WATCHDOG_MS = 5
 HAND_FORCE_N = 0.5
 MAX_CATCH_UP_S = 0.1  # a longer stall is not simulated: its time is dropped (and counted)
@@ -180,7 +187,7 @@ class SimulatedDevice:
     def __init__(self, channel: Channel, n_batons: int = 4, spec: ActuatorSpec | None = None,
                  finger: Finger | None = None, clock: Callable[[], float] = time.monotonic,
                  name: str = "sim", finger_origin_s: float | None = None,
-                 velocity_margin: float = 1.1) -> None:
+                 velocity_margin: float = 1.1, lockstep: bool = False) -> None:
         if not 1 <= n_batons <= MAX_BATONS:
             raise ValueError(f"n_batons must be 1..{MAX_BATONS}, got {n_batons}")
         if finger is not None and finger.batons and max(finger.batons) >= n_batons:
@@ -193,6 +200,7 @@ class SimulatedDevice:
         self.name = name
         self.finger_origin_s = finger_origin_s
         self.velocity_margin = velocity_margin
+        self.lockstep = lockstep
         self.batons = [_Baton(i, self.spec) for i in range(n_batons)]
         self._datagram = _is_datagram(channel)
         self._decoder = Decoder(accept=HOST_MESSAGES)
@@ -204,6 +212,7 @@ class SimulatedDevice:
         self._session = False
         self._watchdog_s = DEFAULT_WATCHDOG_MS / 1e3
         self._last_command: float | None = None  # None: the watchdog is not armed
+        self._commanded = False  # a Command since the session's Hello
         self._t_physics: float | None = None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -229,11 +238,12 @@ class SimulatedDevice:
     # --- the loop -----------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Run the loop in a daemon thread (the finger's time starts now)."""
+        """Run the loop in a daemon thread (the finger's time starts now; in lockstep, at the
+        device's time 0)."""
         if self._thread is not None:
             raise RuntimeError("the device is already running")
         if self.finger_origin_s is None:
-            self.finger_origin_s = self.clock()
+            self.finger_origin_s = 0.0 if self.lockstep else self.clock()
         self._stop.clear()
         self._thread = threading.Thread(target=self.run, args=(self._stop,),
                                         name=f"device-{self.name}", daemon=True)
@@ -247,7 +257,11 @@ class SimulatedDevice:
             self._thread = None
 
     def run(self, stop_event: threading.Event) -> None:
-        """The real-time loop, until ``stop_event`` is set or the channel closes."""
+        """The real-time loop (or the lockstep one), until ``stop_event`` is set or the channel
+        closes."""
+        if self.lockstep:
+            self._run_lockstep(stop_event)
+            return
         now = self.clock()
         if self.finger_origin_s is None:
             self.finger_origin_s = now
@@ -274,6 +288,31 @@ class SimulatedDevice:
                 deadline = now + TICK_S  # skip the missed ticks: one State, not a burst
             else:
                 deadline += TICK_S
+
+    def _run_lockstep(self, stop_event: threading.Event) -> None:
+        """One tick per Command received, on the device's own clock (see the module
+        docstring)."""
+        if self.finger_origin_s is None:
+            self.finger_origin_s = 0.0
+        now = 0.0
+        while not stop_event.is_set():
+            try:
+                data = self.channel.recv(LOCKSTEP_IDLE_S)
+            except ChannelError:
+                if self.channel.closed:
+                    return
+                self._counts["receive_errors"] += 1
+                stop_event.wait(LOCKSTEP_IDLE_S)
+                continue
+            if data:
+                commands = self._counts["commands"]
+                self.handle(data, now)
+                for _ in range(self._counts["commands"] - commands):
+                    now += TICK_S
+                    self.tick(now)
+            elif self._session and not self._commanded:
+                now += TICK_S
+                self.tick(now)
 
     # --- one step at a time (the loop's parts; tests may drive them directly) -----------------
 
@@ -325,6 +364,7 @@ class SimulatedDevice:
         self._counts["commands_lost"] += self._host_seqs.observe(msg.seq)
         if isinstance(msg, Command):
             self._counts["commands"] += 1
+            self._commanded = True
             self._echo_seq = msg.seq
             self._last_command = now
             for c in msg.batons:
@@ -340,6 +380,7 @@ class SimulatedDevice:
     def _hello(self, msg: Hello, now: float) -> None:
         self._counts["hellos"] += 1
         self._session = True
+        self._commanded = False
         self._host_seqs.reset()
         self._host_seqs.observe(msg.seq)
         self._watchdog_s = (msg.watchdog_ms or DEFAULT_WATCHDOG_MS) / 1e3

@@ -4,13 +4,16 @@
 
     carillon device-sim (--serial new|PATH | --udp PORT) [--batons N] [--script FILE.json]
                         [--latency-ms X] [--jitter-ms X] [--drop P] [--corrupt P]
-                        [--cut-at S --cut-for S] [--seconds S]
+                        [--cut-at S --cut-for S] [--seconds S] [--lockstep]
 
 It prints where the host should connect (``serial: <slave path>`` or ``udp: 127.0.0.1:<port>``),
 then ``origin: <monotonic s>`` (the virtual finger's time zero) and ``ready``, and serves until
 SIGINT/SIGTERM (exit 0) or ``--seconds``; then one line of counters. The faults
 (``hw_bridge.faults``) apply to what the device sends; ``--cut-at`` and ``--cut-for`` (seconds
-from ``ready``) cut the cable both ways.
+from ``ready``) cut the cable both ways. ``--lockstep``: the device's clock advances one tick per
+command received (``hw_bridge.device``), so its time is the host's; it prints
+``lockstep: one tick per command`` before ``origin: 0.000000`` (the finger's time zero is the
+device's own time 0, not a monotonic time).
 
 ``server.cli`` wires it: ``cli_device.add_parser(sub)``; ``run`` is the handler."""
 
@@ -99,6 +102,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=_positive, metavar="S",
                    help="stop after S seconds (default: until a signal)")
     p.add_argument("--seed", type=int, default=0, help="for the faults (default 0)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance one tick per command received, not by the wall clock "
+                        "(the host's commands drive the device's time)")
     p.set_defaults(run=run)
     return p
 
@@ -155,11 +161,15 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
             channel = faulty = FaultyChannel(channel, latency_s=args.latency_ms / 1e3,
                                              jitter_s=args.jitter_ms / 1e3, drop=args.drop,
                                              corrupt=args.corrupt, seed=args.seed)
-        device = SimulatedDevice(channel, n_batons=args.batons, finger=finger)
+        device = SimulatedDevice(channel, n_batons=args.batons, finger=finger,
+                                 lockstep=args.lockstep)
         with _stopped_by_signals(stop):
             device.start()
             try:
                 # the finger's time zero on the monotonic clock, shared by every process here
+                # (in lockstep, the device's own time 0)
+                if args.lockstep:
+                    print("lockstep: one tick per command", file=out, flush=True)
                 print(f"origin: {device.finger_origin_s:.6f}", file=out, flush=True)
                 print("ready", file=out, flush=True)
                 _serve(stop, faulty, args)

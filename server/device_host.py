@@ -8,7 +8,14 @@ the host reports a communication fault, hears no force from the device and sends
 a device gone silent is heard again on its next state that is not late, one heard late gets an
 all-limp command each tick until one of those comes back promptly; then a fresh handshake. A
 broken channel is reopened every ``reopen_s`` without anyone restarting anything. A baton with
-no hand sensed contributes no force (a released baton is not pushed by sensor noise)."""
+no hand sensed contributes no force (a released baton is not pushed by sensor noise).
+
+With ``lockstep_s`` > 0, ``poll`` waits (up to that long) for the state that echoes the latest
+command sent: with a device in lockstep (``SimulatedDevice(lockstep=True)``) each tick of the
+engine then reads the device's answer to the tick before, whenever either is scheduled. The
+device is then stale when that wait runs out (it speaks only when spoken to, so the time since
+its last state says nothing), and an echo is late past the wait (``max_round_trip_s`` defaults
+to ``lockstep_s``)."""
 
 from __future__ import annotations
 
@@ -73,7 +80,8 @@ class DeviceHost:
 
     def __init__(self, url: str, columns: list[int], limits: list[BatonLimits],
                  watchdog_ms: int = 5, stale_after_s: float = 0.005, reopen_s: float = 0.2,
-                 hand_threshold_n: float = 0.3, max_round_trip_s: float | None = None) -> None:
+                 hand_threshold_n: float = 0.3, max_round_trip_s: float | None = None,
+                 lockstep_s: float = 0.0) -> None:
         if len(limits) != len(columns):
             raise ValueError("one BatonLimits per baton")
         self.url = url
@@ -81,10 +89,12 @@ class DeviceHost:
         self.limits = limits
         self.watchdog_ms = watchdog_ms
         self.stale_after_s = stale_after_s
-        self.max_round_trip_s = 4 * stale_after_s if max_round_trip_s is None \
-            else max_round_trip_s
+        if max_round_trip_s is None:  # (in lockstep a round trip is late past the wait)
+            max_round_trip_s = lockstep_s if lockstep_s > 0.0 else 4 * stale_after_s
+        self.max_round_trip_s = max_round_trip_s
         self.reopen_s = reopen_s
         self.hand_threshold_n = hand_threshold_n
+        self.lockstep_s = lockstep_s
         n = len(columns)
         self.force_n = np.zeros(n)
         self.position_m = np.zeros(n)
@@ -98,6 +108,8 @@ class DeviceHost:
         self._sent_at: dict[int, float] = {}
         self._late_since: float | None = None  # since when every measured echo is late
         self._last_echo = -1
+        self._commanded_seq: int | None = None  # the latest set-points sent (lockstep waits)
+        self._echoed_seq = -1  # what the latest state echoes
         self._stop = threading.Event()
         self._reopener = threading.Thread(target=self._reopen_loop, name="device-reopen",
                                           daemon=True)
@@ -197,15 +209,15 @@ class DeviceHost:
         ch = self._channel
         if ch is not None:
             for _ in range(max_reads):
-                try:
-                    data = ch.recv(0.0)
-                except ChannelError:
-                    self._lose()
+                if not self._read(ch, 0.0):
                     break
-                if not data:
-                    break
-                for msg in self._decoder.feed(data):
-                    self._take(msg)
+            if self.lockstep_s > 0.0 and self._commanded_seq is not None:
+                deadline = time.monotonic() + self.lockstep_s
+                while self._echoed_seq != self._commanded_seq and self._channel is ch:
+                    left = deadline - time.monotonic()
+                    if left <= 0.0:
+                        break
+                    self._read(ch, left)
             # a device that has not answered (not there yet, restarted, lost our hello):
             # say hello again, every HELLO_RETRY_S
             now = time.monotonic()
@@ -213,10 +225,24 @@ class DeviceHost:
                 self._handshake()
         self._check_stale()
 
+    def _read(self, ch: Channel, timeout_s: float) -> bool:
+        """Take one read's messages; False when nothing came (or the channel broke)."""
+        try:
+            data = ch.recv(timeout_s)
+        except ChannelError:
+            self._lose()
+            return False
+        if not data:
+            return False
+        for msg in self._decoder.feed(data):
+            self._take(msg)
+        return True
+
     def _take(self, msg: object) -> None:
         now = time.monotonic()
         if isinstance(msg, State):
             self.health.lost_states += self._seqs.observe(msg.seq)
+            self._echoed_seq = msg.echo_seq
             # the age of the command this state echoes (kept, not popped: a state echoing an
             # old command is a late state however often that command was echoed before)
             sent = self._sent_at.get(msg.echo_seq)
@@ -285,7 +311,13 @@ class DeviceHost:
             self._send(encode(Limits(self._next_seq(), self._now_us(), tuple(fitted))))
 
     def _check_stale(self) -> None:
-        if not self.health.stale and time.monotonic() - self._last_state > self.stale_after_s:
+        if self.health.stale:
+            return
+        if self.lockstep_s > 0.0:  # a device in lockstep speaks when spoken to: is it answering?
+            silent = self._commanded_seq is not None and self._echoed_seq != self._commanded_seq
+        else:
+            silent = time.monotonic() - self._last_state > self.stale_after_s
+        if silent:
             self.health.stale = True
             self.health.stale_events += 1
             self.health.faults = int(Fault.COMMUNICATION)
@@ -298,6 +330,7 @@ class DeviceHost:
         if self._channel is None:
             return False
         if self.health.stale:
+            self._commanded_seq = None  # no set-points out: nothing for lockstep to wait for
             if self._late_since is not None:  # heard late: all limp, and is it prompt again?
                 self._send_disable(timed=True)
             return False
@@ -313,6 +346,7 @@ class DeviceHost:
                                     float(velocities_m_s[i]))
                        for i in range(positions_m.size))
         self._timed(seq)
+        self._commanded_seq = seq
         self._send(encode(Command(seq, self._now_us(), batons)))
         return True
 

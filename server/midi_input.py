@@ -25,11 +25,21 @@ def _deliver(sink: NoteSink, msg: Any) -> None:
         sink.note_off(msg.note)
 
 
+def read_midi_file(path: str | Path) -> mido.MidiFile:
+    """A MIDI file, or ValueError naming it and what mido could not read. mido's parser lets
+    damaged bytes out as many types (IndexError for a meta message shorter than its kind,
+    KeySignatureError for a key it cannot name, EOFError, KeyError …): all are the file's."""
+    try:
+        return mido.MidiFile(str(path))
+    except Exception as e:  # whatever the parser raised, the file is unreadable
+        raise ValueError(f"{path}: not a readable MIDI file: {e!r}") from None
+
+
 def note_ons(path: str | Path) -> list[tuple[float, int, int]]:
     """``(time s, key, velocity)`` of every note-on in a MIDI file, in order."""
     out = []
     t = 0.0
-    for msg in mido.MidiFile(str(path)):
+    for msg in read_midi_file(path):
         t += msg.time
         if msg.type == "note_on" and msg.velocity > 0:
             out.append((t, msg.note, msg.velocity))
@@ -41,11 +51,7 @@ class MidiFilePlayer:
     Times are kept against the monotonic clock (no drift from a sleep per message)."""
 
     def __init__(self, path: str | Path, sink: NoteSink) -> None:
-        try:
-            self.file = mido.MidiFile(str(path))
-        except (OSError, EOFError, ValueError, KeyError, IndexError, TypeError) as e:
-            # (mido raises IndexError for a meta message shorter than its kind: fuzzed bytes)
-            raise ValueError(f"{path}: not a readable MIDI file: {e!r}") from None
+        self.file = read_midi_file(path)
         self.sink = sink
         self.done = threading.Event()
         self._stop = threading.Event()

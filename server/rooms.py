@@ -137,6 +137,7 @@ class Room:
         self.recent: collections.deque[tuple[int, str]] = collections.deque(
             maxlen=M.RESYNC_KEPT)
         self.latest_state: bytes | None = None
+        self.latest_frame_t: float | None = None  # engine time of the latest state frame (s)
         self.health: dict[str, Any] | None = None
         self.clock = EngineClock()
         self.recording: dict[str, Any] | None = None
@@ -215,6 +216,7 @@ class Room:
         self.engine_up.set()
         self.engine_hello = {k: v for k, v in hello.items() if k != "token"}
         self.clock.reset()
+        self.latest_frame_t = None  # a new engine, a new time base
         self._task(self.link.send(self.clock.ping()))
         self.broadcast({"type": "engine", "connected": True, "sched": hello.get("sched")})
 
@@ -246,6 +248,7 @@ class Room:
 
     def _on_state(self, frame: StateFrame, now: float) -> None:
         self.clock.observe_frame(frame.time_s, now)
+        self.latest_frame_t = frame.time_s
         if self.scene is not None:
             self.scene.update(frame)
         if self.recording is not None and self.recordings is not None:
@@ -371,10 +374,22 @@ class Room:
                            "recording")
         rec_id = self.recordings.start(self.id, self.instrument.id,
                                        profiles.store.to_document(self.instrument), by,
-                                       self.clock.now() or 0.0, title)
+                                       self.recording_start_t(), title)
         self.recording = {"id": rec_id, "by": by, "title": title, "state": "recording"}
         self.broadcast({"type": "recording", **self.recording})
         return None
+
+    def recording_start_t(self) -> float:
+        """Engine time (s) a recording started now begins at: that of the latest state frame
+        the room has received, so that the frames arriving from now on lie after it (a strike
+        goes out before the frame of its tick). The clock's estimate of the engine's present
+        runs ahead of the frames by the link's lag, which under load would leave the first
+        frames and strikes before the recording's start. That estimate when no frame has
+        come."""
+        now = self.clock.now()
+        if self.latest_frame_t is None:
+            return now or 0.0
+        return self.latest_frame_t if now is None else min(now, self.latest_frame_t)
 
     def stop_recording(self, by: str) -> dict[str, Any] | None:
         if self.recording is None or self.recordings is None:

@@ -159,6 +159,40 @@ class TickStats:
         return Summary(self.ticks, self.missed, late, _percentiles(self.step_us[:n]), sched)
 
 
+class _ProcessSettings:
+    """What a running loop sets for the whole interpreter (a short switch interval, the cyclic
+    collector off, the heap frozen out of it), held while any loop of the process runs: the
+    first to start saves and sets them, the last to end restores them. (Two loops restoring
+    each its own saved copy, in the wrong order, would leave the collector off for good.)"""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._running = 0
+        self._saved: tuple[float, bool] = (0.005, True)
+
+    def enter(self) -> None:
+        with self._lock:
+            self._running += 1
+            if self._running == 1:
+                self._saved = (sys.getswitchinterval(), gc.isenabled())
+                sys.setswitchinterval(1e-4)  # a loop gets the GIL back within 0.1 ms of waking
+                gc.freeze()  # (the caller's warm-up did the full collection, outside real time)
+                gc.disable()
+
+    def leave(self) -> None:
+        with self._lock:
+            self._running -= 1
+            if self._running == 0:
+                switch, enabled = self._saved
+                sys.setswitchinterval(switch)
+                gc.unfreeze()
+                if enabled:
+                    gc.enable()
+
+
+_settings = _ProcessSettings()
+
+
 class FixedRateLoop:
     """Calls ``tick(n_due)`` every ``period_s`` until ``stop`` is set (or ``duration_s``).
 
@@ -183,11 +217,7 @@ class FixedRateLoop:
             duration_s: float | None = None) -> Summary:
         """Run on the calling thread; returns the loop's summary."""
         self.sched = request_fifo() if self.realtime else "other"
-        old_switch = sys.getswitchinterval()
-        sys.setswitchinterval(1e-4)  # the loop gets the GIL back within 0.1 ms of waking
-        gc_was = gc.isenabled()
-        gc.freeze()  # (the caller's warm-up did the full collection, outside real time)
-        gc.disable()
+        _settings.enter()
         period = self.period_s
         clock = time.perf_counter
         start = clock()
@@ -214,10 +244,7 @@ class FixedRateLoop:
                 if self.gc_every and k % self.gc_every == 0:
                     gc.collect(0)
         finally:
-            sys.setswitchinterval(old_switch)
-            gc.unfreeze()
-            if gc_was:
-                gc.enable()
+            _settings.leave()
             if self.sched == "fifo":
                 drop_fifo()
         return self.stats.summary(self.sched)

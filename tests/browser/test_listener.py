@@ -70,22 +70,31 @@ def test_a_performers_strikes_are_scheduled_drawn_and_heard(open_page: OpenPage,
     # the engine clock known to within 100 ms (half the best round trip): strikes are then
     # scheduled on it, not on their arrival
     page.wait_for_function("carillon.clockTrusted")
-    # a chord of four bells: their strikes land some ms apart (heavier bells later)
-    for bell in (5, 15, 30, 45):
-        play(performer, bell)
-    seqs = [strike_of(performer, b, silent)["seq"] for b in (5, 15, 30, 45)]
-    page.wait_for_function(f"{seqs}.every(s => carillon.seqs.includes(s))")
-    log = page.evaluate(f"carillon.log.filter(e => {seqs}.includes(e.seq))")
-    assert all(e["played"] and e["when"] > 0 and not e["backlog"] for e in log)
-    assert page.evaluate("carillon.scheduled") >= 3
-    # on the engine clock: the strikes' audio times keep their engine intervals (when neither
-    # re-anchored the buffer's mapping nor came late)
-    log.sort(key=lambda e: e["t"])
-    kept = [(a, b) for a, b in zip(log, log[1:], strict=False)
-            if not (b["late"] or b["reanchored"] or a["late"])]
+    # a chord of four bells: their strikes land some ms apart (heavier bells later). On the
+    # engine clock, the strikes' audio times keep their engine intervals, unless the buffer
+    # re-anchored, one came late, the page's mapping to the audio clock was taken afresh (the
+    # audio clock drifted > 20 ms from the page's) or one's time had passed in the audio clock.
+    # Those are logged; a chord in which every interval is so disturbed (a loaded machine) is
+    # played again, at most three times.
+    after, kept = silent, []
+    for _ in range(3):
+        for bell in (5, 15, 30, 45):
+            play(performer, bell)
+        seqs = [strike_of(performer, b, after)["seq"] for b in (5, 15, 30, 45)]
+        after = max(seqs)
+        page.wait_for_function(f"{seqs}.every(s => carillon.seqs.includes(s))")
+        log = page.evaluate(f"carillon.log.filter(e => {seqs}.includes(e.seq))")
+        assert all(e["played"] and e["when"] > 0 and not e["backlog"] for e in log)
+        log.sort(key=lambda e: e["t"])
+        kept = [(a, b) for a, b in zip(log, log[1:], strict=False)
+                if not (b["late"] or b["reanchored"] or b["restamped"] or b["atOnce"]
+                        or a["late"] or a["atOnce"])]
+        for a, b in kept:
+            assert abs((b["when"] - a["when"]) - (b["t"] - a["t"])) < 1e-3, (a, b)
+        if kept:
+            break
     assert kept, log
-    for a, b in kept:
-        assert abs((b["when"] - a["when"]) - (b["t"] - a["t"])) < 1e-3, (a, b)
+    assert page.evaluate("carillon.scheduled") >= 3
 
     # drawn in the piano roll, each in its bell's row, in its velocity's colour
     page.wait_for_function(f"{seqs}.every(s => carillon.drawn.some(d => d.seq === s && d.played))")

@@ -34,7 +34,11 @@ def view_page(chromium: Browser, served: ServeProcess) -> Iterator[Page]:
     try:
         page = context.new_page()
         errors.watch(page)
-        page.goto(f"{served.base_url}/view/main/?token={served.token('listener')}")
+        # fixedDpr: viser's own setting (read from the page's query) that pins the canvas's
+        # pixel ratio. Left adaptive, it drops the resolution when software WebGL's frame rate
+        # falls, as it does while every bell is struck, and the view, come back to rest, is
+        # then a blurrier render of the same scene (a quarter of its pixels differ)
+        page.goto(f"{served.base_url}/view/main/?token={served.token('listener')}&fixedDpr=1")
         yield page
     finally:
         context.close()

@@ -392,8 +392,12 @@ def test_realtime_over_a_cut_cable(ends: tuple[Channel, Channel]) -> None:
         faulty.cut()
         assert host.channel.recv(0.05) == b""  # nothing arrives while cut
         faulty.restore()
-        after = host.next_state()  # the device ticked on; its watchdog tripped
-        assert all(bs.faults & Fault.COMMUNICATION for bs in after.batons)
+        # the device ticked on, unheard; its watchdog tripped. A state read before the cut may
+        # still be pending, and a device starved through the cut trips only now (no command
+        # has come since): either way, with no command sent, the fault must show.
+        tripped = next((s for s in host.states(200, command=False)
+                        if all(bs.faults & Fault.COMMUNICATION for bs in s.batons)), None)
+        assert tripped, "no state showed the watchdog's COMMUNICATION fault after the cut"
         host.re_arm()
         resumed = list(host.states(10, command=True))
         assert all(bs.status & Status.ENABLED for bs in resumed[-1].batons)
@@ -402,6 +406,41 @@ def test_realtime_over_a_cut_cable(ends: tuple[Channel, Channel]) -> None:
         faulty.close()
     assert faulty.counters.cut_sends > 0
     assert device.counters.watchdog_trips >= 1
+
+
+def test_in_lockstep_the_device_ticks_once_per_command(ends: tuple[Channel, Channel]) -> None:
+    device = SimulatedDevice(ends[0], n_batons=2, lockstep=True)
+    host = Host(ends[1])
+    device.start()
+    try:
+        assert device.finger_origin_s == 0.0  # the device's own time
+        host.send(Hello, 5)
+        assert isinstance(host.next_message(), Capabilities)
+        # no command yet: it ticks while it waits, so that the host can hear it
+        idle = [host.next_state() for _ in range(2)]
+        assert [s.time_us for s in idle] == [1000, 2000]
+        t = idle[-1].time_us
+        for _ in range(50):  # then one state per command, one tick later, echoing it
+            seq = host.send(Command, (BatonCommand(0, True, 0.02), BatonCommand(1, True, 0.03)))
+            state = host.next_state()
+            assert state.echo_seq == seq and state.time_us == t + 1000
+            t = state.time_us
+        # a host that pauses pauses the device: nothing is sent, its time stands still, and
+        # its watchdog (5 ms of its time) does not trip over 50 ms of the wall's
+        assert host.channel.recv(0.05) == b"" and not host.pending
+        seq = host.send(Command, (BatonCommand(0, True, 0.02), BatonCommand(1, True, 0.03)))
+        state = host.next_state()
+        assert state.echo_seq == seq and state.time_us == t + 1000
+        assert not any(bs.faults & Fault.COMMUNICATION for bs in state.batons)
+        assert all(bs.status & Status.ENABLED for bs in state.batons)
+        # a new Hello: uncommanded again, it ticks while it waits
+        host.send(Hello, 5)
+        assert isinstance(host.next_message(), Capabilities)
+        assert [host.next_state().time_us for _ in range(2)] == [t + 2000, t + 3000]
+    finally:
+        device.stop()
+    c = device.counters
+    assert c.commands == 51 and c.watchdog_trips == 0 and c.overruns == 0
 
 
 def test_start_twice_is_refused_and_stop_ends_the_thread(ends: tuple[Channel, Channel]) -> None:
@@ -480,6 +519,23 @@ def test_device_sim_over_udp() -> None:
         thread.join(5.0)
     assert status == [0]
     assert re.search(r"^stopped: \d+ states sent, \d+ commands received", out.getvalue(), re.M)
+
+
+def test_device_sim_in_lockstep() -> None:
+    args = device_sim_args("--udp", "0", "--seconds", "1", "--batons", "2", "--lockstep")
+    thread, out, status = serve_in_thread(args)
+    try:
+        match = re.fullmatch(r"udp: 127\.0\.0\.1:(\d+)\nlockstep: one tick per command\n"
+                             r"origin: 0\.000000\nready\n", out.getvalue())
+        assert match, out.getvalue()
+        with open_channel(f"udp://127.0.0.1:{match[1]}", role="host") as host:
+            states = handshake(host)
+        # after the first state (uncommanded), one per command, 1 ms of device time apart
+        assert [b.time_us - a.time_us for a, b in itertools.pairwise(states)] == [1000] * 19
+        assert all(bs.status & Status.ENABLED for bs in states[-1].batons)
+    finally:
+        thread.join(5.0)
+    assert status == [0]
 
 
 def test_device_sim_on_a_new_pty(tmp_path: Path) -> None:

@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import pytest
 
 import profiles
@@ -232,3 +233,45 @@ def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
     assert rig.wait(lambda: bool(rig.host.status[0] & Status.ENABLED))
     assert _seqs(rig) == list(range(1, len(_seqs(rig)) + 1))
     assert rig.server.link.counters.gaps == 0
+
+
+def test_a_host_in_lockstep_waits_for_each_answer_and_goes_stale_without_one(
+        canberra: profiles.Instrument) -> None:
+    """With a device in lockstep, each poll reads the answer to the last command (one state a
+    tick, however the two are scheduled); a device that stops answering is stale once the
+    wait runs out, its forces unheard."""
+    url = "sim://faults-lockstep"
+    end = open_channel(url, role="device")
+    device = SimulatedDevice(end, n_batons=len(BELLS), lockstep=True,
+                             finger=Finger(repeated(0, 0.0, 4, 0.05, 8.0, 0.04)))
+    limits = Engine.limits_for(canberra, BELLS, max_force_n=120.0, max_velocity_m_s=3.5)
+    host = DeviceHost(url, list(range(len(BELLS))), limits, lockstep_s=0.5)
+    zeros = np.zeros(len(BELLS))
+    host.start()
+    device.start()
+    try:
+        deadline = time.monotonic() + 10.0
+        while host.health.stale:  # the device ticks every 10 ms until first commanded
+            assert time.monotonic() < deadline, host.health
+            host.poll()
+            threading.Event().wait(0.001)
+        assert host.command(zeros, zeros)
+        felt = 0
+        for _ in range(200):
+            states = host.health.states
+            host.poll()
+            assert host.health.states == states + 1  # the answer, and only it
+            felt += bool(host.forces()[0])
+            assert host.command(zeros, zeros)
+        assert felt > 0 and not host.health.stale and host.health.stale_events == 0
+        device.stop()  # no more answers
+        assert host.command(zeros, zeros)
+        waited = time.monotonic()
+        host.poll()
+        assert time.monotonic() - waited >= 0.5
+        assert host.health.stale and host.health.stale_events == 1
+        assert not host.forces().any() and host.health.faults == int(Fault.COMMUNICATION)
+    finally:
+        host.stop()
+        device.stop()
+        end.close()

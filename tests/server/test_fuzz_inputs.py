@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from profiles.store import ProfileError, load
-from server.midi_input import MidiFilePlayer
+from server.midi_input import MidiFilePlayer, note_ons
 
 SHIPPED = Path(__file__).resolve().parents[2] / "profiles" / "canberra.json"
 
@@ -65,6 +65,19 @@ def test_a_broken_midi_file_is_a_clear_error_or_plays(tmp_path_factory: Any,
         MidiFilePlayer(path, Sink())
     except ValueError as e:
         assert "not a readable MIDI file" in str(e) and str(path) in str(e)
+
+
+def test_a_key_signature_mido_cannot_name_is_a_clear_error(tmp_path: Path) -> None:
+    """7 sharps in mode 161 (a flipped bit, found by the fuzz above): mido raises its own
+    KeySignatureError, an Exception that is no ValueError."""
+    track = b"\x00\xff\x59\x02\x07\xa1" + b"\x00\xff\x2f\x00"
+    path = tmp_path / "key.mid"
+    path.write_bytes(b"MThd" + (6).to_bytes(4, "big") + bytes([0, 0, 0, 1, 1, 224])
+                     + b"MTrk" + len(track).to_bytes(4, "big") + track)
+    with pytest.raises(ValueError, match="not a readable MIDI file.*KeySignatureError"):
+        MidiFilePlayer(path, Sink())
+    with pytest.raises(ValueError, match=str(path)):
+        note_ons(path)
 
 
 @pytest.mark.parametrize("tempo", [1, 0xFFFFFF])  # the smallest and the largest a file holds

@@ -3,6 +3,7 @@ version 1 database, decimation, statuses, durability against SIGKILL, reads whil
 
 from __future__ import annotations
 
+import asyncio
 import math
 import os
 import signal
@@ -174,6 +175,43 @@ def test_engine_beats_are_recorded_as_inputs(tmp_path: Path) -> None:
         assert store.inputs(rid) == [{"t": t, "kind": "beat", "msg": {"type": "cue", "t": t}}
                                      for t in (12.5, 13.0, 13.5)]
         assert store.get(rid)["duration_s"] == pytest.approx(13.5)  # t0 0: no clock yet
+    finally:
+        store.close()
+
+
+def test_a_recording_starts_at_the_latest_frame_not_ahead_of_it(tmp_path: Path) -> None:
+    """The clock's estimate of the engine's present runs ahead of the frames by the link's lag:
+    a recording started at it would begin after frames and strikes still arriving."""
+    store = RecordingStore(tmp_path / "s.db")
+    room = Room("hall", profiles.load("canberra"), tmp_path, recordings=store,
+                spawn_engine=False)
+    n = len(room.instrument.bells)
+
+    def frame(t: float) -> StateFrame:
+        z = np.zeros(n, dtype=np.float32)
+        return StateFrame(0, t, z, z, z, z, np.zeros(n, dtype=np.uint8))
+
+    try:
+        room.clock.offset_s = 50.0 - time.monotonic()  # engine "now" ≈ 50 s ...
+        assert room.recording_start_t() == pytest.approx(50.0, abs=1.0)  # no frame yet
+        room._on_state(frame(49.5), 0.0)  # ... the latest frame 0.5 s behind it
+        assert room.start_recording("teacher") is None
+        rid = room.recording["id"]  # type: ignore[index]
+        room._on_strike({"bell": 3, "t": 49.6, "velocity_m_s": 0.5, "seq": 1, "contact_s": 0.001,
+                        "still_moving": False, "resting": False}, 0.0)
+        room._on_state(frame(49.7), 0.0)
+        assert room.stop_recording("teacher") is None
+        store.flush()
+        rec = store.get(rid)
+        assert rec["t0"] == 49.5
+        t, _ = store.trace(rid)
+        assert [s["t"] for s in store.strikes(rid)] == [49.6]
+        assert t.min() >= rec["t0"] and rec["duration_s"] == pytest.approx(0.2)
+
+        async def a_new_engine() -> None:  # its own time base
+            room._on_connected({"type": "hello"})
+        asyncio.run(a_new_engine())
+        assert room.latest_frame_t is None
     finally:
         store.close()
 

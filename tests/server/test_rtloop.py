@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import gc
+import sys
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -44,6 +47,35 @@ def test_stop_ends_the_loop() -> None:
 
     FixedRateLoop(1e-3, realtime=False).run(tick, stop)
     assert 20 <= n < 25
+
+
+def test_overlapping_loops_leave_the_interpreter_as_they_found_it() -> None:
+    """Two loops in one process (an engine per thread), the first started ending first: the
+    collector is off and the switch interval short while either runs, and both come back after
+    the last, whatever the order."""
+    before = (sys.getswitchinterval(), gc.isenabled(), gc.get_freeze_count())
+    stops = [threading.Event(), threading.Event()]
+    running = [threading.Event(), threading.Event()]
+    seen: list[tuple[float, bool]] = []
+
+    def ticker(k: int) -> Callable[[int], None]:
+        def tick(due: int) -> None:
+            running[k].set()
+        return tick
+
+    threads = [threading.Thread(target=FixedRateLoop(1e-3, realtime=False).run,
+                                args=(ticker(k), stops[k])) for k in (0, 1)]
+    threads[0].start()
+    assert running[0].wait(10.0)
+    threads[1].start()
+    assert running[1].wait(10.0)
+    stops[0].set()
+    threads[0].join(10.0)
+    seen.append((sys.getswitchinterval(), gc.isenabled()))  # the second still runs
+    stops[1].set()
+    threads[1].join(10.0)
+    assert seen == [(pytest.approx(1e-4), False)]
+    assert (sys.getswitchinterval(), gc.isenabled(), gc.get_freeze_count()) == before
 
 
 def test_live_percentiles_agree_with_exact_ones() -> None:

@@ -163,12 +163,17 @@ function onStrike(msg, backlog) {
   const p = backlog ? buffer.placeBacklog(msg.t, arrival, onset)
     : buffer.place(msg.t, arrival, onset);
   let when = null;
+  let restamped = false;  // the page → audio clock mapping was taken afresh for this strike
+  let atOnce = false;     // played now: its time had passed (late, or the audio clock ran ahead)
   if (p.play && audible) {
     const fresh = audioStamp();
     if (p.reanchored || !stamp ||
-        Math.abs(toAudioTime(p.atS, fresh) - toAudioTime(p.atS, stamp)) > 0.02) stamp = fresh;
+        Math.abs(toAudioTime(p.atS, fresh) - toAudioTime(p.atS, stamp)) > 0.02) {
+      stamp = fresh;
+      restamped = true;
+    }
     when = toAudioTime(p.atS, stamp);
-    const atOnce = p.late || when <= sound.context.currentTime;
+    atOnce = p.late || when <= sound.context.currentTime;
     try {
       sound.strike(msg, atOnce ? 0 : when);
       if (atOnce) when = sound.context.currentTime;
@@ -182,7 +187,8 @@ function onStrike(msg, backlog) {
   roll.add({ seq: msg.seq, bell: msg.bell, atS: p.atS, velocity_m_s: msg.velocity_m_s, played });
   carillon.log.push({ seq: msg.seq, bell: msg.bell, t: msg.t, velocity_m_s: msg.velocity_m_s,
     atS: p.atS, when, played, backlog, late: Boolean(p.late), phraseStart: Boolean(p.phraseStart),
-    reanchored: Boolean(p.reanchored), latenessS: p.latenessS ?? null, delayS: buffer.delayS });
+    reanchored: Boolean(p.reanchored), restamped, atOnce, latenessS: p.latenessS ?? null,
+    delayS: buffer.delayS });
   if (carillon.log.length > LOG_KEPT) carillon.log.shift();
   if (!backlog) lastStrikeLocal = nowS();
 }
