@@ -20,15 +20,11 @@ device's own time 0, not a monotonic time).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
-import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
-from types import FrameType
 from typing import Any, TextIO
 
 from hw_bridge.channel import Channel, PtyMasterChannel, UdpChannel, make_pty, open_channel
@@ -37,6 +33,8 @@ from hw_bridge.errors import ChannelError
 from hw_bridge.faults import FaultyChannel
 from hw_bridge.finger import Finger, load_script
 from hw_bridge.messages import MAX_BATONS
+
+from .signals import stop_on_signals
 
 HOST = "127.0.0.1"
 
@@ -163,7 +161,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                                              corrupt=args.corrupt, seed=args.seed)
         device = SimulatedDevice(channel, n_batons=args.batons, finger=finger,
                                  lockstep=args.lockstep)
-        with _stopped_by_signals(stop):
+        with stop_on_signals(stop.set):
             device.start()
             try:
                 # the finger's time zero on the monotonic clock, shared by every process here
@@ -205,22 +203,3 @@ def _serve(stop: threading.Event, faulty: FaultyChannel | None,
             return
         wake = min(end, events[0][0] if events else math.inf)
         stop.wait(None if math.isinf(wake) else wake - now)
-
-
-@contextlib.contextmanager
-def _stopped_by_signals(stop: threading.Event) -> Iterator[None]:
-    """SIGINT and SIGTERM set ``stop`` while inside (only the main thread can take signals;
-    elsewhere, as in tests, nothing is installed)."""
-    saved: dict[signal.Signals, Any] = {}
-
-    def handle(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            saved[sig] = signal.signal(sig, handle)
-    try:
-        yield
-    finally:
-        for sig, handler in saved.items():
-            signal.signal(sig, handler)

@@ -15,9 +15,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import threading
 from typing import TYPE_CHECKING, Any
+
+from .signals import stop_on_signals
 
 if TYPE_CHECKING:
     import profiles
@@ -125,15 +126,14 @@ def run(args: argparse.Namespace) -> int:
                 if args.midi_in != "auto":
                     raise CommandError(str(e)) from None
                 print(f"engine: no MIDI input ({e})", flush=True)
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: engine.stop())
-        print(f"engine: {inst.id}, {engine.n} bells, device {args.device or 'none'}, "
-              f"server {args.server or 'none'}", flush=True)
-        print("ready", flush=True)
-        for p in players:
-            if hasattr(p, "start"):
-                p.start()
-        summary = engine.run(args.seconds)
+        with stop_on_signals(engine.stop):
+            print(f"engine: {inst.id}, {engine.n} bells, device {args.device or 'none'}, "
+                  f"server {args.server or 'none'}", flush=True)
+            print("ready", flush=True)
+            for p in players:
+                if hasattr(p, "start"):
+                    p.start()
+            summary = engine.run(args.seconds)
     finally:
         for p in players:
             (p.stop if hasattr(p, "stop") else p.close)()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import os
 import signal
@@ -91,7 +92,7 @@ class EngineProcess:
             self.proc = await asyncio.create_subprocess_exec(
                 *self.spec.argv(), stdin=asyncio.subprocess.DEVNULL,
                 stdout=asyncio.subprocess.PIPE, env=env, start_new_session=True,
-                preexec_fn=_die_with_parent)
+                preexec_fn=functools.partial(_die_with_parent, os.getpid()))
             self.starts += 1
             was_ready = await self._read(self.proc)
             code = await self.proc.wait()
@@ -118,15 +119,18 @@ class EngineProcess:
         return was_ready
 
 
-def _die_with_parent() -> None:
+def _die_with_parent(server_pid: int) -> None:
     """In the child before exec: SIGTERM it if the server dies (even by SIGKILL), so no engine
-    is left running without its server (Linux; elsewhere the link's back-off just spins)."""
+    is left running without its server (Linux; elsewhere the link's back-off just spins). A
+    server that died between the fork and this call sends nothing: then the child ends here."""
     try:
         import ctypes
 
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+    if os.getppid() != server_pid:
+        os._exit(1)
 
 
 async def _terminate(proc: asyncio.subprocess.Process, grace_s: float = 5.0) -> None:

@@ -4,7 +4,6 @@ port, read its invite links, wait for ``ready``, stop it (SIGTERM, or SIGKILL fo
 
 from __future__ import annotations
 
-import contextlib
 import os
 import queue
 import resource
@@ -14,6 +13,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 from urllib.parse import parse_qs, urlparse
 
 ROLES = ("performer", "teacher", "listener", "editor")
@@ -39,21 +39,25 @@ class ServeProcess:
         self.lines: list[str] = []
         self.stderr_lines: list[str] = []
         self._lines: queue.Queue[str | None] = queue.Queue()
-        threading.Thread(target=self._pump, args=(self.proc.stdout, self._lines),
-                         daemon=True).start()
-        threading.Thread(target=self._drain_stderr, daemon=True).start()
+        self._readers = [threading.Thread(target=self._pump, args=(self.proc.stdout, self._lines),
+                                          daemon=True),
+                         threading.Thread(target=self._drain_stderr, daemon=True)]
+        for reader in self._readers:
+            reader.start()
         self.started_at = time.monotonic()
         self.ready_after_s = self._wait_ready(ready_timeout_s)
 
-    def _pump(self, stream: object, out: queue.Queue[str | None]) -> None:
-        for line in stream:  # type: ignore[attr-defined]
-            out.put(line.rstrip("\n"))
+    def _pump(self, stream: Any, out: queue.Queue[str | None]) -> None:
+        with stream:  # closed by its reader at the end (closing it under a read would block)
+            for line in stream:
+                out.put(line.rstrip("\n"))
         out.put(None)
 
     def _drain_stderr(self) -> None:
         assert self.proc.stderr is not None
-        for line in self.proc.stderr:
-            self.stderr_lines.append(line.rstrip("\n"))
+        with self.proc.stderr:
+            for line in self.proc.stderr:
+                self.stderr_lines.append(line.rstrip("\n"))
 
     def _wait_ready(self, timeout_s: float) -> float:
         deadline = time.monotonic() + timeout_s
@@ -109,11 +113,18 @@ class ServeProcess:
             self.proc.wait()
         self._close_pipes()
 
-    def _close_pipes(self) -> None:
-        for stream in (self.proc.stdout, self.proc.stderr):
-            if stream is not None and not stream.closed:
-                with contextlib.suppress(OSError, ValueError):
-                    stream.close()
+    def _close_pipes(self, timeout_s: float = 15.0) -> None:
+        """Wait for the readers to reach the end of the process's output. Its children (the
+        engines) share its stderr: one still holding it after the server ended is an engine
+        that outlived its server, which must not happen (PR_SET_PDEATHSIG), so this says so
+        rather than wait for ever."""
+        deadline = time.monotonic() + timeout_s
+        for reader in self._readers:
+            reader.join(max(0.0, deadline - time.monotonic()))
+        if any(r.is_alive() for r in self._readers):
+            raise RuntimeError(f"carillon serve ended ({self.proc.returncode}) but its output "
+                               f"is still held open {timeout_s:g} s later: a child process "
+                               "(an engine?) outlived it")
 
     def __enter__(self) -> ServeProcess:
         return self

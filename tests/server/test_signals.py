@@ -1,0 +1,89 @@
+"""A burst of SIGTERMs stops the engine and the simulated device, in order, with status 0.
+
+An engine whose server was SIGKILLed once received two SIGTERMs and hung for good: its handler
+called ``Event.set`` inside another call of it (``server/signals.py``). Real processes, real
+signals, as many as the kernel will queue while the first is being handled.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+
+import pytest
+
+from server.signals import stop_on_signals
+
+COMMANDS = {
+    "engine": ["engine", "--profile", "canberra", "--no-realtime"],
+    "device-sim": ["device-sim", "--udp", "0"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_a_burst_of_sigterms_stops_it_cleanly(name: str) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "server", *COMMANDS[name]],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:  # until it says ready (a cold Numba cache compiles first)
+            if line.strip() == "ready":
+                break
+        else:
+            raise AssertionError(f"{name} exited ({proc.wait()}) before ready")
+        for _ in range(200):
+            proc.send_signal(signal.SIGTERM)
+        rest, _ = proc.communicate(timeout=30.0)  # (a hung process fails here, not forever)
+        assert proc.returncode == 0, rest
+        said = rest.strip().splitlines()
+        assert said and (said[-1].startswith('{"type": "summary"') if name == "engine"
+                         else said[-1].startswith("stopped: ")), rest
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
+def test_off_the_main_thread_nothing_is_installed() -> None:
+    before = signal.getsignal(signal.SIGTERM)
+    seen: list[object] = []
+
+    def elsewhere() -> None:
+        with stop_on_signals(lambda: None):
+            seen.append(signal.getsignal(signal.SIGTERM))
+
+    t = threading.Thread(target=elsewhere)
+    t.start()
+    t.join(5.0)
+    assert seen == [before]
+
+
+def test_a_signal_that_lands_while_the_stop_is_busy_does_not_deadlock() -> None:
+    """The hazard itself: the signal handled while this (the main) thread holds a lock that
+    ``stop`` needs, as an interrupted ``Event.wait`` holds the Event's. A handler calling
+    ``stop`` would wait on its own thread; here ``stop`` runs on the watcher and waits its
+    turn."""
+    lock = threading.Lock()
+    stopped = threading.Event()
+    refused: list[str] = []
+
+    def stop() -> None:
+        if not lock.acquire(timeout=2.0):
+            refused.append(threading.current_thread().name)
+            return
+        try:
+            stopped.set()
+        finally:
+            lock.release()
+
+    with stop_on_signals(stop):
+        with lock:
+            signal.raise_signal(signal.SIGTERM)  # handled here, before this line returns
+            assert not stopped.is_set()
+        assert stopped.wait(5.0)
+    assert refused == []
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # put back as it was
