@@ -8,12 +8,8 @@ import io
 import itertools
 import json
 import re
-import signal
 import statistics
-import subprocess
-import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -554,31 +550,6 @@ def test_device_sim_on_a_new_pty(tmp_path: Path) -> None:
     finally:
         thread.join(5.0)
     assert status == [0]
-
-
-def test_device_sim_stops_cleanly_on_sigint() -> None:
-    """A real process, a real signal: Ctrl-C stops it at once, in order, with status 0."""
-    proc = subprocess.Popen([sys.executable, "-m", "server", "device-sim", "--udp", "0",
-                             "--seconds", "60"], stdout=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout is not None
-        for line in proc.stdout:  # until it says ready (a cold Numba cache compiles first)
-            if line.strip() == "ready":
-                break
-        else:
-            raise AssertionError(f"device-sim exited ({proc.wait()}) before ready")
-        interrupted = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        rest = proc.stdout.read()
-        assert proc.wait(10.0) == 0
-        assert time.monotonic() - interrupted < 10.0  # stopped by the signal, not by --seconds
-        assert rest.startswith("stopped: ")
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        if proc.stdout is not None:
-            proc.stdout.close()
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,5 @@
-"""A burst of SIGTERMs stops the engine and the simulated device, in order, with status 0.
+"""Signals stop the engine and the simulated device at once, in order, with status 0: Ctrl-C,
+and a burst of SIGTERMs.
 
 An engine whose server was SIGKILLed once received two SIGTERMs and hung for good: its handler
 called ``Event.set`` inside another call of it (``server/signals.py``). Real processes, real
@@ -17,13 +18,18 @@ import pytest
 from server.signals import stop_on_signals
 
 COMMANDS = {
-    "engine": ["engine", "--profile", "canberra", "--no-realtime"],
-    "device-sim": ["device-sim", "--udp", "0"],
+    "engine": ["engine", "--profile", "canberra", "--no-realtime", "--seconds", "60"],
+    "device-sim": ["device-sim", "--udp", "0", "--seconds", "60"],
 }
 
 
-@pytest.mark.parametrize("name", sorted(COMMANDS))
-def test_a_burst_of_sigterms_stops_it_cleanly(name: str) -> None:
+@pytest.mark.parametrize(("name", "sig", "count"), [
+    ("device-sim", signal.SIGINT, 1),  # Ctrl-C
+    ("device-sim", signal.SIGTERM, 200),
+    ("engine", signal.SIGINT, 1),
+    ("engine", signal.SIGTERM, 200),
+])
+def test_signals_stop_it_at_once_and_cleanly(name: str, sig: signal.Signals, count: int) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "server", *COMMANDS[name]],
                             stdout=subprocess.PIPE, text=True)
     try:
@@ -33,9 +39,10 @@ def test_a_burst_of_sigterms_stops_it_cleanly(name: str) -> None:
                 break
         else:
             raise AssertionError(f"{name} exited ({proc.wait()}) before ready")
-        for _ in range(200):
-            proc.send_signal(signal.SIGTERM)
-        rest, _ = proc.communicate(timeout=30.0)  # (a hung process fails here, not forever)
+        for _ in range(count):
+            proc.send_signal(sig)
+        # (a hung process fails here, not for ever; 60 s: stopped by --seconds, not the signal)
+        rest, _ = proc.communicate(timeout=30.0)
         assert proc.returncode == 0, rest
         said = rest.strip().splitlines()
         assert said and (said[-1].startswith('{"type": "summary"') if name == "engine"
