@@ -120,7 +120,7 @@ def _seqs(rig: Rig) -> list[int]:
 
 def test_a_cut_cable_goes_safe_is_reported_and_recovers(canberra: profiles.Instrument,
                                                         rigs: list[Rig]) -> None:
-    finger = Finger(repeated(0, 0.3, 12, 0.4, 14.0, 0.1))  # a stroke every 0.4 s on bell 28
+    finger = Finger(repeated(0, 0.3, 40, 0.4, 14.0, 0.1))  # a stroke every 0.4 s on bell 28
     rig = _rig(canberra, "cut", finger)
     rigs.append(rig)
     assert rig.wait(lambda: len(rig.server.strikes) >= 2)
@@ -147,7 +147,7 @@ def test_a_cut_cable_goes_safe_is_reported_and_recovers(canberra: profiles.Instr
 
 def test_dropped_and_corrupted_frames_are_counted_and_survived(canberra: profiles.Instrument,
                                                                rigs: list[Rig]) -> None:
-    finger = Finger(repeated(0, 0.3, 6, 0.4, 14.0, 0.1))
+    finger = Finger(repeated(0, 0.3, 20, 0.4, 14.0, 0.1))
     rig = _rig(canberra, "noise", finger, drop=0.03, corrupt=0.03, seed=5)
     rigs.append(rig)
     assert rig.wait(lambda: len(rig.server.strikes) >= 5, 10.0)
@@ -191,7 +191,7 @@ def test_a_stalled_host_leaves_the_device_safe_then_recovers(canberra: profiles.
 
 def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
         canberra: profiles.Instrument, rigs: list[Rig]) -> None:
-    finger = Finger(repeated(0, 0.3, 16, 0.4, 14.0, 0.1))  # a stroke every 0.4 s on bell 28
+    finger = Finger(repeated(0, 0.3, 40, 0.4, 14.0, 0.1))  # a stroke every 0.4 s on bell 28
     rig = _rig(canberra, "delay", finger, latency_s=0.002, jitter_s=0.001, seed=3)
     rigs.append(rig)
     stale_after_s = rig.host.stale_after_s
