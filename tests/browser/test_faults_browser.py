@@ -8,11 +8,26 @@ import os
 import signal
 import time
 
+from playwright.sync_api import Page
+
 from server.serve_process import ServeProcess
 from tests.browser.conftest import OpenPage
 from tests.server.test_faults import ENGINE_RESTART_S, room_state, wait_engine_back
 from tests.server.test_serve import play
 from tests.server.wsclient import Peer
+
+
+def keep_changes(page: Page, selector: str) -> None:
+    """Keep in ``window.__lightSeen`` each state the light at ``selector`` takes from now on:
+    ``{text, level}``, recorded by a MutationObserver as the page changes it."""
+    page.evaluate("""(selector) => {
+        const el = document.querySelector(selector);
+        window.__lightSeen = [];
+        const keep = () => window.__lightSeen.push(
+            {text: el.textContent, level: el.dataset.level || el.className});
+        new MutationObserver(keep).observe(el, {attributes: true, childList: true,
+                                                characterData: true, subtree: true});
+    }""", selector)
 
 
 def test_pages_survive_a_killed_engine_without_a_reload(open_page: OpenPage,
@@ -24,15 +39,19 @@ def test_pages_survive_a_killed_engine_without_a_reload(open_page: OpenPage,
         page.wait_for_function("window.carillon && window.carillon.connected")
         page.evaluate("window.__notReloaded = true")
     listener.wait_for_function("carillon.engine && carillon.engine.connected")
+    # the lights go red only until the restarted engine dials in, which can be sooner than a
+    # busy page's next poll: every change of the two lights is kept as it happens
+    for page, light in ((listener, "#engine-light"), (player, "#health-engine")):
+        keep_changes(page, light)
     pid = int(room_state(served)["engine"]["pid"])
     seen = len(performer.of("engine"))
     try:
         os.kill(pid, signal.SIGKILL)
-        listener.wait_for_function("carillon.engine && carillon.engine.connected === false",
+        listener.wait_for_function("window.__lightSeen.some(s => s.text.includes('offline'))",
                                    timeout=5000)
-        assert "offline" in (listener.text_content("#engine-light") or "")
+        player.wait_for_function("window.__lightSeen.some(s => s.level === 'bad')",
+                                 timeout=5000)
         # the server restarts the engine; the open pages are told on the same socket
-        player.wait_for_function("carillon.health.engine.level === 'bad'", timeout=5000)
         listener.wait_for_function("carillon.engine.connected === true",
                                    timeout=ENGINE_RESTART_S * 1000)
         player.wait_for_function("carillon.health.engine.level === 'ok'", timeout=10000)
