@@ -92,6 +92,7 @@ class DeviceCounters:
     over_force: int = 0  # OVER_FORCE latchings
     over_velocity: int = 0  # OVER_VELOCITY trips
     overruns: int = 0  # ticks more than one tick late
+    skipped_ticks: int = 0  # ticks the schedule dropped at those overruns (one State, no burst)
     dropped_s: float = 0.0  # stalled time beyond MAX_CATCH_UP_S, not simulated
 
 
@@ -285,6 +286,7 @@ class SimulatedDevice:
             self.tick(now, late=late)
             if late:
                 self._counts["overruns"] += 1
+                self._counts["skipped_ticks"] += int((now - deadline) / TICK_S)
                 deadline = now + TICK_S  # skip the missed ticks: one State, not a burst
             else:
                 deadline += TICK_S

@@ -8,7 +8,6 @@ import io
 import itertools
 import json
 import re
-import statistics
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -341,9 +340,15 @@ def test_realtime_states_every_tick_watchdog_and_resume(
     host.send(Hello, watchdog_ms)
     assert isinstance(host.next_message(), Capabilities)
     host.send(Limits, (limits(0), limits(1)))
+    before = device.counters
     first = list(host.states(150, command=True))
+    after = device.counters
+    # one State a tick, on the device's absolute 1 ms schedule: the 149 periods span 148 ms at
+    # least (no burst), and at most 150 ms and the ticks the loop dropped when it woke more than
+    # a tick late (on a quiet machine, none)
     periods = [(b.time_us - a.time_us) & 0xFFFFFFFF for a, b in itertools.pairwise(first)]
-    assert 950 <= statistics.median(periods) <= 1050
+    dropped = (after.skipped_ticks - before.skipped_ticks) + (after.overruns - before.overruns)
+    assert 148_000 <= sum(periods) <= (150 + dropped) * 1000, (periods, dropped)
     echoes = [s.echo_seq for s in first]
     assert echoes == sorted(echoes) and echoes[-1] >= host.seq - 5
     assert all(bs.status & Status.ENABLED for bs in first[-1].batons)
@@ -360,7 +365,10 @@ def test_realtime_states_every_tick_watchdog_and_resume(
     assert tripped.batons[0].faults & Fault.COMMUNICATION
     heard = next(s.time_us for s in first + quiet if s.echo_seq == last_seq)
     delay_ms = ((tripped.time_us - heard) & 0xFFFFFFFF) / 1e3
-    assert watchdog_ms - 1 <= delay_ms <= watchdog_ms + 10
+    # it tripped at its first tick past the watchdog's time (however late the thread woke for
+    # it): the tick before was within it
+    before_ms = ((quiet[-2].time_us - heard) & 0xFFFFFFFF) / 1e3 if len(quiet) > 1 else 0.0
+    assert watchdog_ms - 1 <= delay_ms and before_ms <= watchdog_ms + 1, (before_ms, delay_ms)
     assert all(bs.status & Status.LIMP for bs in tripped.batons)
 
     # resume: the fault stays latched until the host re-arms the batons
@@ -438,6 +446,25 @@ def test_in_lockstep_the_device_ticks_once_per_command(ends: tuple[Channel, Chan
     c = device.counters
     assert c.commands == 51 and c.watchdog_trips == 0 and c.overruns == 0
 
+
+def test_a_loop_woken_late_skips_the_missed_ticks_and_counts_them(
+        ends: tuple[Channel, Channel]) -> None:
+    # the device's clock: 0.4 ms a look, and once, at the 60th, 5.5 ms gone at a stroke (the
+    # thread unscheduled); after 200 looks the loop is stopped
+    stop = threading.Event()
+    looks = itertools.count()
+
+    def clock() -> float:
+        n = next(looks)
+        if n >= 200:
+            stop.set()
+        return 4e-4 * n + (5.5e-3 if n >= 60 else 0.0)
+
+    device = SimulatedDevice(ends[0], clock=clock)
+    device.run(stop)
+    c = device.counters
+    # one overrun: its tick ran once, late, and the 4 or 5 it had missed were not run in a burst
+    assert c.overruns == 1 and c.skipped_ticks in (4, 5), c
 
 def test_start_twice_is_refused_and_stop_ends_the_thread(ends: tuple[Channel, Channel]) -> None:
     device = SimulatedDevice(ends[0])
