@@ -95,18 +95,21 @@ def test_the_clavier_is_drawn_from_the_profile_with_health_lights(
     assert page.locator("rect.absent").count() == 1  # written G#3: Canberra has no sounding G3
     assert "1 semitone lower (transposition −1)" in (page.text_content("#transposition") or "")
     assert page.text_content("#instrument") == "National Carillon, Canberra: 55 bells, keys G3–D8"
-    # health lights: the engine's loop, the network's delay and jitter, the device
-    page.wait_for_function("carillon.health.loop.value !== null && "
-                           "carillon.health.network.value !== null && "
-                           "carillon.health.jitter.value !== null")
-    lights = page.evaluate("carillon.health")
+    # health lights (the engine's loop, the network's delay and jitter, the device): the values
+    # and the lights drawn from them, taken at one moment (they change every 0.5 s)
+    lights, classes = page.wait_for_function("""() => {
+        const h = carillon.health;
+        if (h.loop.value === null || h.network.value === null || h.jitter.value === null)
+          return null;
+        const classes = Object.fromEntries(['loop', 'network', 'jitter'].map(
+          (n) => [n, document.getElementById(`health-${n}`).className]));
+        return [structuredClone(h), classes];
+    }""").json_value()
     assert lights["engine"] == {"level": "ok", "text": "connected", "value": True}
     for name in ("loop", "network", "jitter"):
         assert lights[name]["level"] in ("ok", "warn", "bad")
-        cls = page.get_attribute(f"#health-{name}", "class") or ""
-        assert lights[name]["level"] in cls.split()
-    assert "µs" in (page.text_content("#health-loop") or "")
-    assert " ms" in (page.text_content("#health-network") or "")
+        assert lights[name]["level"] in classes[name].split()
+    assert "µs" in lights["loop"]["text"] and " ms" in lights["network"]["text"]
     assert page.text_content("#health-device") == "device none"
     # MIDI: headless Chromium has none, or refuses it; a status, never a console error
     assert page.evaluate("carillon.midi") in ("off", "not available in this browser",
