@@ -33,6 +33,9 @@ def view_page(chromium: Browser, served: ServeProcess) -> Iterator[Page]:
     errors = PageErrors()
     try:
         page = context.new_page()
+        # software WebGL draws this page about once a second, and less with the cores busy:
+        # each screenshot waits for frames, so the page's waits get twice Playwright's 30 s
+        page.set_default_timeout(60_000)
         errors.watch(page)
         # fixedDpr: viser's own setting (read from the page's query) that pins the canvas's
         # pixel ratio. Left adaptive, it drops the resolution when software WebGL's frame rate
