@@ -89,7 +89,10 @@ def test_a_stroke_draws_its_traces_loop_and_velocity(open_page: OpenPage,
     # the trace: force rose above 20 N and the tip went down and came back, within the window
     trace = page.evaluate("window.carillon.trace")
     series = trace["series"][0]
-    assert series["bell"] == bell and trace["points"] > 30
+    # (every frame the stroke's loop was made of is in it: how many depends on the frame rate,
+    # ~60 Hz, fewer on a busy machine)
+    assert series["bell"] == bell and len(series["t"]) == trace["points"]
+    assert trace["points"] >= len(newest["down"]["tip_m"]) + len(newest["up"]["tip_m"]) - 1
     assert max(series["force_n"]) > 20.0
     assert max(series["tip_m"]) > 0.03 and min(series["tip_m"][-5:]) < 0.002
     # velocity per note and the list of strikes
