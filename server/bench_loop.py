@@ -17,6 +17,7 @@ import argparse
 import asyncio
 import json
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -126,7 +127,14 @@ def run_once(seconds: float, realtime: bool, clients: int) -> dict[str, Any]:
             procs.append(dev)
             lines = _read_until(dev, "ready", 30.0)
             origin = float(next(x.split()[1] for x in lines if x.startswith("origin:")))
-            out, _ = eng.communicate(timeout=seconds + 60)
+            try:
+                out, _ = eng.communicate(timeout=seconds + 60)
+            except subprocess.TimeoutExpired:
+                # what it is stuck in: its threads' stacks, on its stderr (faulthandler)
+                eng.send_signal(signal.SIGUSR1)
+                raise RuntimeError(f"the engine (pid {eng.pid}) was still running "
+                                   f"{seconds + 60:.0f} s after its {seconds + 1:.0f} s run; "
+                                   "its threads' stacks are on its stderr") from None
         finally:
             for p in procs:
                 if p.poll() is None:

@@ -13,8 +13,10 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import os
+import signal
 import threading
 from typing import TYPE_CHECKING, Any
 
@@ -74,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
     from .inputs import Performance, load_performance
     from .link_client import LinkClient
 
+    # `kill -USR1 <pid>` prints every thread's stack to stderr: what a stuck engine is doing
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     inst = profiles.load(args.profile)
     device = sim = None
     bells: list[int] = []

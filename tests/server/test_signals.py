@@ -23,6 +23,14 @@ COMMANDS = {
 }
 
 
+def until_ready(proc: subprocess.Popen[str], name: str) -> None:
+    assert proc.stdout is not None
+    for line in proc.stdout:  # until it says ready (a cold Numba cache compiles first)
+        if line.strip() == "ready":
+            return
+    raise AssertionError(f"{name} exited ({proc.wait()}) before ready")
+
+
 @pytest.mark.parametrize(("name", "sig", "count"), [
     ("device-sim", signal.SIGINT, 1),  # Ctrl-C
     ("device-sim", signal.SIGTERM, 200),
@@ -33,12 +41,7 @@ def test_signals_stop_it_at_once_and_cleanly(name: str, sig: signal.Signals, cou
     proc = subprocess.Popen([sys.executable, "-m", "server", *COMMANDS[name]],
                             stdout=subprocess.PIPE, text=True)
     try:
-        assert proc.stdout is not None
-        for line in proc.stdout:  # until it says ready (a cold Numba cache compiles first)
-            if line.strip() == "ready":
-                break
-        else:
-            raise AssertionError(f"{name} exited ({proc.wait()}) before ready")
+        until_ready(proc, name)
         for _ in range(count):
             proc.send_signal(sig)
         # (a hung process fails here, not for ever; 60 s: stopped by --seconds, not the signal)
@@ -53,6 +56,35 @@ def test_signals_stop_it_at_once_and_cleanly(name: str, sig: signal.Signals, cou
             proc.wait()
         if proc.stdout is not None:
             proc.stdout.close()
+
+
+def test_sigusr1_prints_the_engines_threads_and_it_plays_on() -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "server", *COMMANDS["engine"]],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        until_ready(proc, "engine")
+        proc.send_signal(signal.SIGUSR1)  # what a stuck engine is doing: every thread's stack
+        assert proc.stderr is not None
+        stacks = []
+        for line in proc.stderr:  # the main thread's stack comes last, innermost first
+            stacks.append(line)
+            if "_run_module_as_main" in line:
+                break
+        assert proc.poll() is None, "SIGUSR1 ended the engine"
+        text = "".join(stacks)
+        assert "Current thread" in text and "cli_engine.py" in text, text
+        assert "in watch" in text, text  # the other threads too (here, the signal watcher)
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=30.0)
+        assert proc.returncode == 0 and rest.strip().splitlines()[-1].startswith(
+            '{"type": "summary"'), rest
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pipe in (proc.stdout, proc.stderr):
+            if pipe is not None:
+                pipe.close()
 
 
 def test_off_the_main_thread_nothing_is_installed() -> None:
