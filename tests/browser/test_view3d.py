@@ -101,6 +101,18 @@ def until_at_rest(page: Page, still: np.ndarray) -> float:
     return changed
 
 
+def where_it_differs(page: Page, still: np.ndarray) -> str:
+    """For a failure's message: the canvas's size then and now, the box around the pixels that
+    differ, and the page's text (an overlay or notice says what it is)."""
+    now = canvas_pixels(page)
+    if now.shape != still.shape:
+        return f"the canvas was {still.shape[1]}x{still.shape[0]}, is {now.shape[1]}x{now.shape[0]}"
+    rows, cols = np.nonzero(np.abs(now - still).sum(axis=2) > 12)
+    box = (f"x {cols.min()}-{cols.max()}, y {rows.min()}-{rows.max()}" if rows.size else "none")
+    text = " ".join((page.inner_text("body") or "").split())[:300]
+    return f"{now.shape[1]}x{now.shape[0]} canvas, differing within {box}; page text: {text!r}"
+
+
 def test_the_view_draws_the_bells_and_held_batons_and_strikes_move_it(
         view_page: Page, served: ServeProcess) -> None:
     page = view_page
@@ -129,7 +141,8 @@ def test_the_view_draws_the_bells_and_held_batons_and_strikes_move_it(
         assert moved > 1e-4, f"batons held down changed {moved:.1e} of the 3D view"
         release_every_baton(performer, bells)
         back = until_at_rest(page, still)
-        assert back < 1e-4, f"after the release {back:.1e} of the 3D view still differs"
+        assert back < 1e-4, (f"after the release {back:.1e} of the 3D view still differs: "
+                             f"{where_it_differs(page, still)}")
         assert not performer.of("strike"), "a baton held part way struck its bell"
         # then at 1.5: every bell struck, its baton held at full stroke, its clapper on it
         press_every_baton(performer, bells, 1.5)
@@ -140,6 +153,7 @@ def test_the_view_draws_the_bells_and_held_batons_and_strikes_move_it(
         assert struck > moved, (struck, moved)
         release_every_baton(performer, bells)
         back = until_at_rest(page, still)
-        assert back < 1e-4, f"after the strikes {back:.1e} of the 3D view still differs"
+        assert back < 1e-4, (f"after the strikes {back:.1e} of the 3D view still differs: "
+                             f"{where_it_differs(page, still)}")
     finally:
         performer.close()
