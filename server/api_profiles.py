@@ -28,6 +28,7 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.concurrency import run_in_threadpool
+from starlette.requests import ClientDisconnect
 
 import profiles
 from dynamics import analysis as A
@@ -70,7 +71,9 @@ def get_library(request: Request,
 
 async def body_bytes(request: Request) -> bytes:
     """The request body, refused with 413 past ``MAX_BODY_BYTES`` by its Content-Length or by
-    what actually arrives (a chunked body has no Content-Length)."""
+    what actually arrives (a chunked body has no Content-Length). A client that disconnects
+    before its body has arrived is not an error of the server's: the route never runs (nothing
+    is written) and the 400 goes nowhere, quietly."""
     declared = request.headers.get("content-length")
     if declared is not None:
         if not _digits(declared):
@@ -78,11 +81,16 @@ async def body_bytes(request: Request) -> bytes:
         if int(declared) > MAX_BODY_BYTES:
             raise HTTPException(413, f"the body is over {MAX_BODY_BYTES} bytes")
     chunks, size = [], 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size > MAX_BODY_BYTES:
-            raise HTTPException(413, f"the body is over {MAX_BODY_BYTES} bytes")
-        chunks.append(chunk)
+    try:
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > MAX_BODY_BYTES:
+                raise HTTPException(413, f"the body is over {MAX_BODY_BYTES} bytes")
+            chunks.append(chunk)
+    except ClientDisconnect:
+        said = f" of the {declared} its Content-Length said" if declared is not None else ""
+        raise HTTPException(400, f"the client disconnected after {size} bytes{said}; "
+                                 "nothing was done") from None
     return b"".join(chunks)
 
 

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import APIRouter, HTTPException, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
-from .auth import ROLES, AuthError, Authority, Principal, require
+from .auth import ROLES, AuthError, Authority, Principal, require, revocation_key
 from .rooms import ROOM_ID, RoomManager
 
 router = APIRouter(prefix="/api/rooms", tags=["rooms"])
@@ -52,11 +52,15 @@ async def list_rooms(request: Request, who: Annotated[Principal, require()]
     return [r.summary() for r in _rooms(request).rooms.values()]
 
 
+NO_STORE = "no-store"  # answers that carry invite tokens are kept in no cache
+
+
 @router.post("", status_code=201)
-async def create_room(body: NewRoom, request: Request,
+async def create_room(body: NewRoom, request: Request, response: Response,
                       who: Annotated[Principal, require("performer", "editor")]) -> dict[str, Any]:
     """A new room on a profile. The answer carries its invites: all four for an editor; a
     performer gets no editor invite (that would be a way to editor powers)."""
+    response.headers["Cache-Control"] = NO_STORE
     rooms = _rooms(request)
     if rooms.get(body.id) is not None:
         raise HTTPException(409, f"room {body.id!r} exists already")
@@ -73,10 +77,11 @@ async def create_room(body: NewRoom, request: Request,
 
 
 @router.get("/{room}/invites/listener")
-async def listener_invite(room: str, request: Request,
+async def listener_invite(room: str, request: Request, response: Response,
                           who: Annotated[Principal, require("performer", "teacher", "editor")]
                           ) -> dict[str, str]:
     """A fresh listener invite to share with an audience."""
+    response.headers["Cache-Control"] = NO_STORE
     if _rooms(request).get(room) is None:
         raise HTTPException(404, f"there is no room {room!r}")
     return {"listener": invites_for(request.app, room)["listener"]}
@@ -88,8 +93,13 @@ async def revoke_invite(room: str, body: Revocation, request: Request,
                         ) -> dict[str, Any]:
     """Refuse an invite of ``room`` from now on, on every route, and close its open WebSockets
     (4401). A performer names the invite by its token and may not revoke an editor's; an
-    editor may name it by token or by id. Kept across restarts (``revoked.json``)."""
+    editor may name it by token or by id. Only this room's invites: an id names an invite of
+    this room's present instance, never another room's. Kept across restarts
+    (``revoked.json``)."""
     authority: Authority = request.app.state.authority
+    found = _rooms(request).get(room)
+    if found is None:
+        raise HTTPException(404, f"there is no room {room!r}")
     if (body.token is None) == (body.id is None):
         raise HTTPException(422, "give the invite to revoke as 'token' or as 'id' (one of them)")
     if body.token is not None:
@@ -103,15 +113,17 @@ async def revoke_invite(room: str, body: Revocation, request: Request,
         if target.role == "editor" and who.role != "editor":
             raise HTTPException(403, "a performer may not revoke an editor's invite")
         token_id, role, expires_at = target.token_id, target.role, target.expires_at
+        key = target.key
     else:
         if who.role != "editor":
             raise HTTPException(403, "a performer names the invite to revoke by its token "
                                      "(only an editor may revoke by id)")
         assert body.id is not None
         token_id, role, expires_at = body.id, None, None
-    already = authority.is_revoked(token_id)
+        key = revocation_key(found.instance, body.id)
+    already = authority.is_revoked(key)
     try:
-        closed = authority.revoke(token_id, expires_at)
+        closed = authority.revoke(key, expires_at)
     except OSError as e:
         raise HTTPException(503, f"the revocation could not be saved ({e.strerror}); "
                                  f"it was not made") from None

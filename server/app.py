@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, HTTPException, Request
-from fastapi.responses import FileResponse
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 import profiles
@@ -61,10 +62,11 @@ def create_app(settings: Settings) -> FastAPI:
         app.state.rooms = RoomManager(lambda room_id, inst: Room(
             room_id, inst, data_dir, settings.outbox_events, store, scene_factory,
             settings.device, settings.device_bells, settings.realtime,
-            settings.spawn_engines))
+            settings.spawn_engines, settings.outbox_bytes), app.state.authority)
         try:  # the editor's simulations compile while the engine starts, on the other core
             await asyncio.gather(asyncio.to_thread(api_profiles.warm_up), app.state.rooms.create(
-                settings.default_room, app.state.library.instrument(settings.profile)))
+                settings.default_room, app.state.library.instrument(settings.profile),
+                first=True))
             yield
         finally:
             await app.state.rooms.stop()
@@ -87,7 +89,18 @@ def create_app(settings: Settings) -> FastAPI:
     app.add_middleware(wire.capture_send)
     app.add_middleware(_SecurityHeaders)
     _document_refusals(app)
+    app.add_exception_handler(RequestValidationError, _refused)
     return app
+
+
+async def _refused(request: Request, exc: Exception) -> JSONResponse:
+    """A request FastAPI's own validation refused (path, query or body): the one refusal shape
+    of every route, ``{"detail": "...", "errors": [{"loc", "msg"}]}``, naming where."""
+    assert isinstance(exc, RequestValidationError)
+    errors = [{"loc": list(e.get("loc", ())) or ["request"],
+               "msg": str(e.get("msg", "invalid"))} for e in exc.errors()]
+    detail = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in errors)
+    return JSONResponse({"detail": detail or "the request is invalid", "errors": errors}, 422)
 
 
 REFUSAL_SCHEMA: dict[str, Any] = {

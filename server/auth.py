@@ -1,14 +1,21 @@
 """Roles, invite tokens and the checks every endpoint makes.
 
 An invite token is signed with the server's secret by ``itsdangerous`` (HMAC-SHA256, with a
-timestamp): ``{"role", "room", "id", "exp"}``. ``Authority.verify`` refuses a forged, altered,
-expired or revoked token, naming why. Every HTTP route and WebSocket also checks the request's
-``Origin`` against the server's own: a page from elsewhere cannot drive a room.
+timestamp): ``{"role", "room", "inst", "id", "exp"}``. ``inst`` is the room's *instance*: a room
+deleted and created again under the same name is another instance, and refuses the invites of
+the one before (``Authority.open_room`` / ``close_room``). A server's default room opens with an
+instance derived from the secret, so its invites outlive a restart with the same
+``CARILLON_SECRET``; every room opened later gets a random one. ``Authority.verify`` refuses a
+forged, altered, expired or revoked token, or one of an earlier instance of its room, naming
+why. Every HTTP route and WebSocket also checks the request's ``Origin`` against the server's
+own: a page from elsewhere cannot drive a room.
 
-Revocations (``Authority.revoke``) are kept in ``revoked.json`` in the data directory, written
-atomically (temporary file, fsync, rename), so a restart with the same ``CARILLON_SECRET`` keeps
-them; entries are dropped once the token they name has expired anyway. Open WebSockets
-register with ``Authority.watching`` and are told when their token is revoked (they close 4401).
+Revocations (``Authority.revoke``) name an invite of one room instance (``Principal.key``):
+revoking by id through one room's route never touches another room's invites. They are kept in
+``revoked.json`` in the data directory, written atomically (temporary file, fsync, rename), so a
+restart with the same ``CARILLON_SECRET`` keeps them; entries are dropped once the token they
+name has expired anyway. Open connections register with ``Authority.watching`` and are told
+when their token is revoked or expires (they close 4401).
 Every REST route's ``require`` dependency also takes one request from the caller's bucket in
 ``server.ratelimit`` (429 with ``Retry-After`` past it).
 
@@ -21,7 +28,10 @@ Exceptions::
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import hashlib
+import hmac
 import json
 import os
 import secrets
@@ -59,6 +69,16 @@ class Principal:
     room: str
     token_id: str
     expires_at: float  # Unix time, s
+    instance: str = ""  # the room instance the invite was made for
+
+    @property
+    def key(self) -> str:
+        """The invite's name among every room's: its room instance and its id."""
+        return revocation_key(self.instance, self.token_id)
+
+
+def revocation_key(instance: str, token_id: str) -> str:
+    return f"{instance}:{token_id}"
 
 
 class Authority:
@@ -66,27 +86,56 @@ class Authority:
 
     def __init__(self, secret: str, ttl_s: float, revoked_path: Path | None = None) -> None:
         self._signer = URLSafeTimedSerializer(secret, salt=_SALT)
+        self._secret = secret.encode()
         self.ttl_s = ttl_s
-        self._revoked: dict[str, float | None] = {}  # token id: its expiry (None: not known)
+        self._revoked: dict[str, float | None] = {}  # key: its expiry (None: not known)
         self._watchers: dict[str, set[Callable[[], None]]] = {}
+        self._instances: dict[str, str] = {}  # open room: its instance
         self._path = revoked_path
         if revoked_path is not None and revoked_path.exists():
             self._revoked = _load_revoked(revoked_path)
 
-    def issue(self, role: str, room: str, ttl_s: float | None = None) -> str:
+    # -- room instances --------------------------------------------------------------------
+    def first_instance(self, room: str) -> str:
+        """The instance a room opens with the first time a server of this secret opens it
+        (the default room): the same across restarts."""
+        return hmac.new(self._secret, f"room:{room}".encode(), hashlib.sha256).hexdigest()[:16]
+
+    def open_room(self, room: str, first: bool = False) -> str:
+        """A new instance of ``room`` (``first``: the one derived from the secret); the
+        invites of any earlier instance are refused from now on."""
+        inst = self.first_instance(room) if first else secrets.token_hex(8)
+        self._instances[room] = inst
+        return inst
+
+    def close_room(self, room: str) -> None:
+        self._instances.pop(room, None)
+
+    def instance(self, room: str) -> str:
+        """The open instance of ``room``, or (not open here) its first instance."""
+        return self._instances.get(room) or self.first_instance(room)
+
+    # -- tokens ----------------------------------------------------------------------------
+    def issue(self, role: str, room: str, ttl_s: float | None = None,
+              instance: str | None = None) -> str:
         if role not in ROLES:
             raise ValueError(f"role must be one of {', '.join(ROLES)}, not {role!r}")
         exp = time.time() + (self.ttl_s if ttl_s is None else ttl_s)
-        token: str = self._signer.dumps({"role": role, "room": room,
-                                         "id": secrets.token_urlsafe(9), "exp": exp})
+        token: str = self._signer.dumps({
+            "role": role, "room": room, "inst": instance or self.instance(room),
+            "id": secrets.token_urlsafe(9), "exp": exp})
         return token
 
     def verify(self, token: str | None) -> Principal:
         who = self.claims(token)
         if who.expires_at < time.time():
             raise AuthError("the token has expired")
-        if who.token_id in self._revoked:
+        if who.key in self._revoked:
             raise AuthError("the token has been revoked")
+        current = self._instances.get(who.room)
+        if current is not None and who.instance != current:
+            raise AuthError(f"the token is for an earlier room {who.room!r}, closed since "
+                            f"(this one was opened again: ask for a new invite)")
         return who
 
     def claims(self, token: str | None) -> Principal:
@@ -101,39 +150,67 @@ class Authority:
             raise AuthError("the token is not one this server signed") from None
         if not (isinstance(claims, dict) and claims.get("role") in ROLES
                 and isinstance(claims.get("room"), str) and isinstance(claims.get("id"), str)
+                and isinstance(claims.get("inst"), str)
                 and isinstance(claims.get("exp"), int | float)):
             raise AuthError("the token's claims are malformed")
-        return Principal(claims["role"], claims["room"], claims["id"], float(claims["exp"]))
+        return Principal(claims["role"], claims["room"], claims["id"], float(claims["exp"]),
+                         claims["inst"])
 
-    def is_revoked(self, token_id: str) -> bool:
-        return token_id in self._revoked
+    def is_revoked(self, key: str) -> bool:
+        return key in self._revoked
 
-    def revoke(self, token_id: str, expires_at: float | None = None) -> int:
-        """Refuse the token ``token_id`` from now on (kept on disk first, so a revocation
-        that was answered survives a crash), and tell its open connections; how many."""
+    def revoke(self, key: str, expires_at: float | None = None) -> int:
+        """Refuse the invite ``key`` (``Principal.key``) from now on (kept on disk first, so a
+        revocation that was answered survives a crash), and tell its open connections; how
+        many."""
         now = time.time()
         kept = {k: v for k, v in self._revoked.items() if v is None or v >= now}
-        kept[token_id] = expires_at
+        kept[key] = expires_at
         if self._path is not None:
             _save_revoked(self._path, kept)
         self._revoked = kept
-        watchers = list(self._watchers.get(token_id, ()))
+        watchers = list(self._watchers.get(key, ()))
         for tell in watchers:
             tell()
         return len(watchers)
 
     @contextlib.contextmanager
-    def watching(self, token_id: str, on_revoked: Callable[[], None]) -> Iterator[None]:
-        """Call ``on_revoked`` (on the event loop's thread) if ``token_id`` is revoked while
-        the block runs."""
-        self._watchers.setdefault(token_id, set()).add(on_revoked)
+    def watching(self, who: Principal, on_revoked: Callable[[], None],
+                 on_expired: Callable[[], None]) -> Iterator[None]:
+        """While the block runs (on the event loop), call ``on_revoked`` if ``who``'s invite
+        is revoked, and ``on_expired`` when it expires."""
+        self._watchers.setdefault(who.key, set()).add(on_revoked)
+        expiry = asyncio.get_running_loop().call_later(
+            max(0.0, who.expires_at - time.time()), on_expired)
         try:
             yield
         finally:
-            mine = self._watchers.get(token_id, set())
+            expiry.cancel()
+            mine = self._watchers.get(who.key, set())
             mine.discard(on_revoked)
             if not mine:
-                self._watchers.pop(token_id, None)
+                self._watchers.pop(who.key, None)
+
+
+class Ending:
+    """Why an open connection's invite stopped holding (revoked or expired), once: give its
+    ``revoked`` and ``expired`` to ``Authority.watching`` and await ``wait()``."""
+
+    def __init__(self) -> None:
+        self._why: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+
+    def revoked(self) -> None:
+        self._end("the token has been revoked")
+
+    def expired(self) -> None:
+        self._end("the token has expired")
+
+    def _end(self, why: str) -> None:
+        if not self._why.done():
+            self._why.set_result(why)
+
+    async def wait(self) -> str:
+        return await self._why
 
 
 def _load_revoked(path: Path) -> dict[str, float | None]:

@@ -2,7 +2,8 @@
 
 No client waits for another: ``Room`` only appends to outboxes (never awaits a socket), and
 each client's own task drains its outbox into its socket. Events (strikes, cues, errors …) are
-kept in order and never dropped: a client that falls ``max_events`` behind is cut off instead
+kept in order and never dropped: a client that falls ``max_events`` behind, or whose queued
+events hold more than ``max_bytes`` of text (resync pages are large), is cut off instead
 (close code ``too_slow``) and resynchronises by sequence number when it reconnects. State
 frames are not events: an outbox keeps only the newest, so a slow client gets the latest pose,
 never a backlog.
@@ -33,13 +34,17 @@ class TooSlow(Exception):
 
 class Outbox:
     def __init__(self, send_text: SendText, send_bytes: SendBytes, max_events: int,
-                 state: bool, raw_write: Callable[[bytes], bool] | None = None) -> None:
+                 state: bool, raw_write: Callable[[bytes], bool] | None = None,
+                 max_bytes: int = 2 * 1024 * 1024) -> None:
         """``raw_write`` (``server.wire``): writes a frame made once for every client, or
-        declines (False) where only the normal path may send."""
+        declines (False) where only the normal path may send. ``max_bytes``: characters of
+        queued event text past which the client is cut off too."""
         self._raw_write = raw_write
         self._send_text = send_text
         self._send_bytes = send_bytes
         self.max_events = max_events
+        self.max_bytes = max_bytes
+        self._queued_chars = 0
         self.wants_state = state
         self._events: collections.deque[str] = collections.deque()
         self._state: bytes | None = None
@@ -67,11 +72,13 @@ class Outbox:
                 return
             self._send_now(text)
             return
-        if len(self._events) >= self.max_events:
+        if (len(self._events) >= self.max_events
+                or self._queued_chars + len(text) > self.max_bytes):
             self.overflowed = True
             self._overflow.set()
             return
         self._events.append(text)
+        self._queued_chars += len(text)
         self._wake.set()
 
     def _send_now(self, text: str) -> None:
@@ -117,7 +124,7 @@ class Outbox:
             for task in (sending, overflow):
                 task.cancel()
         if self.overflowed:
-            raise TooSlow(f"fell {self.max_events} events behind")
+            raise TooSlow(f"fell {self.max_events} events or {self.max_bytes} bytes behind")
         sending.result()
 
     async def _send_loop(self) -> None:
@@ -143,7 +150,9 @@ class Outbox:
             await _finish(send, waiting)
             self.sent_events += 1
         while events:
-            await self._send_text(events.popleft())
+            text = events.popleft()
+            self._queued_chars -= len(text)
+            await self._send_text(text)
             self.sent_events += 1
         frame, self._state = self._state, None
         if frame is not None:

@@ -189,7 +189,9 @@ def strike_message(seq: int, bell: int, time_s: float, velocity_m_s: float, cont
 
 
 def hello_message(token: str, engine_id: str, profile: str, bells: list[int], tick_s: float,
-                  dt_s: float, sched: str) -> dict[str, Any]:
+                  dt_s: float, sched: str | None) -> dict[str, Any]:
+    """``sched``: the loop's scheduler (``"fifo"``, ``"other"``), or None while the loop has not
+    started (its ``health`` messages say it from then on)."""
     return {"type": "hello", "version": LINK_VERSION, "token": token, "engine": engine_id,
             "profile": profile, "bells": bells, "tick_s": tick_s, "dt_s": dt_s,
             "sched": sched}

@@ -15,7 +15,16 @@ import math
 import sys
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+)
+from pydantic_core import PydanticCustomError
 
 from . import link_protocol as link
 
@@ -23,6 +32,8 @@ PROTOCOL_VERSION = 1
 ROLES = ("performer", "teacher", "listener", "editor")
 MAX_MESSAGE_BYTES = 64 * 1024
 RESYNC_KEPT = 10_000  # strikes a room keeps for clients resynchronising after a gap
+RESYNC_PAGE = 256  # strikes in one ``strikes`` answer at most (continued from ``next_seq``)
+RESYNC_STRIKES_PER_TOKEN = 64  # a resync costs 1 + strikes sent / this of the rate budget
 CLOSE_CODES = {
     "unauthorised": 4401,  # no, forged, expired or revoked token
     "forbidden": 4403,  # wrong role, room or Origin
@@ -68,13 +79,28 @@ class Resync(_Msg):
     from_seq: int = Field(ge=1, le=2**53)
 
 
+_NO_FORCE = object()  # a force message without force_n
+
+
 class ForceMsg(_Msg):
-    """Press, hold, release or drag a baton: ``docs/protocol.md`` of the engine link."""
+    """Press, hold, release or drag a baton: ``docs/protocol.md`` of the engine link.
+    ``force_n`` is required to press or drag (a press without a force is no press at all, not
+    0 N); hold and release take none (it is 0)."""
 
     type: Literal["force"]
     bell: BellNumber
     action: Literal["press", "hold", "release", "drag"]
-    force_n: Force = 0.0
+    force_n: Force = Field(_NO_FORCE, validate_default=True)
+
+    @field_validator("force_n", mode="before")
+    @classmethod
+    def _force_to_press(cls, value: Any, info: ValidationInfo) -> Any:
+        if value is not _NO_FORCE:
+            return value
+        if info.data.get("action") in ("press", "drag"):
+            raise PydanticCustomError("missing", "field required to {action}",
+                                      {"action": info.data["action"]})
+        return 0.0
 
 
 class StrokeMsg(_Msg):
@@ -169,6 +195,15 @@ def strike(room: str, seq: int, engine_msg: dict[str, Any], server_t: float,
             "contact_s": engine_msg["contact_s"],
             "still_moving": engine_msg["still_moving"], "resting": engine_msg["resting"],
             "engine_seq": engine_msg.get("seq"), "source": source}
+
+
+def strikes_page(from_seq: int, first_held: int, next_seq: int | None, last_seq: int,
+                 texts: list[str]) -> str:
+    """A ``strikes`` answer, as text, around strike messages already serialised (the room's
+    held texts: a resync encodes nothing again)."""
+    head = dumps({"type": "strikes", "from_seq": from_seq, "first_held": first_held,
+                  "next_seq": next_seq, "last_seq": last_seq})
+    return f'{head[:-1]},"strikes":[{",".join(texts)}]}}'
 
 
 def pong(msg_id: int, client_t: float, server_t: float, engine_t: float | None

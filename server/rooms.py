@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import json
+import itertools
 import logging
 import math
 import secrets
@@ -27,7 +27,7 @@ import profiles
 
 from . import messages as M
 from . import wire
-from .auth import Principal
+from .auth import Authority, Principal
 from .engine_process import EngineProcess, EngineSpec
 from .fanout import Outbox
 from .link_protocol import StateFrame
@@ -119,11 +119,14 @@ class Room:
                  outbox_events: int = 4096, recordings: RecordingStore | None = None,
                  scene_factory: Callable[[profiles.Instrument], RoomScene] | None = None,
                  device: str | None = None, device_bells: str = "1,4,28,55",
-                 realtime: bool = True, spawn_engine: bool = True) -> None:
+                 realtime: bool = True, spawn_engine: bool = True,
+                 outbox_bytes: int = 2 * 1024 * 1024) -> None:
         self.id = room_id
+        self.instance = ""  # the Authority's instance of this name (RoomManager.create)
         self.instrument = instrument
         self.data_dir = data_dir
         self.outbox_events = outbox_events
+        self.outbox_bytes = outbox_bytes
         self.recordings = recordings
         self.scene_factory = scene_factory
         self.scene: RoomScene | None = None
@@ -134,8 +137,8 @@ class Room:
         self.events_sent = 0  # to clients that have left, and of those as shared frames
         self.events_sent_raw = 0
         self.seq = 0
-        self.recent: collections.deque[tuple[int, str]] = collections.deque(
-            maxlen=M.RESYNC_KEPT)
+        # the texts of the latest strikes, numbered self.seq - len + 1 … self.seq
+        self.recent: collections.deque[str] = collections.deque(maxlen=M.RESYNC_KEPT)
         self.latest_state: bytes | None = None
         self.latest_frame_t: float | None = None  # engine time of the latest state frame (s)
         self.health: dict[str, Any] | None = None
@@ -233,7 +236,7 @@ class Room:
         out = M.strike(self.id, self.seq, engine_msg, time.monotonic(), source)
         text = M.dumps(out)
         frame = wire.text_frame(text)  # framed once, the same bytes for every client
-        self.recent.append((self.seq, text))
+        self.recent.append(text)
         for c in self.clients:
             c.outbox.event(text, frame)
         if self.recording is not None and self.recordings is not None and source == "engine":
@@ -260,6 +263,10 @@ class Room:
             self.clock.pong(msg, now)
         elif kind == "health":
             self.health = msg
+            loop = msg.get("loop")
+            if self.engine_hello is not None and isinstance(loop, dict) and isinstance(
+                    loop.get("sched"), str):  # the loop's own word: its hello may precede it
+                self.engine_hello["sched"] = loop["sched"]
             self.broadcast(msg, roles=("performer", "teacher"))
         elif kind in ("fault", "cue"):
             self.broadcast(msg, roles=("performer", "teacher") if kind == "fault" else None)
@@ -309,7 +316,8 @@ class Room:
 
     def limits(self) -> dict[str, Any]:
         return {"max_message_bytes": M.MAX_MESSAGE_BYTES, "outbox_events": self.outbox_events,
-                "resync_kept": M.RESYNC_KEPT}
+                "outbox_bytes": self.outbox_bytes, "resync_kept": M.RESYNC_KEPT,
+                "resync_page": M.RESYNC_PAGE}
 
     def describe(self) -> dict[str, Any]:
         return describe(self.instrument, self.hold_force_n)
@@ -327,21 +335,23 @@ class Room:
                 "pid": self.engine.pid if self.engine else None,
                 "starts": self.engine.starts if self.engine else 0}
 
-    def resync(self, from_seq: int) -> dict[str, Any]:
-        """The strikes from ``from_seq`` still held, as one ``strikes`` message (their texts
-        are strike messages)."""
-        held = [text for seq, text in self.recent if seq >= from_seq]
-        first = self.recent[0][0] if self.recent else self.seq + 1
-        return {"type": "strikes", "from_seq": from_seq, "first_held": first,
-                "strikes": [json.loads(t) for t in held]}
+    def resync(self, from_seq: int) -> tuple[str, int]:
+        """One page of the strikes from ``from_seq`` still held, as a ``strikes`` message
+        (its text, and how many strikes it holds): at most ``M.RESYNC_PAGE`` strikes, made of
+        the texts the fan-out sent (nothing is encoded again), continued from ``next_seq``."""
+        first = self.seq - len(self.recent) + 1
+        start = max(from_seq, first)
+        stop = min(start + M.RESYNC_PAGE, self.seq + 1)
+        texts = list(itertools.islice(self.recent, start - first, stop - first)) \
+            if start <= self.seq else []
+        next_seq = stop if stop <= self.seq else None
+        return M.strikes_page(from_seq, first, next_seq, self.seq, texts), len(texts)
 
     async def command(self, who: Principal, msg: Any) -> dict[str, Any] | None:
         """A validated client message; returns a reply for the sender, if any."""
         kind = msg.type
         if kind == "ping":
             return M.pong(msg.id, msg.client_t, time.monotonic(), self.clock.now())
-        if kind == "resync":
-            return self.resync(msg.from_seq)
         if kind == "recording":
             if msg.action == "start":
                 return self.start_recording(who.role, msg.title)
@@ -467,31 +477,45 @@ class Room:
 
 
 class RoomManager:
-    """The server's rooms by id."""
+    """The server's rooms by id. Each room opened is a new instance of its name in the
+    ``Authority`` (its invites name it), closed again when the room is deleted."""
 
-    def __init__(self, make_room: Callable[[str, profiles.Instrument], Room]) -> None:
+    def __init__(self, make_room: Callable[[str, profiles.Instrument], Room],
+                 authority: Authority | None = None) -> None:
         self._make = make_room
+        self._authority = authority
         self.rooms: dict[str, Room] = {}
 
     def get(self, room_id: str) -> Room | None:
         return self.rooms.get(room_id)
 
-    async def create(self, room_id: str, instrument: profiles.Instrument) -> Room:
+    async def create(self, room_id: str, instrument: profiles.Instrument,
+                     first: bool = False) -> Room:
+        """Open a room; ``first``: with the instance derived from the secret (the default
+        room, whose invites outlive a restart)."""
         if room_id in self.rooms:
             raise ValueError(f"room {room_id!r} exists already")
         room = self._make(room_id, instrument)
+        if self._authority is not None:
+            room.instance = self._authority.open_room(room_id, first)
         self.rooms[room_id] = room
         try:
             await room.start()
         except Exception:
-            del self.rooms[room_id]
+            self._forget(room_id)
             with contextlib.suppress(Exception):
                 await room.stop()
             raise
         return room
 
+    def _forget(self, room_id: str) -> None:
+        del self.rooms[room_id]
+        if self._authority is not None:
+            self._authority.close_room(room_id)
+
     async def delete(self, room_id: str) -> None:
-        room = self.rooms.pop(room_id)
+        room = self.rooms[room_id]
+        self._forget(room_id)
         await room.stop()
 
     async def apply_profile(self, room_id: str, instrument: profiles.Instrument

@@ -57,7 +57,7 @@ class Summary:
     missed_ticks: int
     lateness_us: dict[str, float]
     step_us: dict[str, float]
-    sched: str
+    sched: str | None  # "fifo" or "other"; None: the loop has not asked yet (not run)
     recent: dict[str, object] | None = None  # ``live``: the ticks since the previous ``live``
 
     def as_dict(self) -> dict[str, object]:
@@ -137,7 +137,7 @@ class TickStats:
         if step_us > self.max_step_us:
             self.max_step_us = step_us
 
-    def live(self, sched: str) -> Summary:
+    def live(self, sched: str | None) -> Summary:
         """The summary from the histograms (percentiles to the bin: about 6 %), cheap enough to
         compute on the loop's own thread. Its ``recent``: the ticks since the previous call
         (their count, the missed ones, their lateness), so a change shows however long the run."""
@@ -152,7 +152,7 @@ class TickStats:
                        _hist_percentiles(self.step_hist, self.max_step_us), sched, recent)
 
 
-    def summary(self, sched: str) -> Summary:
+    def summary(self, sched: str | None) -> Summary:
         n = min(self.ticks, self.lateness_us.size)
         late = _percentiles(self.lateness_us[:n])
         late["max"] = max(late["max"], self.max_lateness_us)
@@ -196,9 +196,11 @@ _settings = _ProcessSettings()
 class FixedRateLoop:
     """Calls ``tick(n_due)`` every ``period_s`` until ``stop`` is set (or ``duration_s``).
 
-    ``realtime`` asks for SCHED_FIFO for the loop's thread (and drops it at the end). While it
-    runs, the cyclic garbage collector is off (reference counting still frees everything else);
-    a young-generation collection runs every ``gc_every`` ticks right after a tick's work, where
+    ``realtime`` asks for SCHED_FIFO for the loop's thread (and drops it at the end): ``sched``
+    says what it got (``"fifo"`` or ``"other"``) from the moment ``run`` has asked, and is None
+    before (nothing is known yet: a hello built then must not guess). While it runs, the cyclic
+    garbage collector is off (reference counting still frees everything else); a
+    young-generation collection runs every ``gc_every`` ticks right after a tick's work, where
     the slack is largest, and its cost shows in the step time.
     """
 
@@ -211,12 +213,12 @@ class FixedRateLoop:
         self.realtime = realtime
         self.gc_every = gc_every
         self.stats = TickStats()
-        self.sched = "other"
+        self.sched: str | None = None  # until run() has asked for it
 
     def run(self, tick: Callable[[int], None], stop: threading.Event,
             duration_s: float | None = None) -> Summary:
         """Run on the calling thread; returns the loop's summary."""
-        self.sched = request_fifo() if self.realtime else "other"
+        sched = self.sched = request_fifo() if self.realtime else "other"
         _settings.enter()
         period = self.period_s
         clock = time.perf_counter
@@ -245,6 +247,6 @@ class FixedRateLoop:
                     gc.collect(0)
         finally:
             _settings.leave()
-            if self.sched == "fifo":
+            if sched == "fifo":
                 drop_fifo()
-        return self.stats.summary(self.sched)
+        return self.stats.summary(sched)

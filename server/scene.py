@@ -254,6 +254,15 @@ class RoomScene:
         self._server.gui.configure_theme(show_logo=False, show_share_button=False,
                                          brand_color=(184, 134, 43))
         self._server.scene.configure_fog(1.0, 1000.0, enabled=False)  # bronze, not mist
+        # no image-based lighting: viser's default (an HDRI in the page) keeps the canvas at 5 %
+        # opacity until the image is decoded and prefiltered, then fades it in over five
+        # frames; software WebGL takes 10-20 s for that, a washed-out view (docs/scene.md)
+        self._server.scene.configure_environment_map(None)
+        # in its place a sky light; and no shadows (three more passes a frame, and striped
+        # "acne" on the bells)
+        self._server.scene.configure_default_lights(True, cast_shadow=False)
+        self._server.scene.add_light_hemisphere("/daylight", sky_color=(255, 255, 255),
+                                                ground_color=(150, 140, 125), intensity=1.5)
         self._lock = threading.Condition(threading.RLock())
         self._closed = False
         self._handles: tuple[viser.SceneNodeHandle, ...] = ()

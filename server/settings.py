@@ -30,6 +30,7 @@ class Settings:
     rate_per_s: float = 200.0  # messages a connection may send per second, sustained
     rate_burst: int = 400
     outbox_events: int = 4096  # events a client may fall behind before it is cut off
+    outbox_bytes: int = 2 * 1024 * 1024  # and the bytes of text those events may hold
     recording_commit_s: float = 0.2  # a killed server loses at most about this much
 
     @property

@@ -4,10 +4,13 @@ A connection is a small state machine: *authorising* (Origin, token, role, room:
 closes with 4401/4403 and the reason), *welcomed* (the room's ``welcome`` and its current state
 go first), then *live* until either side closes. Every message is size-limited, rate-limited
 (a token bucket per connection), validated against ``server.messages`` and checked against the
-role's permissions; a refused message gets an ``error`` back and changes nothing. A client that
-keeps flooding far past the limit is closed (4429); one that falls too far behind the strikes
-is closed (4408) and resynchronises when it reconnects. Revoking the connection's token
-(``POST /api/rooms/{room}/invites/revoke``) closes it (4401).
+role's permissions; a refused message gets an ``error`` back and changes nothing. Work a message
+triggers is charged to its sender: a ``resync`` answer of n strikes costs ``1 + n / 64`` of the
+bucket. One rule for every flood, whatever its messages: each message refused for the rate
+takes one from a second bucket (``FLOOD_REFUSALS``, refilled ``FLOOD_FORGIVEN_PER_S``), and the
+connection is closed (4429) when it is empty. A client that falls too far behind the strikes is
+closed (4408) and resynchronises when it reconnects. A connection whose token is revoked
+(``POST /api/rooms/{room}/invites/revoke``) or expires is closed (4401).
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from starlette.websockets import WebSocketDisconnect
 
 from . import messages as M
 from . import wire
-from .auth import AuthError, Authority, Principal, authorize
+from .auth import AuthError, Authority, Ending, Principal, authorize
 from .fanout import Outbox, TooSlow
 from .rooms import Room, RoomManager
 from .settings import Settings
@@ -30,7 +33,8 @@ from .settings import Settings
 log = logging.getLogger("carillon.streams")
 router = APIRouter()
 
-FLOOD_CLOSE_AFTER = 500  # messages refused in a row for the rate before the connection closes
+FLOOD_REFUSALS = 500  # messages refused for the rate before the connection closes ...
+FLOOD_FORGIVEN_PER_S = 50.0  # ... less these a second (a flood over 250 a second is closed)
 TOO_SLOW_CLOSE_S = 2.0  # then a too-slow client's connection is dropped with its buffers
 RATE_ERRORS_EVERY_S = 1.0  # at most one rate-limit error a second (no echo amplification)
 
@@ -53,6 +57,10 @@ class TokenBucket:
             return True
         return False
 
+    def charge(self, cost: float) -> None:
+        """Work done for a message beyond its own token: the bucket may go into debt."""
+        self.level -= cost
+
 
 @router.websocket("/ws/{room}")
 async def stream(websocket: WebSocket, room: str) -> None:
@@ -70,18 +78,20 @@ async def stream(websocket: WebSocket, room: str) -> None:
         return
     await websocket.accept()
     outbox = Outbox(websocket.send_text, websocket.send_bytes, settings.outbox_events,
-                    M.STATE_BY_DEFAULT[who.role], wire.raw_writer(websocket.scope))
+                    M.STATE_BY_DEFAULT[who.role], wire.raw_writer(websocket.scope),
+                    settings.outbox_bytes)
     client = the_room.join(who, outbox)
     sender = asyncio.create_task(outbox.run(), name=f"send-{who.role}")
     receiver = asyncio.create_task(_receive(websocket, the_room, client.who, outbox, settings))
-    revoked = asyncio.Event()
-    revocation = asyncio.create_task(revoked.wait())
+    ended = Ending()
+    ending = asyncio.create_task(ended.wait())
     try:
-        with authority.watching(who.token_id, revoked.set):
-            done, _ = await asyncio.wait({sender, receiver, revocation},
+        with authority.watching(who, ended.revoked, ended.expired):
+            done, _ = await asyncio.wait({sender, receiver, ending},
                                          return_when=asyncio.FIRST_COMPLETED)
-        if revocation in done:
-            await _close(websocket, M.CLOSE_CODES["unauthorised"], "the token has been revoked")
+        if ending in done:
+            the_room.leave(client)  # nothing more for an invite that no longer holds
+            await _close(websocket, M.CLOSE_CODES["unauthorised"], ending.result())
         elif sender in done and isinstance(sender.exception(), TooSlow):
             the_room.leave(client)  # off the fan-out at once, not when the close is written
             try:  # a client that stopped reading cannot take the close frame either
@@ -97,7 +107,7 @@ async def stream(websocket: WebSocket, room: str) -> None:
     finally:
         if client in the_room.clients:
             the_room.leave(client)
-        for task in (sender, receiver, revocation):
+        for task in (sender, receiver, ending):
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
@@ -110,7 +120,7 @@ class _Flooding(Exception):
 async def _receive(ws: WebSocket, room: Room, who: Principal, outbox: Outbox,
                    settings: Settings) -> None:
     bucket = TokenBucket(settings.rate_per_s, settings.rate_burst)
-    refused_in_a_row = 0
+    flood = TokenBucket(FLOOD_FORGIVEN_PER_S, FLOOD_REFUSALS)
     last_rate_error = 0.0
     while True:
         try:
@@ -120,8 +130,7 @@ async def _receive(ws: WebSocket, room: Room, who: Principal, outbox: Outbox,
         if event["type"] == "websocket.disconnect":
             return
         if not bucket.take():
-            refused_in_a_row += 1
-            if refused_in_a_row >= FLOOD_CLOSE_AFTER:
+            if not flood.take():
                 raise _Flooding()
             now = time.monotonic()
             if now - last_rate_error >= RATE_ERRORS_EVERY_S:
@@ -130,7 +139,6 @@ async def _receive(ws: WebSocket, room: Room, who: Principal, outbox: Outbox,
                     f"rate limit: at most {settings.rate_per_s:g} messages a second "
                     f"(bursts of {settings.rate_burst}); messages are being dropped")))
             continue
-        refused_in_a_row = 0
         text = event.get("text")
         if text is None:
             outbox.event(M.dumps(M.error("binary messages are not accepted from browsers")))
@@ -144,6 +152,11 @@ async def _receive(ws: WebSocket, room: Room, who: Principal, outbox: Outbox,
             outbox.wants_state = msg.state
             if msg.state and room.latest_state is not None:
                 outbox.state(room.latest_state)
+            continue
+        if msg.type == "resync":
+            page, n = room.resync(msg.from_seq)
+            bucket.charge(n / M.RESYNC_STRIKES_PER_TOKEN)
+            outbox.event(page)
             continue
         try:
             reply = await room.command(who, msg)

@@ -4,8 +4,12 @@
 (``CLIENT_BUILD_DIR``). That client connects to the WebSocket named by its ``websocket`` query
 parameter, else to the page's own URL less query and trailing slash, which would lose the token;
 so the page is always served at its canonical address, ``?token=T&websocket=ws://HOST/view/
-{room}/ws?token=T``, and any other query (another ``websocket``, a ``playbackPath``: both would
-load a scene, markdown and all, from elsewhere into this origin) is redirected to it.
+{room}/ws?token=T`` (plus ``fixedDpr``, viser's pixel-ratio setting, when asked for), and any
+other query (another ``websocket``, a ``playbackPath``: both would load a scene, markdown and
+all, from elsewhere into this origin) is redirected to it. HOST is this server's own (the one
+the request named when it is one of the server's own names, else ``Settings.base_url``), never
+a Host header it does not own, and the redirect's ``Location`` is a path: a token never goes
+to another host. Both answers carry ``Cache-Control: no-store``.
 
 ``WEBSOCKET /view/{room}/ws`` checks Origin, token and room like every stream (refusals are
 accepted then closed with 4401/4403, 4404 for a room with no scene, so a client can read why),
@@ -25,6 +29,7 @@ import base64
 import contextlib
 import functools
 import hashlib
+import math
 import time
 from collections.abc import Mapping
 from html.parser import HTMLParser
@@ -41,8 +46,9 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed, InvalidHandshake
 from websockets.typing import Subprotocol
 
-from .auth import ROLES, AuthError, authorize, require, token_of
+from .auth import ROLES, AuthError, Ending, authorize, require, token_of
 from .scene import RoomScene
+from .settings import Settings
 
 CLIENT_BUILD_DIR = Path(viser.__file__).resolve().parent / "client" / "build"
 
@@ -84,6 +90,10 @@ def view_policy() -> str:
             "font-src 'self' data:; connect-src 'self' data: blob:; worker-src 'self' blob:; "
             "frame-ancestors 'self'; base-uri 'none'; form-action 'self'; object-src 'none'")
 MAX_VIEWER_MESSAGE_BYTES = 1 << 20
+# viser's display settings a page address may carry (name: allowed range): they load nothing.
+# fixedDpr pins the canvas's pixel ratio (a test's pictures stay comparable)
+VIEW_SETTINGS = {"fixedDpr": (0.25, 4.0)}
+_PRIVATE = {"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"}  # a token inside
 VIEWER_MESSAGES = frozenset({"ViewerCameraMessage", "ScenePointerMessage",
                              "SceneNodeClickMessage"})
 CLOSE_NO_SCENE = 4404
@@ -103,10 +113,36 @@ def _scene_of(conn: Request | WebSocket, room: str) -> RoomScene | None:
     return scenes.get(room)
 
 
-def _stream_url(request: Request, room: str, token: str) -> str:
-    scheme = "wss" if request.url.scheme == "https" else "ws"
-    return str(request.url.replace(scheme=scheme, path=f"/view/{quote(room, safe='')}/ws",
-                                   query=urlencode({"token": token})))
+def _own_origin(request: Request, settings: Settings) -> str:
+    """The server's origin as this request named it, when that is one of the server's own
+    (``127.0.0.1`` or ``localhost``); else ``Settings.base_url``. Never a forged Host."""
+    named = f"{request.url.scheme}://{request.url.netloc}"
+    return named if named in settings.origins - set(settings.extra_origins) else settings.base_url
+
+
+def _stream_url(origin: str, room: str, token: str) -> str:
+    scheme, _, authority = origin.partition("://")
+    return (f"{'wss' if scheme == 'https' else 'ws'}://{authority}/view/{quote(room, safe='')}"
+            f"/ws?{urlencode({'token': token})}")
+
+
+def _view_settings(request: Request) -> list[tuple[str, str]]:
+    """The viser display settings the page keeps (``VIEW_SETTINGS``), checked: they load
+    nothing. A value that is not a number within its range is refused, naming it (400)."""
+    kept = []
+    for name, (low, high) in VIEW_SETTINGS.items():
+        values = request.query_params.getlist(name)
+        if not values:
+            continue
+        try:
+            value = float(values[-1])
+        except ValueError:
+            value = math.nan
+        if not low <= value <= high:
+            raise HTTPException(400, f"{name} must be a number within {low:g}..{high:g}, "
+                                     f"not {values[-1][:40]!r}")
+        kept.append((name, f"{value:g}"))
+    return kept
 
 
 @router.get("/view/{room}/", dependencies=[require(*ROLES)])
@@ -115,12 +151,14 @@ async def view_page(room: str, request: Request) -> Response:
     if _scene_of(request, room) is None:
         raise HTTPException(404, f"room {room!r} has no 3D view")
     token = token_of(request) or ""
-    canonical = [("token", token), ("websocket", _stream_url(request, room, token))]
+    origin = _own_origin(request, request.app.state.settings)
+    canonical = [("token", token), ("websocket", _stream_url(origin, room, token)),
+                 *_view_settings(request)]
     if sorted(request.query_params.multi_items()) != sorted(canonical):
-        return RedirectResponse(str(request.url.replace(query=urlencode(canonical))), 307)
+        return RedirectResponse(f"/view/{quote(room, safe='')}/?{urlencode(canonical)}", 307,
+                                headers=_PRIVATE)
     return FileResponse(CLIENT_BUILD_DIR / "index.html", media_type="text/html",
-                        headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer",
-                                 "Content-Security-Policy": view_policy()})
+                        headers={**_PRIVATE, "Content-Security-Policy": view_policy()})
 
 
 @router.get("/view/{room}/{asset:path}")
@@ -185,10 +223,10 @@ async def view_stream(websocket: WebSocket, room: str) -> None:
         bucket = _Bucket(settings.rate_per_s, settings.rate_burst)
         down = asyncio.create_task(_downstream(upstream, websocket))
         up = asyncio.create_task(_upstream(websocket, upstream, bucket))
-        revoked = asyncio.Event()
-        revocation = asyncio.create_task(revoked.wait())
+        ended = Ending()
+        revocation = asyncio.create_task(ended.wait())
         try:
-            with app.state.authority.watching(who.token_id, revoked.set):
+            with app.state.authority.watching(who, ended.revoked, ended.expired):
                 done, _ = await asyncio.wait((down, up, revocation),
                                              return_when=asyncio.FIRST_COMPLETED)
         finally:
@@ -196,7 +234,7 @@ async def view_stream(websocket: WebSocket, room: str) -> None:
                 task.cancel()
             await asyncio.gather(down, up, revocation, return_exceptions=True)
         if revocation in done:
-            code, reason = 4401, "the token has been revoked"
+            code, reason = 4401, revocation.result()
         else:
             code, reason = (down if down in done else up).result()
         await upstream.close()

@@ -20,6 +20,7 @@ from server.serve_process import ServeProcess
 from .conftest import OpenPage, PageErrors, new_context
 
 BELL = 40  # a small bell: its simulations are among the quicker ones
+GOOD = {"friction": {"growth_n_per_rad": 20}}  # a good value of a field the bell inherits
 # Chromium logs every refused request as a console error: those the test provokes on purpose
 # (a fork onto a taken name, a value the server refuses) are expected, nothing else is.
 EXPECTED_REFUSAL = re.compile(r"console\.error: Failed to load resource: the server responded "
@@ -158,7 +159,7 @@ def test_schema_form_validates_as_the_schema_says(open_page: OpenPage,
     assert result["short"] == ["pair: must have at least 2 items"]
     assert result["profile"] == 0  # the shipped profile is valid by its own schema
     assert set(result["badProfile"]) == {
-        "bells.3.clapper.ball_kg: must be greater than 0",
+        "bells.3.clapper.ball_kg: must be at least 0.01",
         'defaults.spring.kind: must be one of "forward", "return", "none"',
         "acoustics.partials.0.ratio: must be a number", "name: a value is required"}
     assert result["parsed"] == [
@@ -224,7 +225,7 @@ def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
     expect(mass.locator(".unit")).to_have_text("kg")
     expect(field(page, f"bells.{BELL}.clapper.rod_kg").locator(".help")).to_have_text(
         "upper rod, uniform from the pivot to the ball")  # the schema's description
-    for text, message in (("-2", "must be greater than 0"), ("abc", '"abc" is not a number')):
+    for text, message in (("-2", "must be at least 0.01"), ("abc", '"abc" is not a number')):
         mass.locator("input").fill(text)
         expect(mass.locator(".error-text")).to_have_text(message)
     assert page.evaluate(f"carillon.errors['bells.{BELL}.clapper.ball_kg']") == \
@@ -237,10 +238,27 @@ def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
     mass.locator("input").fill(str(original_mass))
     expect(mass.locator(".error-text")).to_have_text("")
 
+    # values past their physical range (issue 18 item 1): refused where they are typed
+    past = {"spring.stiffness_n_per_m": ("1e30", "must be at most 1000000"),
+            "weight_kg": ("999999999999", "must be at most 40000")}
+    typed_before = {}
+    for key, (text, message) in past.items():
+        box = field(page, f"bells.{BELL}.{key}")
+        typed_before[key] = box.locator("input").input_value()
+        box.locator("input").fill(text)
+        expect(box.locator(".error-text")).to_have_text(message)
+    page.click("#save")
+    expect(page.locator("#save-status")).to_contain_text("not saved: fix the 2 errors first")
+    assert rest(served, "GET", f"/api/profiles/{name}/versions").json() == []
+    for key, text in typed_before.items():
+        box = field(page, f"bells.{BELL}.{key}")
+        box.locator("input").fill(text)
+        expect(box.locator(".error-text")).to_have_text("")
+
     # a value the schema allows and the server refuses: its message beside the field too
     stiff = field(page, f"bells.{BELL}.contacts.bell.stiffness")
     before = stiff.locator("input").input_value()
-    stiff.locator("input").fill("1e15")
+    stiff.locator("input").fill("1e13")  # in its physical range, too stiff for the step
     expect(stiff.locator(".error-text")).to_contain_text("too stiff for the fixed")
     page.click("#save")
     expect(page.locator("#save-status")).to_contain_text("not saved")
@@ -254,20 +272,19 @@ def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
     expect(stiff.locator(".error-text")).to_have_text("")
     assert page.evaluate("Object.keys(carillon.errors)") == []
 
-    # a good value (an inherited one: the defaults' breakaway force): the curves redraw
-    breakaway = field(page, f"bells.{BELL}.friction.breakaway_n")
-    expect(breakaway).to_have_class("field inherited")
+    # a good value (an inherited one: the defaults' friction growth): the curves redraw
+    growth = field(page, f"bells.{BELL}.friction.growth_n_per_rad")
+    expect(growth).to_have_class("field inherited")
     version, strikes = page.evaluate("[carillon.curveVersion, carillon.strikeVersion]")
-    breakaway.locator("input").fill("1.5")  # typed: the force curve and free motion only
+    growth.locator("input").fill("20")  # typed: the force curve and free motion only
     wait_curves(page, version)
     assert page.evaluate("carillon.strikeVersion") == strikes
-    assert [k for k, body in simulated if body["changes"] == {"friction": {"breakaway_n": 1.5}}
-            ] == ["static", "free"]
-    breakaway.locator("input").press("Tab")  # committed: now the strike simulation runs
+    assert [k for k, body in simulated if body["changes"] == GOOD] == ["static", "free"]
+    growth.locator("input").press("Tab")  # committed: now the strike simulation runs
     page.wait_for_function(f"carillon.strikeVersion > {strikes}")
-    assert [k for k, body in simulated if body["changes"] == {"friction": {"breakaway_n": 1.5}}
-            ] == ["static", "free", "strike"]
-    expect(breakaway).not_to_have_class("field inherited")
+    assert [k for k, body in simulated if body["changes"] == GOOD] == [
+        "static", "free", "strike"]
+    expect(growth).not_to_have_class("field inherited")
     differs = page.evaluate("""() => {
       const {edited, original} = carillon.curves.static;
       const free = carillon.curves.free;
@@ -278,8 +295,9 @@ def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
     assert differs[0] > 0.5 and differs[1] > 0.5, differs  # friction widens the loop
     assert differs[2] > 0, differs
     sent = [body["changes"] for _, body in simulated if body.get("bell") == BELL]
-    assert sent and sent[-1] == {"friction": {"breakaway_n": 1.5}}
-    assert not any("-2" in json.dumps(c) or "abc" in json.dumps(c) for c in sent)  # never sent
+    assert sent and sent[-1] == GOOD
+    assert not any(bad in json.dumps(c) for c in sent  # never sent
+                   for bad in ("-2", "abc", "1e+30", "999999999999"))
 
     # save: the document before becomes version 1; the stored document has the value
     page.click("#save")
@@ -289,9 +307,9 @@ def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
     versions = rest(served, "GET", f"/api/profiles/{name}/versions").json()
     assert [v["version"] for v in versions] == [1]
     now = rest(served, "GET", f"/api/profiles/{name}").json()
-    assert now["bells"][BELL - 1]["friction"]["breakaway_n"] == 1.5
+    assert now["bells"][BELL - 1]["friction"]["growth_n_per_rad"] == 20
     old = rest(served, "GET", f"/api/profiles/{name}/versions/1").json()
-    assert "friction" not in old["bells"][BELL - 1]
+    assert "growth_n_per_rad" not in old["bells"][BELL - 1].get("friction", {})
 
     # apply to the room: the room's profile_applied message is shown
     page.click("#apply")

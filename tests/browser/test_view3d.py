@@ -1,11 +1,13 @@
 """The 3D view in real Chromium: viser's page through the app's relay draws the tower's bells and
-their action (a non-blank WebGL canvas); batons held part way down, and strikes with their
-batons held, visibly change it."""
+their action (a non-blank WebGL canvas), opaque as soon as its scene has arrived, over one
+socket that stays up; batons held part way down, and strikes with their batons held, visibly
+change it, and it comes back to rest after each release."""
 
 from __future__ import annotations
 
 import io
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -20,6 +22,25 @@ from tests.server.wsclient import Peer
 from .conftest import PageErrors, new_context
 
 SCENE_CANVAS = "canvas[width]:not([width='0'])"
+# the panel's label, from the scene's replay: the scene has arrived and is being drawn
+SCENE_ARRIVED = r"() => /: \d+ bells/.test(document.body.innerText)"
+# the number of animation frames until the canvas is fully opaque (-1: not within 10)
+FRAMES_TO_OPAQUE = f"""async () => {{
+    const canvas = document.querySelector("{SCENE_CANVAS}");
+    for (let frame = 0; frame < 10; frame++) {{
+        if (getComputedStyle(canvas).opacity === "1") return frame;
+        await new Promise((next) => requestAnimationFrame(next));
+    }}
+    return -1;
+}}"""
+
+
+@dataclass
+class View:
+    """The 3D view's page and what its viser client said of its socket (its console)."""
+
+    page: Page
+    sockets: list[str] = field(default_factory=list)  # "Connected! …", "Disconnected! …"
 
 
 def canvas_pixels(page: Page) -> np.ndarray:
@@ -28,7 +49,7 @@ def canvas_pixels(page: Page) -> np.ndarray:
 
 
 @pytest.fixture
-def view_page(chromium: Browser, served: ServeProcess) -> Iterator[Page]:
+def view(chromium: Browser, served: ServeProcess) -> Iterator[View]:
     context = new_context(chromium, 800, 500)
     errors = PageErrors()
     try:
@@ -37,12 +58,17 @@ def view_page(chromium: Browser, served: ServeProcess) -> Iterator[Page]:
         # each screenshot waits for frames, so the page's waits get twice Playwright's 30 s
         page.set_default_timeout(60_000)
         errors.watch(page)
+        view = View(page)
+        page.on("console", lambda m: view.sockets.append(m.text) if m.text.startswith(
+            ("Connected!", "Disconnected!")) else None)
         # fixedDpr: viser's own setting (read from the page's query) that pins the canvas's
-        # pixel ratio. Left adaptive, it drops the resolution when software WebGL's frame rate
-        # falls, as it does while every bell is struck, and the view, come back to rest, is
-        # then a blurrier render of the same scene (a quarter of its pixels differ)
+        # pixel ratio. Left adaptive, viser lowers it to 0.875 once frames come at under 38 a
+        # second for 2.5 s running, as while every bell is struck, and the view back at rest
+        # is a blurrier render: 20.5 % of it differs, the grid's width from y = 133 down. The
+        # relay's redirect once dropped the setting (issue 12): checked to be kept
         page.goto(f"{served.base_url}/view/main/?token={served.token('listener')}&fixedDpr=1")
-        yield page
+        assert "fixedDpr=1" in page.url, page.url
+        yield view
     finally:
         context.close()
     assert not errors, "\n".join(errors)
@@ -113,19 +139,29 @@ def where_it_differs(page: Page, still: np.ndarray) -> str:
     return f"{now.shape[1]}x{now.shape[0]} canvas, differing within {box}; page text: {text!r}"
 
 
-def report_rest(page: Page, still: np.ndarray, when: str) -> None:
-    """Not asserted, only reported: in a fresh clone the view, at some moment of this test,
-    changed for good by the same 20.5 % (the full width below the bells), in 4 of 6 runs, after
-    the part-way release or after the strikes. The cause is not yet known (docs/scene.md,
-    "Open question")."""
+def assert_at_rest(page: Page, still: np.ndarray, when: str) -> None:
     back = until_at_rest(page, still)
-    print(f"{when} {back:.1e} of the 3D view differs from rest"
-          + (f": {where_it_differs(page, still)}" if back >= 1e-4 else ""))
+    print(f"{when} {back:.1e} of the 3D view differs from rest")
+    assert back < 1e-4, (f"{when} {back:.1e} of the 3D view still differs from rest: "
+                         f"{where_it_differs(page, still)}")
+
+
+def test_the_view_is_opaque_as_soon_as_its_scene_arrives(view: View) -> None:
+    """viser's page holds the canvas at 5 % opacity while it loads an environment image and
+    fades it in over five frames: in software WebGL the view was washed out for 10-20 s after
+    its scene had arrived (docs/scene.md). The scene asks for none."""
+    page = view.page
+    page.wait_for_function(SCENE_ARRIVED, polling="raf", timeout=60_000)
+    frames = page.evaluate(FRAMES_TO_OPAQUE)
+    opacity = page.evaluate(f"getComputedStyle(document.querySelector(\"{SCENE_CANVAS}\"))"
+                            ".opacity")
+    assert 0 <= frames <= 3, f"the canvas's opacity is {opacity} after its scene arrived"
+    assert [t.split()[0] for t in view.sockets] == ["Connected!"], view.sockets
 
 
 def test_the_view_draws_the_bells_and_held_batons_and_strikes_move_it(
-        view_page: Page, served: ServeProcess) -> None:
-    page = view_page
+        view: View, served: ServeProcess) -> None:
+    page = view.page
     page.wait_for_function("() => [...document.querySelectorAll('canvas')]"
                            ".some((c) => c.width > 100)", timeout=30_000)
     # the "software WebGL" notice of a GPU-less browser lies over the canvas: closed, as a
@@ -150,7 +186,7 @@ def test_the_view_draws_the_bells_and_held_batons_and_strikes_move_it(
         print(f"batons held part way changed {moved:.1e} of the 3D view")
         assert moved > 1e-4, f"batons held down changed {moved:.1e} of the 3D view"
         release_every_baton(performer, bells)
-        report_rest(page, still, "after the release")
+        assert_at_rest(page, still, "after the release")
         assert not performer.of("strike"), "a baton held part way struck its bell"
         # then at 1.5: every bell struck, its baton held at full stroke, its clapper on it
         press_every_baton(performer, bells, 1.5)
@@ -160,6 +196,8 @@ def test_the_view_draws_the_bells_and_held_batons_and_strikes_move_it(
         print(f"batons struck and held changed {struck:.1e} of the 3D view")
         assert struck > moved, (struck, moved)
         release_every_baton(performer, bells)
-        report_rest(page, still, "after the strikes")
+        assert_at_rest(page, still, "after the strikes")
     finally:
         performer.close()
+    # one socket, opened once and never dropped: the view was never in its disconnected look
+    assert [t.split()[0] for t in view.sockets] == ["Connected!"], view.sockets

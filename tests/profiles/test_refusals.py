@@ -96,7 +96,7 @@ def test_bad_note_name() -> None:
 
 def test_stiffness_the_fixed_step_cannot_integrate() -> None:
     doc = _doc()
-    _bell(doc, 55)["contacts"]["bell"]["stiffness"] *= 1e6
+    _bell(doc, 55)["contacts"]["bell"]["stiffness"] *= 10  # inside its physical range
     msg = _refused(doc)
     assert "bell 55" in msg and "contacts.bell.stiffness" in msg and "too stiff" in msg
 

@@ -257,6 +257,29 @@ def test_invalid_content_names_bell_and_field(forked: Api) -> None:
     assert locs[("bell", 5, "spring", "preload_n")].startswith("bell 5: spring.preload_n: ")
 
 
+@pytest.mark.parametrize("body, loc, words", [
+    ({"defaults": {"spring": {"preload_n": 1e300}}}, ["defaults", "spring", "preload_n"],
+     "less than or equal to 10000"),
+    ({"name": "x" * 100_000}, ["name"], "at most 200 characters"),
+    ({"bells": {"4": {"spring": {"stiffness_n_per_m": 1e30}}}},
+     ["bell", 4, "spring", "stiffness_n_per_m"], "less than or equal to 1000000"),
+    ({"bells": {"4": {"weight_kg": 999999999999}}}, ["bell", 4, "weight_kg"],
+     "less than or equal to 40000"),
+    ({"place": "p" * 201}, ["place"], "at most 200 characters"),
+    ({"bells": {"4": {"note": "C4" + " " * 100}}}, ["bell", 4, "note"], "at most 8 characters"),
+])
+def test_values_past_their_range_are_refused_naming_the_field(
+        forked: Api, body: dict[str, Any], loc: list[Any], words: str) -> None:
+    """Issue 12 item 6 (and issue 18 item 1): what PATCH used to store, and simulate to run."""
+    before = forked.tree()
+    r = forked.client.patch("/api/profiles/mine", json=body, headers=forked.editor)
+    assert r.status_code == 422, r.text
+    [error] = r.json()["errors"]
+    assert error["loc"] == loc and words in error["msg"], error
+    assert len(r.text) < 1000  # the refusal does not echo a 100,000-character value
+    assert forked.tree() == before
+
+
 def test_the_apps_library_is_used(api: Api) -> None:
     api.app.state.library = library = ProfileLibrary(api.data)
     library.fork("canberra", "elsewhere")
@@ -354,8 +377,12 @@ def test_compare_returns_both(forked: Api) -> None:
     ("static", {"bell": 4, "changes": {"bell": 5}}, 422, "renumber"),
     ("static", {"bell": 4, "changes": {"spring": {"kind": "sideways"}}}, 422,
      "bell 4: spring.kind"),
+    ("static", {"bell": 4, "changes": {"contacts": {"bell": {"stiffness": 1e13}}}}, 422,
+     "too stiff"),  # inside the physical range, past what the fixed step integrates
     ("static", {"bell": 4, "changes": {"contacts": {"bell": {"stiffness": 1e15}}}}, 422,
-     "too stiff"),
+     "bell 4: contacts.bell.stiffness: Input should be less than or equal to"),
+    ("static", {"bell": 4, "changes": {"spring": {"preload_n": 1e300}}}, 422,
+     "bell 4: spring.preload_n: Input should be less than or equal to 10000"),
 ])
 def test_simulation_refusals(api: Api, kind: str, body: dict[str, Any], status: int,
                              text: str) -> None:

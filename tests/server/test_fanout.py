@@ -80,6 +80,26 @@ def test_a_slow_client_is_cut_off_and_others_are_not_held() -> None:
     asyncio.run(main())
 
 
+def test_a_client_behind_by_more_bytes_than_it_may_hold_is_cut_off() -> None:
+    """Few events, but large ones (resync pages): the byte bound cuts the client off where the
+    event count alone would not."""
+    async def main() -> None:
+        slow = Socket()
+        slow.open.clear()
+        box = Outbox(slow.send_text, slow.send_bytes, max_events=1000, state=False,
+                     max_bytes=10_000)
+        run = asyncio.create_task(box.run())
+        box.event("x" * 100)  # taken by a send that now waits on the stalled socket
+        await asyncio.sleep(0)
+        for _ in range(3):
+            box.event("p" * 4000)  # 12,000 bytes queued behind it: over 10,000
+        with pytest.raises(TooSlow, match="10000 bytes"):
+            await asyncio.wait_for(run, 2.0)
+        assert box.backlog == 2
+
+    asyncio.run(main())
+
+
 def test_state_only_when_wanted() -> None:
     async def main() -> None:
         sock = Socket()

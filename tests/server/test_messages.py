@@ -49,7 +49,8 @@ def test_permissions(role: str, kind: str, ok: bool) -> None:
     ('{"type": "force", "bell": 0, "action": "press"}', "force: 'bell'"),
     ('{"type": "force", "bell": 4, "action": "shove"}', "force: 'action'"),
     ('{"type": "force", "bell": 4, "action": "press", "force_n": 1e9}', "force: 'force_n'"),
-    ('{"type": "force", "bell": 4, "action": "press", "extra": 1}', "force: 'extra'"),
+    ('{"type": "force", "bell": 4, "action": "press", "force_n": 5, "extra": 1}',
+     "force: 'extra'"),
     ('{"type": "stroke", "bell": 4, "peak_n": 10, "press_s": NaN}', "stroke: 'press_s'"),
     ('{"type": "force", "bell": "4", "action": "press"}', "force: 'bell'"),
 ])
@@ -57,6 +58,26 @@ def test_refusals_name_what_is_wrong(text: str, needle: str) -> None:
     with pytest.raises(M.MessageError) as e:
         M.parse(text, "performer")
     assert needle in str(e.value)
+
+
+@pytest.mark.parametrize("action", ["press", "drag"])
+def test_a_press_or_drag_without_a_force_is_refused_by_name(action: str) -> None:
+    """Not taken as 0 N: a press needs its force."""
+    with pytest.raises(M.MessageError) as e:
+        M.parse(json.dumps({"type": "force", "bell": 4, "action": action}), "performer")
+    assert str(e.value) == f"force: 'force_n' field required to {action}"
+    with pytest.raises(M.MessageError, match="force: 'force_n' input should be a valid number"):
+        M.parse(json.dumps({"type": "force", "bell": 4, "action": action, "force_n": None}),
+                "performer")
+    msg = M.parse(json.dumps({"type": "force", "bell": 4, "action": action, "force_n": 0}),
+                  "performer")
+    assert msg.force_n == 0.0  # a force of 0 N said outright is a force
+
+
+@pytest.mark.parametrize("action", ["hold", "release"])
+def test_hold_and_release_need_no_force(action: str) -> None:
+    msg = M.parse(json.dumps({"type": "force", "bell": 4, "action": action}), "performer")
+    assert msg.model_dump() == {"type": "force", "bell": 4, "action": action, "force_n": 0.0}
 
 
 def test_oversize_is_refused() -> None:

@@ -35,6 +35,28 @@ def test_runs_for_its_duration_and_catches_up_missed_ticks() -> None:
     assert summary.lateness_us["max"] >= 15000
 
 
+def test_the_scheduler_is_unknown_until_the_loop_has_asked_for_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """``sched`` is None before ``run`` (not a guess of "other"), then what the request got,
+    from the first tick on."""
+    from server import rtloop
+    monkeypatch.setattr(rtloop, "request_fifo", lambda: "fifo")  # as granted, without RT
+    monkeypatch.setattr(rtloop, "drop_fifo", lambda: None)
+    loop = FixedRateLoop(1e-3, realtime=True)
+    assert loop.sched is None
+    seen: list[str | None] = []
+    stop = threading.Event()
+
+    def tick(due: int) -> None:
+        seen.append(loop.sched)
+        stop.set()
+
+    summary = loop.run(tick, stop)
+    assert seen == ["fifo"] and summary.sched == "fifo" and loop.sched == "fifo"
+    assert FixedRateLoop(1e-3, realtime=False).run(lambda due: None, threading.Event(),
+                                                   duration_s=0.01).sched == "other"
+
+
 def test_stop_ends_the_loop() -> None:
     stop = threading.Event()
     n = 0

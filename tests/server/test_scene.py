@@ -222,6 +222,28 @@ def test_the_scene_arrives_and_updates_stream_as_rotations(scene: RoomScene) -> 
     run(go())
 
 
+def test_a_viewer_is_lit_without_an_environment_image_before_the_scene_arrives(
+        scene: RoomScene) -> None:
+    """viser's page, told of no environment map, shows its own HDRI: it holds the canvas at
+    5 % opacity until that image is decoded and prefiltered, then fades it in over five frames,
+    10-20 s of a washed-out view in software WebGL (docs/scene.md). The replay turns it off,
+    and the shadows, before the first mesh."""
+    async def go() -> list[Message]:
+        async with connect(scene.url, subprotocols=[VISER_SUBPROTOCOL],
+                           additional_headers=scene.relay_headers) as ws:
+            client = ViserClient(ws)
+            await client.wait_for(lambda m: m["type"] == "ReplayDoneMessage")
+            return client.seen
+    seen = run(go())
+    kinds = [m["type"] for m in seen]
+    environment = [m for m in seen if m["type"] == "EnvironmentMapMessage"]
+    assert environment and environment[-1]["hdri_data"] is None
+    assert kinds.index("EnvironmentMapMessage") < kinds.index("BatchedMeshesMessage")
+    lights = [m for m in seen if m["type"] == "EnableLightsMessage"]
+    assert lights and lights[-1]["enabled"] and not lights[-1]["cast_shadow"]
+    assert "HemisphereLightMessage" in kinds  # the sky's light in the image's place
+
+
 def test_updates_faster_than_60_hz_are_coalesced_newest_last(scene: RoomScene) -> None:
     assert scene.wait_drawn(scene.drawn_seq, 1.0)
     start_sent, start_coalesced = scene.updates_sent, scene.updates_coalesced

@@ -33,6 +33,19 @@ def test_the_page_is_served_under_the_apps_origin(served: ServeProcess) -> None:
     assert httpx.get(f"{served.base_url}/view/main/").status_code == 401
 
 
+def test_a_forged_host_gets_no_token_back_and_nothing_is_cached(served: ServeProcess) -> None:
+    token = served.token("listener")
+    r = httpx.get(f"{served.base_url}/view/main/", params={"token": token, "fixedDpr": "1"},
+                  headers={"Host": "evil.example"})
+    assert r.status_code == 307 and r.headers["cache-control"] == "no-store"
+    location = r.headers["location"]
+    assert location.startswith("/view/main/?") and "evil" not in location
+    page = httpx.get(f"{served.base_url}{location}")
+    assert page.status_code == 200 and page.headers["cache-control"] == "no-store"
+    assert page.url.params["websocket"].startswith(f"{served.origin.replace('http', 'ws')}/")
+    assert page.url.params["fixedDpr"] == "1"
+
+
 def test_the_engine_moves_the_scene_and_a_strike_flashes_its_bell(served: ServeProcess
                                                                   ) -> None:
     ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")

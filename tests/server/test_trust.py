@@ -270,7 +270,7 @@ def test_who_may_revoke_what(served: ServeProcess, tmp_path: Path) -> None:
                                                  "closed": 0}
     assert httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(victim)
                      ).status_code == 401
-    assert victim_id in json.loads(kept.read_text())["revoked"]
+    assert SIGNER.claims(victim).key in json.loads(kept.read_text())["revoked"]
     assert not [p for p in data.iterdir() if p.name.endswith(".tmp")]
 
 
@@ -292,7 +292,7 @@ def test_revocations_survive_a_restart_with_the_same_secret(
         restarted: tuple[ServeProcess, str, str, Path]) -> None:
     s, revoked, kept, data = restarted
     doc = json.loads((data / "revoked.json").read_text())
-    assert doc["version"] == 1 and SIGNER.claims(revoked).token_id in doc["revoked"]
+    assert doc["version"] == 1 and SIGNER.claims(revoked).key in doc["revoked"]
     r = httpx.get(f"{s.base_url}/api/rooms/main", headers=bearer(revoked))
     assert r.status_code == 401 and r.json()["detail"] == "the token has been revoked"
     for relay in (False, True):

@@ -39,15 +39,7 @@ from tests.server.test_scene import (
     scene_update,
 )
 
-
-class _Server(uvicorn.Server):
-    def __init__(self, config: uvicorn.Config) -> None:
-        super().__init__(config)
-        self.ready = threading.Event()
-
-    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
-        await super().startup(sockets)
-        self.ready.set()
+from .inprocess import ReadyServer
 
 
 @dataclass
@@ -73,7 +65,7 @@ def site() -> Iterator[Site]:
     scene = RoomScene(profiles.load("canberra"))
     app.state.scenes = {"main": scene}
     app.include_router(router)
-    server = _Server(uvicorn.Config(app, log_level="warning", lifespan="off"))
+    server = ReadyServer(uvicorn.Config(app, log_level="warning", lifespan="off"))
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     assert server.ready.wait(10.0)
@@ -109,6 +101,40 @@ def test_the_page_is_vised_client_at_its_canonical_address(site: Site) -> None:
     assert page.status_code == 200
     assert page.headers["content-type"].startswith("text/html")
     assert page.content == (viser_relay.CLIENT_BUILD_DIR / "index.html").read_bytes()
+
+
+def test_the_redirect_gives_the_token_to_no_host_the_request_named(site: Site) -> None:
+    token = site.token()
+    with httpx.Client(base_url=site.base) as http:
+        forged = http.get("/view/main/", params={"token": token},
+                          headers={"Host": "evil.example:8000"})
+        assert forged.status_code == 307
+        location = forged.headers["location"]
+        assert location.startswith("/view/main/?") and "evil" not in location
+        query = {k: v[0] for k, v in parse_qs(urlsplit(location).query).items()}
+        assert query["websocket"] == view(site, token)  # the server's own origin
+        assert forged.headers["cache-control"] == "no-store"
+        # the server's other name for itself is kept: the page and its stream stay one origin
+        port = urlsplit(site.base).port
+        other = http.get("/view/main/", params={"token": token},
+                         headers={"Host": f"localhost:{port}"})
+        websocket = parse_qs(urlsplit(other.headers["location"]).query)["websocket"][0]
+        assert websocket.startswith(f"ws://localhost:{port}/view/main/ws?")
+        page = http.get(location)
+    assert page.status_code == 200 and page.headers["cache-control"] == "no-store"
+
+
+def test_the_page_keeps_its_pixel_ratio_setting_and_refuses_a_bad_one(site: Site) -> None:
+    token = site.token()
+    with httpx.Client(base_url=site.base) as http:
+        first = http.get("/view/main/", params={"token": token, "fixedDpr": "1"})
+        assert first.status_code == 307
+        query = parse_qs(urlsplit(first.headers["location"]).query)
+        assert query["fixedDpr"] == ["1"]
+        assert http.get(first.headers["location"]).status_code == 200
+        for bad in ("0", "1e9", "nan", "x"):
+            r = http.get("/view/main/", params={"token": token, "fixedDpr": bad})
+            assert r.status_code == 400 and "fixedDpr" in r.json()["detail"], r.text
 
 
 def test_a_page_that_would_load_a_scene_from_elsewhere_is_redirected(site: Site) -> None:

@@ -1,6 +1,7 @@
 // The room's stream: one WebSocket per page, JSON events by `type`, binary state frames, and the
 // engine clock as this page sees it (ping/pong every second).
 import { CLOSE_CODES, STATE_FRAME } from "./protocol.js";
+import { NetworkPath } from "./network.js";
 
 export function token() {
   return new URLSearchParams(location.search).get("token") || "";
@@ -50,16 +51,17 @@ export function decodeState(buffer) {
 }
 
 // The engine's clock seen from this page: offset (engine s − performance.now() s) of the
-// exchange with the shortest round trip among the last eight; delay and jitter of the network.
+// exchange with the shortest round trip among the last eight. `path`: the network's delay and
+// jitter (network.js: rttMs and jitterMs are its figures, null while it is measuring).
 export class EngineClock {
   constructor() {
     this.samples = [];  // {rtt, offset}
     this.offset = null;
-    this.rttMs = null;
-    this.jitterMs = null;
+    this.path = new NetworkPath();
   }
 
   observe(pong, receivedS) {
+    this.path.observe(pong, receivedS);  // the network is there with or without an engine
     if (pong.engine_t === null || pong.engine_t === undefined) return;
     const rtt = receivedS - pong.client_t;
     if (!(rtt >= 0)) return;
@@ -67,11 +69,11 @@ export class EngineClock {
     if (this.samples.length > 8) this.samples.shift();
     const best = this.samples.reduce((a, b) => (b.rtt < a.rtt ? b : a));
     this.offset = best.offset;
-    const rtts = this.samples.map((s) => s.rtt * 1000);
-    this.rttMs = rtts[rtts.length - 1];
-    const mean = rtts.reduce((a, b) => a + b, 0) / rtts.length;
-    this.jitterMs = Math.sqrt(rtts.reduce((a, b) => a + (b - mean) ** 2, 0) / rtts.length);
   }
+
+  get rttMs() { return this.path.figures().rttMs; }
+
+  get jitterMs() { return this.path.figures().jitterMs; }
 
   // forget the estimates (the engine restarted: its time begins again)
   reset() {
@@ -109,7 +111,12 @@ export function connect(handlers, { pingEveryMs = 1000 } = {}) {
     if (ws && ws.readyState === WebSocket.OPEN) { ws.send(JSON.stringify(msg)); return true; }
     return false;
   };
-  const ping = () => send({ type: "ping", id: ++pingId, client_t: performance.now() / 1000 });
+  const ping = () => {
+    const clientT = performance.now() / 1000;
+    if (!send({ type: "ping", id: ++pingId, client_t: clientT })) return false;
+    clock.path.sent(clientT);  // the network's figures watch the page while it is out
+    return true;
+  };
   const resync = () => {
     if (asked !== contiguous + 1) { asked = contiguous + 1; send({ type: "resync", from_seq: asked }); }
   };
@@ -145,6 +152,8 @@ export function connect(handlers, { pingEveryMs = 1000 } = {}) {
         const lost = Math.max(0, msg.first_held - 1 - contiguous);  // no longer held: gone
         if (lost) { contiguous = msg.first_held - 1; while (above.delete(contiguous + 1)) contiguous += 1; }
         msg = { ...msg, lost, strikes: msg.strikes.filter((s) => fresh(s.seq)) };
+        // a page: the next one from next_seq (null once the page reaches the latest strike)
+        if (msg.next_seq != null) { asked = msg.next_seq; send({ type: "resync", from_seq: asked }); }
       }
       handlers[msg.type]?.(msg);
     };

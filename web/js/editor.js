@@ -349,6 +349,8 @@ async function fork(event) {
     say("fork-error", `a profile name ${why}`, true);
     return;
   }
+  const badTitle = title ? validate(schema, schema.properties.name, title) : [];
+  if (badTitle.length) { say("fork-error", `the title ${badTitle[0].message}`, true); return; }
   try {
     await api(`/api/profiles/${encodeURIComponent(carillon.profile)}/fork`,
       { method: "POST", body: title ? { as, name: title } : { as } });

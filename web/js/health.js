@@ -6,9 +6,12 @@
 //   loop     lateness p99 of the engine's 1 ms tick (`health.loop.lateness_us.p99`):
 //            < 250 µs green, < 1000 µs amber, else red; ticks missed since the last report make
 //            it amber at least; no `health` for 2 s while the engine is connected: amber
-//   network  round trip of the page's ping (`clock.rttMs`): < 50 ms green, < 150 ms amber, else red
-//   jitter   spread of the last eight round trips (`clock.jitterMs`): < 5 ms green, < 20 ms amber,
-//            else red
+//   network  the median round trip of the page's recent pings (`clock.rttMs`, network.js: the
+//            last 16, leaving out those the page's own stalls or loading delayed):
+//            < 50 ms green, < 150 ms amber, else red; "measuring" (grey) until 4 count, or
+//            "page busy" (grey) when the page's own stalls leave too few
+//   jitter   how much the one-way delay varies over the same pings (`clock.jitterMs`: the median
+//            absolute deviation, the worse direction): < 5 ms green, < 20 ms amber, else red
 //   device   none: grey ("none": the simulated batons only); connected with no faults: green;
 //            stale (no state for a while): amber; a fault raised, or not connected: red.
 //            Without a device a TIMER fault is the engine's loop overrunning: the loop light
@@ -16,7 +19,7 @@
 //
 //   const lights = new HealthLights(container);
 //   lights.engine({connected}); lights.health(msg); lights.fault(msg);
-//   lights.network(clock);      // {rttMs, jitterMs}, e.g. connect()'s clock, once a second
+//   lights.network(clock);      // connect()'s clock ({rttMs, jitterMs, path}), once a second
 //   lights.values               // {engine, loop, network, jitter, device}: {level, text, value}
 
 export const THRESHOLDS = Object.freeze({
@@ -32,16 +35,23 @@ export function grade(value, [ok, warn]) {
   return value < ok ? "ok" : value < warn ? "warn" : "bad";
 }
 
-const worse = (a, b) => {
+export const worse = (a, b) => {
   const rank = { ok: 1, warn: 2, bad: 3 };
   return (rank[b] || 0) > (rank[a] || 0) ? b : a;
 };
 
+// the network's two lights from a clock's figures (network.js): the player's and the teacher's
+export function networkLevels({ rttMs = null, jitterMs = null } = {}) {
+  return { network: grade(rttMs, THRESHOLDS.rttMs), jitter: grade(jitterMs, THRESHOLDS.jitterMs) };
+}
+
 const LIGHTS = [
   ["engine", "engine", "the engine process and its link to the server"],
   ["loop", "loop", "lateness (99th percentile) of the engine's 1 ms real-time tick"],
-  ["network", "network", "round trip of this page's ping to the server and engine"],
-  ["jitter", "jitter", "spread of the last eight round trips"],
+  ["network", "network", "median round trip of this page's recent pings to the server " +
+    "(not counting those its own stalls delayed)"],
+  ["jitter", "jitter", "how much the one-way delay of the same pings varies (median " +
+    "absolute deviation)"],
   ["device", "device", "the haptic device: connected, stale, faults"],
 ];
 
@@ -151,13 +161,15 @@ export class HealthLights {
   }
 
   network(clock) {
-    const rtt = clock?.rttMs;
-    const jitter = clock?.jitterMs;
-    this._set("network", grade(rtt, THRESHOLDS.rttMs),
-      Number.isFinite(rtt) ? `${rtt.toFixed(1)} ms` : "–", Number.isFinite(rtt) ? rtt : null);
-    this._set("jitter", grade(jitter, THRESHOLDS.jitterMs),
-      Number.isFinite(jitter) ? `${jitter.toFixed(1)} ms` : "–",
-      Number.isFinite(jitter) ? jitter : null);
+    const f = clock?.path ? clock.path.figures()
+      : { rttMs: clock?.rttMs ?? null, jitterMs: clock?.jitterMs ?? null, exchanges: 0 };
+    const levels = networkLevels(f);
+    // pongs have come but too few count: yet (the page is loading), or the page is too busy
+    const none = f.busy ? "page busy" : f.exchanges ? "measuring" : "–";
+    for (const [name, value] of [["network", f.rttMs], ["jitter", f.jitterMs]]) {
+      const known = Number.isFinite(value);
+      this._set(name, levels[name], known ? `${value.toFixed(1)} ms` : none, known ? value : null);
+    }
   }
 
   // the page lost its connection: nothing is known

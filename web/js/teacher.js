@@ -2,6 +2,7 @@
 // stroke, strike velocity per note, timing against the metronome, cue controls, recordings and
 // their review with the same views. docs/teacher.md describes it.
 import { api, connect, roomOf, token } from "./connection.js";
+import { networkLevels, worse } from "./health.js";
 import {
   Metronome, StrokeCutter, beatOffset, beatsFromInputs, commandedForce, framesFromTrace,
   isRebound, loopOf, meanSd, tipArms,
@@ -409,10 +410,14 @@ function showHealth() {
   if (Number.isFinite(p99)) {
     light("light-loop", p99 < 250 ? "ok" : p99 < 1000 ? "warn" : "bad", `loop ${(p99 / 1000).toFixed(2)} ms`);
   }
-  const { rttMs, jitterMs } = link.clock;
+  // the player's two network lights in one (health.js, network.js: the same figures)
+  const { rttMs, jitterMs, exchanges, busy } = link.clock.path.figures();
   if (rttMs !== null) {
-    light("light-net", rttMs < 50 && jitterMs < 10 ? "ok" : rttMs < 150 ? "warn" : "bad",
+    const { network, jitter } = networkLevels({ rttMs, jitterMs });
+    light("light-net", worse(network, jitter),
           `network ${rttMs.toFixed(0)} ± ${jitterMs.toFixed(0)} ms`);
+  } else if (exchanges) {
+    light("light-net", null, busy ? "network: page busy" : "network measuring");
   }
   const recent = page.lastFaultAt !== null && performance.now() - page.lastFaultAt < 5000;
   light("light-faults", recent ? "bad" : "ok", recent ? `fault: ${page.lastFault}` : "no faults");
@@ -622,6 +627,7 @@ window.carillon = {
                   t0: r.t0, t_end: r.tEnd, force: r.forceFrom };
   },
   get errors() { return page.errors.slice(); },
+  get network() { return link.clock.path.figures(); },  // the network light's figures
   get ready() { return Boolean(page.live); },
   select: (bell) => choose(bell, { add: false }),
   reviewAt: (t) => setReviewTime(t),
