@@ -243,21 +243,35 @@ def press_pulse(peak_n: np.ndarray, press_s: np.ndarray, t_s: float) -> np.ndarr
 
 
 def first_impacts(params: np.ndarray, index: int, peak_n: np.ndarray, press_s: np.ndarray,
-                  dt_s: float = REALTIME_STEP_S, settle_s: float = 0.4) -> np.ndarray:
+                  dt_s: float = REALTIME_STEP_S, settle_s: float = 0.4,
+                  after_s: float | None = None, previous_n: np.ndarray | float = 0.0
+                  ) -> np.ndarray:
     """Impact velocity (m/s) of the first strike of each press (0 if none), all simulated at once
-    as columns of one ``Action``."""
+    as columns of one ``Action``.
+
+    With ``after_s`` the press is a repeated note: a previous press of the same length and
+    ``previous_n`` peak (N) starts at 0 and this one ``after_s`` s later; only strikes from
+    then on count."""
     p = _column(params, index)
     peak = np.asarray(peak_n, dtype=np.float64).ravel()
     press = np.broadcast_to(np.asarray(press_s, dtype=np.float64), peak.shape).copy()
+    start = 0.0 if after_s is None else float(after_s)
+    if not start >= 0.0:
+        raise ValueError(f"after_s must be >= 0, got {after_s}")
+    previous = np.broadcast_to(np.asarray(previous_n, dtype=np.float64), peak.shape)
     action = at_rest(p, dt_s=dt_s, columns=peak.size)
     velocity = np.zeros(peak.size)
     struck = np.zeros(peak.size, dtype=bool)
-    end = float(press.max()) + settle_s
+    end = start + float(press.max()) + settle_s
     t = 0.0
     while t < end and not struck.all():
-        action.press(press_pulse(peak, press, t + 0.5 * TICK_S))
+        mid = t + 0.5 * TICK_S
+        force = press_pulse(peak, press, mid - start) if mid >= start else 0.0 * peak
+        if after_s is not None:
+            force = force + press_pulse(previous, press, mid)
+        action.press(force)
         for s in action.advance(TICK_S):
-            if not struck[s.index]:
+            if not struck[s.index] and s.time_s >= start:
                 struck[s.index] = True
                 velocity[s.index] = s.impact_velocity_m_s
         t += TICK_S
@@ -266,30 +280,39 @@ def first_impacts(params: np.ndarray, index: int, peak_n: np.ndarray, press_s: n
 
 def sounding_thresholds(params: np.ndarray, index: int, press_times_s: np.ndarray,
                         dt_s: float = REALTIME_STEP_S, rel_tol: float = 0.01,
-                        max_force_n: float = 5e3) -> np.ndarray:
+                        max_force_n: float = 5e3, after_s: float | None = None,
+                        previous_n: np.ndarray | float = 0.0) -> np.ndarray:
     """For each press time (s), the smallest peak force (N) of a half-sine press that makes the
     clapper strike (``inf`` above ``max_force_n``): a bisection run for all press times at once,
-    eight candidates per press a round."""
+    eight candidates per press a round. ``after_s`` and ``previous_n`` (one per press time, or
+    one for all) make it a repeated note (``first_impacts``)."""
     press = np.asarray(press_times_s, dtype=np.float64).ravel()
     if press.size == 0 or not (press > 0).all():
         raise ValueError("press times must be non-empty and > 0")
+    prev = np.broadcast_to(np.asarray(previous_n, dtype=np.float64), press.shape).copy()
+
+    def impacts(cand: np.ndarray, rows: np.ndarray, per: int) -> np.ndarray:
+        return first_impacts(params, index, cand, np.repeat(press[rows], per), dt_s,
+                             after_s=after_s, previous_n=np.repeat(prev[rows], per))
+
     curve = static_curve(params, index, n_points=9)
     start = max(2.0 * float(curve.down_n.max()), 1.0)
     lo = np.zeros(press.size)
     hi = np.full(press.size, start)
-    sounds = first_impacts(params, index, hi, press, dt_s) > 0.0
+    everyone = np.arange(press.size)
+    sounds = impacts(hi, everyone, 1) > 0.0
     while not sounds.all() and hi.max() < max_force_n:
         grow = ~sounds
         lo[grow] = hi[grow]
         hi[grow] *= 2.0
-        sounds[grow] = first_impacts(params, index, hi[grow], press[grow], dt_s) > 0.0
+        sounds[grow] = impacts(hi[grow], np.flatnonzero(grow), 1) > 0.0
     n_c = 8
     active = sounds & (hi - lo > rel_tol * hi)
     while active.any():
         rows = np.flatnonzero(active)
         frac = np.arange(1, n_c + 1) / (n_c + 1)
         cand = lo[rows, None] + (hi[rows] - lo[rows])[:, None] * frac[None, :]
-        v = first_impacts(params, index, cand.ravel(), np.repeat(press[rows], n_c), dt_s)
+        v = impacts(cand.ravel(), rows, n_c)
         ok = (v > 0.0).reshape(rows.size, n_c)
         for r, row in enumerate(rows):
             yes = np.flatnonzero(ok[r])
@@ -315,3 +338,40 @@ def strike_response(params: np.ndarray, index: int, peak_forces_n: np.ndarray,
     best = int(np.argmin(thresholds))
     return StrikeResponse(f_grid.ravel(), t_grid.ravel(), v, times, thresholds,
                           float(thresholds[best]), float(times[best]))
+
+
+@dataclass(frozen=True)
+class RepeatedNote:
+    """For each press time (s): the least sounding peak force (N) from rest, the previous
+    stroke's peak force (N), and the least sounding peak force of the same press started
+    ``after_s`` s after that previous stroke began."""
+
+    press_times_s: np.ndarray
+    after_s: float
+    from_rest_n: np.ndarray
+    previous_n: np.ndarray
+    repeated_n: np.ndarray
+
+
+PREVIOUS_STROKE = 1.5
+"""The previous stroke of a repeated note, as a multiple of the press's threshold from rest."""
+
+
+def repeated_note(params: np.ndarray, index: int, press_times_s: np.ndarray, after_s: float,
+                  dt_s: float = REALTIME_STEP_S) -> RepeatedNote:
+    """Thresholds of a repeated note against the same press from rest (MODEL.md §5: a stroke
+    that starts while the action is still moving can need less force). ``ValueError`` if the
+    previous stroke alone sounds the bell again after ``after_s`` (a rebound): no threshold
+    can be told apart from it then."""
+    press = np.asarray(press_times_s, dtype=np.float64).ravel()
+    rest = sounding_thresholds(params, index, press, dt_s)
+    previous = np.where(np.isfinite(rest), PREVIOUS_STROKE * rest, 0.0)
+    alone = first_impacts(params, index, np.zeros(press.size), press, dt_s, after_s=after_s,
+                          previous_n=previous)
+    if (alone > 0.0).any():
+        p = press[np.flatnonzero(alone > 0.0)[0]]
+        raise ValueError(f"after {after_s:g} s the previous stroke ({p:g} s press) sounds the "
+                         "bell again by itself: choose another time")
+    repeated = sounding_thresholds(params, index, press, dt_s, after_s=after_s,
+                                   previous_n=previous)
+    return RepeatedNote(press, float(after_s), rest, previous, repeated)

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .calibrate import calibrate, targets_n
+from .calibrate import calibrate, target_figures, targets_n
 from .generate import generate, keyboard, read_bell_list
+from .measured import read_measured, with_targets
 from .schema import Bell, ProfileFile
 from .store import (
     Instrument,
@@ -47,6 +48,9 @@ __all__ = [
     "resolve",
     "save",
     "shipped",
+    "read_measured",
+    "target_figures",
     "targets_n",
+    "with_targets",
     "to_params",
 ]

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from dynamics.calibrate import cable_damping_n_s_per_m
 from dynamics.layout import GRAVITY_M_S2
 
 from .notes import midi_of, name_of
@@ -24,6 +25,14 @@ from .schema import SCHEMA_VERSION
 from .store import Instrument, resolve
 
 _DEG = math.pi / 180.0
+
+
+# The laws fitted to Canberra (profiles/canberra.json's calibration; a test keeps them equal),
+# for instruments without measurements of their own
+FORWARD_SPRING_RATIO = 0.334  # bell 4's spring: its force falls by a third to the bell
+FORWARD_SPRING_EXPONENT = 3.003274  # how its lighter neighbours' springs flatten (bell 9's sweep)
+FRICTION_PIVOT_N_PER_N = 0.000769839  # pivot friction per N of clapper load (bell 9's offset)
+CABLE_DAMPING_RATIO = 0.042651  # the cable's damping (bells 4 and 7 moving 3 s)
 
 
 @dataclass(frozen=True)
@@ -46,24 +55,24 @@ class Reference:
     baton_full_stroke_rad: float = 12.0 * _DEG
     baton_tilt_rad: float = 6.0 * _DEG
     baton_inertia_kg_m2: float = 0.30 * 0.30**2 / 3 + 0.08 * 0.15**2  # 300 g of oak + rod
-    baton_moment_kg_m: float = 0.004  # nearly balanced: its weight helps by about 0.13 N
+    baton_moment_kg_m: float = 0.03  # part counterweighted: its weight helps by about 1 N
     crank_travel_rad: float = 24.0 * _DEG
     crank_mass_kg: float = 1.2
     crank_moment_kg_m: float = 0.01
     crank_rest_rad: float = 45.0 * _DEG
     small_crank_bells: int = 20  # the top twenty get a slightly smaller crank
     small_crank_scale: float = 0.92
-    friction_breakaway_n: float = 0.3
-    friction_growth_n: float = 0.3  # added over the full stroke
+    friction_breakaway_n: float = 0.15  # the guide rod's felt; the pivots add with the load
+    friction_growth_n: float = 0.1  # added over the full stroke
     viscous_n_s_per_m: float = 1.0
     cable_stiffness_n_per_m: float = 2.0e5  # steel wire and its fittings over the tower's drop
-    cable_damping_ratio: float = 0.25  # of critical, against the crank and clapper it carries
+    cable_damping_ratio: float = CABLE_DAMPING_RATIO  # of critical, on the crank and clapper
     felt_stiffness_n_per_m: float = 1.0e5
     felt_damping_s_per_m: float = 6.0  # détente beam: a lively return
     lower_felt_damping_s_per_m: float = 20.0  # full-stroke beam: thick felt, hardly bouncing
     bell_damping_s_per_m: float = 0.3  # restitution about 0.75 at 1 m/s
     damper_stiffness_n_per_m: float = 5.0e4  # for the reference clapper, ∝ clapper mass
-    damper_damping_s_per_m: float = 10.0
+    damper_damping_s_per_m: float = 100.0  # rubber: lively at a bounce, dead at a rebound
     contact_time_bourdon_s: float = 1.6e-3  # at 1 m/s, for a 6 t bell (SOUND.md)
     contact_time_treble_s: float = 0.25e-3  # at 1 m/s, for a 7 kg bell
     resting_after_s: float = 0.02
@@ -73,33 +82,40 @@ class Reference:
 
 REFERENCE = Reference()
 
-# SOUND.md's partial table of a minor-third bell
+# SOUND.md's partial table of a minor-third bell, levels, decays and ratios refitted to its
+# "Measured on a real carillon" (docs/sound.md, "The partial table"); doublets: each bell draws
+# its beat (Hz) and its twin's depth (dB) within these ranges from its seed
+_BEATING = (0.5, 9.0)  # dB: beats 6–31 dB deep
 PARTIALS: list[dict[str, Any]] = [
-    dict(name="hum", ratio=0.5, level_db=-17, slope_db_per_octave=8.5, t0_s=78, b=1.06,
-         split=0.0015),
-    dict(name="prime", ratio=1.0, level_db=-11, slope_db_per_octave=6.5, t0_s=41, b=1.08,
-         split=0.0015),
-    dict(name="tierce", ratio=1.195, level_db=-6, slope_db_per_octave=8.0, t0_s=39, b=1.29,
-         split=0.0010),
-    dict(name="quint", ratio=1.502, level_db=-45, slope_db_per_octave=0, t0_s=25, b=1.00),
-    dict(name="nominal", ratio=2.0, level_db=0, slope_db_per_octave=0, t0_s=6.3, b=0.52,
-         split=0.0008),
+    dict(name="hum", ratio=0.5, level_db=-17, slope_db_per_octave=11.0, t0_s=100, b=1.09,
+         t60_min_s=4.0, beat_hz=(0.05, 0.6), doublet_db=_BEATING),
+    dict(name="prime", ratio=1.0, level_db=-17, slope_db_per_octave=7.5, t0_s=37, b=1.05,
+         t60_min_s=2.0, beat_hz=(0.1, 1.0), doublet_db=_BEATING),
+    dict(name="tierce", ratio=1.2, level_db=-12, slope_db_per_octave=7.5, t0_s=25, b=0.89,
+         t60_min_s=2.4, beat_hz=(0.1, 1.5), doublet_db=_BEATING),
+    dict(name="quint", ratio=1.5, level_db=-33, slope_db_per_octave=6.0, t0_s=12.6, b=0.97),
+    dict(name="nominal", ratio=2.0, level_db=0, slope_db_per_octave=0, t0_s=5.8, b=0.40,
+         t60_min_s=1.8, beat_hz=(0.05, 0.5), doublet_db=(18.0, 40.0)),
     dict(name="deciem", ratio=2.52, level_db=-33, slope_db_per_octave=2.0, t0_s=10, b=1.00),
     dict(name="undeciem", ratio=2.63, level_db=-22, slope_db_per_octave=-4.0, t0_s=9, b=0.90),
-    dict(name="superquint", ratio=2.98, top_octave_ratio=2.92, level_db=-4,
-         slope_db_per_octave=-1.5, t0_s=12.6, b=0.93, split=0.0010),
-    dict(name="octave_nominal", ratio=4.08, top_octave_ratio=4.02, level_db=-5,
-         slope_db_per_octave=-6.0, t0_s=6.0, b=0.44, split=0.0008),
-    dict(name="upper_fourth", ratio=5.31, level_db=-13, slope_db_per_octave=-6.0, t0_s=6.5,
-         b=0.39),
-    dict(name="upper_sixth", ratio=6.61, level_db=-18, slope_db_per_octave=-8.0, t0_s=5.5,
-         b=0.50),
-    dict(name="double_octave", ratio=8.02, level_db=-24, slope_db_per_octave=-8.0, t0_s=5.0,
-         b=0.50),
+    dict(name="superquint", ratio=2.975, top_octave_ratio=2.85, ratio_cents_per_octave=-6.0,
+         level_db=-6.5, slope_db_per_octave=-3.5, t0_s=10, b=0.71, t60_min_s=1.4,
+         beat_hz=(0.2, 2.0), doublet_db=(1.0, 12.0)),
+    dict(name="octave_nominal", ratio=4.085, top_octave_ratio=3.95, ratio_cents_per_octave=-15.0,
+         level_db=-7.5, slope_db_per_octave=-6.5, t0_s=7.5, b=0.70, beat_hz=(0.2, 2.0),
+         doublet_db=(1.0, 12.0)),
+    dict(name="upper_fourth", ratio=5.31, ratio_cents_per_octave=-10.0, level_db=-9,
+         slope_db_per_octave=-4.0, t0_s=6.5, b=0.90),
+    dict(name="upper_sixth", ratio=6.60, ratio_cents_per_octave=-12.0, level_db=-11.5,
+         slope_db_per_octave=0.0, t0_s=6.4, b=0.84),
+    dict(name="double_octave", ratio=8.02, ratio_cents_per_octave=-10.0, level_db=-20,
+         slope_db_per_octave=-6.0, t0_s=5.0, b=0.80),
 ]
+# the strike transient and the clang (docs/sound.md, "The strike")
+ACOUSTICS: dict[str, Any] = dict(splash_db=0.0, splash_s=0.03, clang_db=-18.0, clang_modes=12,
+                                 clang_t60_s=2.5)
 
 BREAK_FORCE_ANCHORS = [(6000.0, 25.0), (3044.0, 10.0), (96.3, 1.5), (7.0, 1.1)]
-FORWARD_SPRING_RATIO = 0.334  # Canberra bell 4's fitted spring, for instruments without one
 
 
 @dataclass(frozen=True)
@@ -238,8 +254,8 @@ def _bell_entry(row: ListedBell, n_bells: int, position: int, ref: Reference
     j = crank["inertia_kg_m2"] + rho_b**2 * i1
     m_ball = j / (rho_b * clapper["ball_arm_m"]) ** 2  # crank + clapper seen at the ball
     m_cable = j / crank["baton_arm_m"] ** 2  # ... and at the baton cable
-    cable_damping = 2.0 * ref.cable_damping_ratio * math.sqrt(
-        ref.cable_stiffness_n_per_m * m_cable)
+    cable_damping = cable_damping_n_s_per_m(ref.cable_stiffness_n_per_m, m_cable,
+                                            ref.cable_damping_ratio)
     tc = contact_time_s(row.weight_kg, ref)
     hertz_k = math.sqrt(2.9432**5 * m_ball**2 / tc**5)  # t_c = 2.94 (m²/(k² v))^(1/5), v = 1
     clapper_mass = sum(clapper[k] for k in ("ball_kg", "rod_kg", "flight_kg"))
@@ -261,8 +277,11 @@ def _bell_entry(row: ListedBell, n_bells: int, position: int, ref: Reference
 
 def generate(bell_list: str | Path | list[ListedBell], *, id: str, name: str, place: str,
              transposition_semitones: int, reference_bell: int | None = None,
-             notes: list[str] | None = None, ref: Reference = REFERENCE) -> Instrument:
-    """An uncalibrated instrument from a bell list (a CSV path or rows)."""
+             notes: list[str] | None = None, targets: dict[str, Any] | None = None,
+             ref: Reference = REFERENCE) -> Instrument:
+    """An uncalibrated instrument from a bell list (a CSV path or rows). ``targets`` adds
+    dynamic calibration targets (``sweep``, ``free_motion``: schema ``Calibration``); without
+    them the instrument inherits the laws fitted to Canberra."""
     rows = read_bell_list(bell_list) if isinstance(bell_list, str | Path) else bell_list
     defaults = _defaults(ref)
     bells = [_bell_entry(r, len(rows), i, ref) for i, r in enumerate(rows)]
@@ -277,8 +296,11 @@ def generate(bell_list: str | Path | list[ListedBell], *, id: str, name: str, pl
         ],
         "calibration": {"break_force_anchors": BREAK_FORCE_ANCHORS,
                         "reference_bell": reference_bell,
-                        "forward_spring_ratio": FORWARD_SPRING_RATIO},
-        "acoustics": {"partials": PARTIALS, "resting_damping_factor": 10.0},
+                        "forward_spring_ratio": FORWARD_SPRING_RATIO,
+                        "forward_spring_exponent": FORWARD_SPRING_EXPONENT,
+                        "friction_pivot_n_per_n": FRICTION_PIVOT_N_PER_N,
+                        "cable_damping_ratio": ref.cable_damping_ratio, **(targets or {})},
+        "acoustics": {"partials": PARTIALS, "resting_damping_factor": 10.0, **ACOUSTICS},
         "defaults": defaults,
         "bells": bells,
     }

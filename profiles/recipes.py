@@ -18,6 +18,10 @@ RECIPES: dict[str, dict[str, Any]] = {
         place="Aspen Island, Canberra, Australia",
         transposition_semitones=-1,
         reference_bell=4,
+        # MODEL.md §5: bell 9's sweep (0.8 N/cm both ways, down 1 N above up), bells 4 and 7
+        # "in periodic motion for as long as 3 seconds"
+        targets=dict(sweep=dict(bell=9, speed_m_s=0.0035, slope_n_per_m=80.0, offset_n=1.0),
+                     free_motion=[dict(bell=4, moving_s=3.0), dict(bell=7, moving_s=3.0)]),
         notes=["55-bell state (2004-2019): bourdon F#3 (6 t, stated), top C#8 (7 kg, stated); "
                "other weights, diameters and clapper masses are estimates (canberra_bells.csv).",
                "Spring layout from the Wollongong papers: forward 1-27, none 28-34, return "
@@ -48,5 +52,5 @@ def build(id: str) -> Instrument:
     src = source_path(id)
     del r["source"]
     inst = generate(src, id=id, **r)
-    calibrated, _fits = calibrate(inst)
+    calibrated, _fit = calibrate(inst)
     return calibrated

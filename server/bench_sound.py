@@ -4,7 +4,7 @@
 ``/usr/bin/chromium``, through Playwright, launched as the browser tests launch it): for each N
 of ``strikes``, N strikes ringing at once, each on its own bell (a bell's later strikes share
 its resonators, so N strikes on N bells is the costly case): an instrument of N bells made of
-copies of Canberra's twelve lowest (their modes all ring through the render; about 18 modes a
+copies of Canberra's twelve lowest (their modes all ring through the render; 30 modes a
 strike), struck at 1 m/s within the first 0.25 s, then an OfflineAudioContext render of
 ``render_s`` seconds at 48 kHz, timed from ``startRendering()`` to its promise (the fastest of
 ``TRIES`` renders: the machine is shared). The real-time ratio is audio seconds per wall second;
@@ -28,7 +28,8 @@ strikes and profile fetched over REST, and the render of the recording's span at
 is audio seconds per wall second; the CPU factor, per CPU second of this process (the render
 runs on one core: ``server.sound`` limits BLAS to one thread).
 
-Targets (issue 5): at least 60 strikes ringing in real time; Python at least 50× real time.
+Targets (issue 15, after the strike, clang and doublets of docs/sound.md: 30 modes a low bell's
+strike): at least 200 strikes ringing at 1.5× real time; Python at least 50× real time.
 """
 
 from __future__ import annotations
@@ -56,7 +57,8 @@ from .bench_fanout import cpu_s, machine, performance
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--autoplay-policy=no-user-gesture-required",
                  "--disable-background-timer-throttling", "--disable-renderer-backgrounding"]
-STRIKES = (15, 30, 60, 90, 120, 180, 240, 360, 480, 720)
+STRIKES = (15, 30, 60, 90, 120, 180, 200, 240, 360, 480, 720)
+TARGET_STRIKES = 200
 HEADROOM = 1.5
 PEER_FLOOR = 0.5
 MERGED = 240
@@ -381,7 +383,7 @@ def bench_sound(strikes: Sequence[int] = STRIKES, render_s: float = 3.0, seconds
     browser = browser_figures(sorted(set(strikes)), render_s)
     python = python_figures(seconds, repeats)
     return {"browser": browser, "python": python, "machine": machine(),
-            "targets": {"strikes_realtime": 60, "python_factor": 50}}
+            "targets": {"strikes_realtime": TARGET_STRIKES, "python_factor": 50}}
 
 
 def strike_counts(text: str) -> list[int]:
@@ -434,7 +436,8 @@ def run(args: argparse.Namespace) -> int:
           f"{m['modes_at_end']} resonators at the end): ratio {m['worklet_ratio']:.2f}, per "
           f"CPU {per_cpu(m['worklet_cpu_s'])}")
     print(f"largest N at ratio >= {b['headroom']:g}: worklet {b['max_strikes_realtime']}, "
-          f"oscillators {b['peer_max_strikes_realtime']} (target: 60); load average "
+          f"oscillators {b['peer_max_strikes_realtime']} (target: {TARGET_STRIKES}); "
+          "load average "
           f"{min(b['load_avg_1min']):.1f}-{max(b['load_avg_1min']):.1f}")
     print(f"bench sound (b): recording {py['recording']}: {py['notes']} notes, "
           f"{py['strikes']} strikes, {py['duration_s']:.1f} s on {py['profile']}; "

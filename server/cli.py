@@ -5,6 +5,7 @@
     carillon simulate static|sweep|free|strike --profile NAME ...
     carillon profile list|show|validate|generate|calibrate ...
     carillon bench dynamics|loop|fanout|sound ...
+    carillon sound render --profile NAME --bell N --velocity M_PER_S --out FILE.wav
     carillon serve ...  /  carillon engine ...  /  carillon device-sim ...
     carillon screenshots [PAGE ...]
 
@@ -193,6 +194,9 @@ def _simulate_parsers(sub: Any) -> None:
                    help="peak forces, N (default: 0.5–4 × the bell's holding force)")
     p.add_argument("--press", type=positive_floats, metavar="S,S,...",
                    help="press durations, s (default 0.05,0.1,0.2,0.4)")
+    p.add_argument("--after", type=positive_float, metavar="S",
+                   help="a repeated note: the press starts S s after a previous stroke "
+                        "(1.5 × the threshold from rest)")
 
 
 def _profile_parsers(sub: Any) -> None:
@@ -227,6 +231,8 @@ def _profile_parsers(sub: Any) -> None:
     p = cmds.add_parser("calibrate", help="fit every bell's action; exit 1 if any fails")
     p.add_argument("name", metavar="NAME_OR_PATH")
     p.add_argument("--out", required=True, type=Path, metavar="FILE.json")
+    p.add_argument("--measured", type=Path, metavar="FILE.csv",
+                   help="fit to these measurements (docs/model.md: bell,measure,x,value)")
     p.set_defaults(run=_lazy("cli_profile", "run_calibrate"))
 
 
@@ -417,13 +423,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog=PROG, description="Haptic Carillon: simulate, inspect and calibrate "
                      "the action of a carillon.")
     sub = parser.add_subparsers(dest="command", required=True,
-                                metavar="simulate|profile|bench|engine|device-sim|serve|"
-                                "screenshots")
+                                metavar="simulate|profile|bench|sound|engine|device-sim|"
+                                "serve|screenshots")
     _simulate_parsers(sub)
     _profile_parsers(sub)
     _bench_parsers(sub)
-    from . import cli_device, cli_engine, cli_serve  # parsers only; the work is imported on run
+    from . import cli_device, cli_engine, cli_serve, cli_sound  # parsers only; work on run
 
+    cli_sound.add_parser(sub)
     cli_engine.add_parser(sub)
     cli_device.add_parser(sub)
     cli_serve.add_parser(sub)

@@ -1,8 +1,10 @@
 """``carillon profile ...``: list, show, validate, generate and calibrate instrument profiles.
 
 Reading, checking, writing and fitting are the ``profiles`` package's; this module only asks and
-reports. ``validate`` and ``calibrate`` exit 1 when the profile is invalid or a bell's fit did not
-converge, so scripts can tell that apart from a usage error (2).
+reports. ``validate`` and ``calibrate`` exit 1 when the profile is invalid or a bell's fit (or a
+dynamic target) did not converge, so scripts can tell that apart from a usage error (2).
+``calibrate --measured FILE.csv`` takes its targets from a technician's measurements
+(``profiles.measured``) and prints each target's error before and after.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from .cli import CommandError, bell_column, open_profile, print_json, table
 if TYPE_CHECKING:
     from dynamics.calibrate import BellFit
     from profiles import Instrument
+    from profiles.calibrate import TargetFigure
 
 
 def _bell_summary(bell: Any) -> dict[str, Any]:
@@ -125,9 +128,31 @@ def _slug(text: str) -> str:
 
 def run_calibrate(args: argparse.Namespace) -> int:
     _check_out(args.out)
-    instrument, status = _calibrate(open_profile(args.name))
-    _write(instrument, args.out)
+    instrument = open_profile(args.name)
+    bells = None
+    if args.measured is not None:
+        if not args.measured.is_file():
+            raise CommandError(f"--measured {args.measured}: no such file")
+        try:
+            measured = profiles.read_measured(args.measured, instrument)
+            bells = sorted(measured.break_force_n)
+            instrument = profiles.with_targets(instrument, measured)
+        except ValueError as exc:  # names the line and column
+            raise CommandError(str(exc)) from None
+    before = profiles.target_figures(instrument, bells)
+    calibrated, status = _calibrate(instrument)
+    after = profiles.target_figures(calibrated, bells)
+    _print_targets(before, after)
+    _write(calibrated, args.out)
     return status
+
+
+def _print_targets(before: list[TargetFigure], after: list[TargetFigure]) -> None:
+    print("targets (before: the profile as it was; after: as calibrated)")
+    print(table(["target", "wanted", "before", "after", "error before", "error after"],
+                [(b.name + f" {b.unit}", f"{b.wanted:.2f}", f"{b.got:.2f}", f"{a.got:.2f}",
+                  f"{b.error:+.2f}", f"{a.error:+.2f}")
+                 for b, a in zip(before, after, strict=True)]))
 
 
 def _write(instrument: Instrument, out: Path) -> None:
@@ -136,7 +161,8 @@ def _write(instrument: Instrument, out: Path) -> None:
 
 
 def _calibrate(instrument: Instrument) -> tuple[Instrument, int]:
-    """Fit every bell with a progress bar on stderr; print the fits; status 1 if any failed."""
+    """Fit every bell with a progress bar on stderr, and the instrument's laws to its dynamic
+    targets (each step named on stderr); print the fits; status 1 if any failed."""
     from tqdm import tqdm  # type: ignore[import-untyped]  # no stubs in the venv
 
     targets = profiles.targets_n(instrument)
@@ -146,20 +172,36 @@ def _calibrate(instrument: Instrument) -> tuple[Instrument, int]:
             bar.set_postfix_str(f"bell {instrument.bells[fit.index].bell}")
             bar.update(1)
 
-        calibrated, fits = profiles.calibrate(instrument, progress=tick)
+        def stage(text: str) -> None:
+            bar.write(f"calibrate: {_bell_numbers(instrument, text)}", file=sys.stderr)
+
+        calibrated, fit = profiles.calibrate(instrument, progress=tick, stage=stage)
     rows = []
-    for fit in fits:
-        bell = calibrated.bells[fit.index]
-        rows.append((bell.bell, bell.note, bell.spring.kind, f"{targets[fit.index]:.2f}",
-                     f"{fit.break_force_n:.2f}",
-                     f"{100.0 * fit.spring_share:.0f}", f"{fit.clapper_hold_n:.1f}",
-                     fit.iterations, "yes" if fit.converged else "NO"))
+    for bell_fit in fit.bells:
+        bell = calibrated.bells[bell_fit.index]
+        rows.append((bell.bell, bell.note, bell.spring.kind, f"{targets[bell_fit.index]:.2f}",
+                     f"{bell_fit.break_force_n:.2f}",
+                     f"{100.0 * bell_fit.spring_share:.0f}", f"{bell_fit.clapper_hold_n:.1f}",
+                     bell_fit.iterations, "yes" if bell_fit.converged else "NO"))
     print(table(["bell", "note", "spring", "target N", "break N", "spring %",
                  "clapper hold N", "iterations", "converged"], rows))
-    failed = [calibrated.bells[f.index].bell for f in fits if not f.converged]
+    laws = fit.laws
+    print(f"laws: forward springs' exponent {laws.forward_exponent:.3f}, pivot friction "
+          f"{laws.friction_pivot * 1e3:.4f} N per kN of clapper load, cable damping "
+          f"{laws.cable_damping_ratio:.4f} of critical")
+    failed = [calibrated.bells[f.index].bell for f in fit.bells if not f.converged]
     if failed:
         print(f"carillon: {len(failed)} bell(s) did not converge: "
               + ", ".join(str(b) for b in failed), file=sys.stderr)
         return calibrated, 1
+    if not fit.converged:
+        print("carillon: a dynamic target is out of the laws' reach (see the targets table)",
+              file=sys.stderr)
+        return calibrated, 1
     return calibrated, 0
 
+
+def _bell_numbers(instrument: Instrument, text: str) -> str:
+    """'bell column 8' (the fit's words) as 'bell 9' (the carillon's)."""
+    return re.sub(r"bell column (\d+)",
+                  lambda m: f"bell {instrument.bells[int(m.group(1))].bell}", text)

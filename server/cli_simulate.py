@@ -16,8 +16,9 @@ import numpy as np
 
 from dynamics import analysis as A
 from dynamics import layout as L
+from dynamics.calibrate import sweep_line
 
-from .cli import bell_column, open_profile, print_json, table
+from .cli import CommandError, bell_column, open_profile, print_json, table
 
 if TYPE_CHECKING:
     from profiles import Instrument
@@ -102,6 +103,8 @@ def run_sweep(args: argparse.Namespace) -> int:
     instrument, params = _load(args)
     index = bell_column(instrument, args.bell)
     result = A.sweep(params, index, args.speed)
+    line = sweep_line(result.down_tip_m, result.down_force_n, result.up_tip_m,
+                      result.up_force_n)
     if args.json:
         print_json({"down": {"tip_m": result.down_tip_m, "force_n": result.down_force_n},
                     "up": {"tip_m": result.up_tip_m, "force_n": result.up_force_n}})
@@ -119,10 +122,13 @@ def run_sweep(args: argparse.Namespace) -> int:
         print(table(["pass", "tip mm", "force N", "static N"], rows))
         print(f"mean force: down {np.mean(result.down_force_n):.2f} N, "
               f"up {np.mean(result.up_force_n):.2f} N")
+        print(f"regression: down F = {line.down_slope_n_per_m / 100:.2f} N/cm · x + "
+              f"{line.down_intercept_n:.2f} N, up F = {line.up_slope_n_per_m / 100:.2f} N/cm · x + "
+              f"{line.up_intercept_n:.2f} N; down above up by {line.offset_n:.2f} N")
     if args.plot is not None:
         from . import plots
 
-        _report_plot(args, plots.sweep(result, curve, args.plot,
+        _report_plot(args, plots.sweep(result, curve, line, args.plot,
                                        f"{_title(args, instrument, index)}, {args.speed:g} m/s"))
     return 0
 
@@ -174,8 +180,15 @@ def run_strike(args: argparse.Namespace) -> int:
     points = [{"peak_force_n": f, "press_s": p, "impact_velocity_m_s": v}
               for f, p, v in zip(response.peak_force_n.tolist(), response.press_s.tolist(),
                                  response.impact_velocity_m_s.tolist(), strict=True)]
+    note = _repeated(params, index, press, args.after) if args.after is not None else None
     if args.json:
-        print_json({"threshold_force_n": response.threshold_force_n, "points": points})
+        doc: dict[str, Any] = {"threshold_force_n": response.threshold_force_n,
+                               "points": points}
+        if note is not None:
+            doc["repeated"] = {"after_s": note.after_s, "press_s": note.press_times_s,
+                               "previous_n": note.previous_n, "from_rest_n": note.from_rest_n,
+                               "threshold_n": note.repeated_n}
+        print_json(doc)
     else:
         print(f"strike response of {_title(args, instrument, index)} "
               "(impact velocity m/s of the first strike; - = silent)")
@@ -187,11 +200,30 @@ def run_strike(args: argparse.Namespace) -> int:
             rows.append([f"{f:.1f}", *(f"{v:.3f}" if v > 0 else None for v in velocities)])
         rows.append(["threshold N", *(_newtons(t, "") for t in response.thresholds_n)])
         print(table(["peak N"] + [f"{p:g} s" for p in press], rows, [True] * (press.size + 1)))
+        if note is not None:
+            _print_repeated(note)
     if args.plot is not None:
         from . import plots
 
         _report_plot(args, plots.strike(response, args.plot, _title(args, instrument, index)))
     return 0
+
+
+def _repeated(params: np.ndarray, index: int, press: np.ndarray, after_s: float
+              ) -> A.RepeatedNote:
+    try:
+        return A.repeated_note(params, index, press, after_s)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+
+
+def _print_repeated(note: A.RepeatedNote) -> None:
+    print(f"repeated note: the press starts {note.after_s:g} s after a previous stroke "
+          f"({A.PREVIOUS_STROKE:g} × the threshold from rest)")
+    print(table(["press s", "previous N", "threshold from rest N", "threshold repeated N"],
+                [(f"{p:g}", f"{prev:.1f}", _newtons(r, ""), _newtons(q, ""))
+                 for p, prev, r, q in zip(note.press_times_s, note.previous_n,
+                                          note.from_rest_n, note.repeated_n, strict=True)]))
 
 
 def _newtons(force_n: float, unit: str = " N") -> str:

@@ -72,12 +72,14 @@ class MidiMapping:
     · (velocity / 127) ^ ``gamma``). The factors are chosen so that velocity 1 still sounds every
     Canberra bell (its sounding threshold for a 0.2 s press is 1.9–2.1 × its holding force).
     The press stops at the strike, as a carillonneur's stroke does (pressing on into the
-    clapper's kick-back would strike twice). With ``hold`` the key kept down then holds the
-    baton at full stroke as a hand does, a stiff, well-damped finger that pushes but never pulls
-    (a held force would let the kick-back lift the baton and strike again), until the note-off
-    releases it; without it a note-off has nothing left to release. Held so, the clapper
-    rebounding onto the taut cable can touch the bell again, softly (a fifth of the stroke's
-    speed on Canberra's middle bells)."""
+    clapper's kick-back would strike twice), and the hand follows the baton back up, as every
+    stroke's does (``server.inputs.Pulses``: a light damped finger for 0.25 s that takes the
+    rebound, so that the clapper does not come back to the bell). With ``hold`` the key kept
+    down instead holds the baton at full stroke as a hand does, a stiff, well-damped finger that
+    pushes but never pulls (a held force would let the kick-back lift the baton and strike
+    again), until the note-off releases it; without it a note-off has nothing left to release.
+    Held so, the clapper rebounding onto the taut cable can touch the bell again, softly (a
+    fifth of the stroke's speed on Canberra's middle bells)."""
 
     press_s: float = 0.2
     hold: bool = False
@@ -113,7 +115,8 @@ class Engine:
         self.midi = midi
         self._hold_keys = [False] * self.n
         self._tip_mass_kg = [tip_mass_kg(params, b) for b in range(self.n)]
-        self.pulses = Pulses(self.n)
+        self.pulses = Pulses(self.n, np.array(self._tip_mass_kg), self.action.inputs)
+        self._gripped = [False] * self.n
         self.held = HeldForces(self.n)
         self.performance: Performance | None = None
         self.force = np.zeros(self.n)
@@ -211,6 +214,7 @@ class Engine:
             self._metronome_next += self._metronome_s
         f = self.force
         f[:] = 0.0
+        self.pulses.follow(t)
         self.pulses.value(t, f)
         self.held.value(cfg.tick_s, f)
         dev = self.device
@@ -252,9 +256,13 @@ class Engine:
         self.strike_seq += 1
         col = int(a.events_i[k, L.EV_BELL])
         flags = int(a.events_i[k, L.EV_FLAGS])
-        if self.pulses.until_strike[col] and self._hold_keys[col]:
-            self._grip(col)
-        self.pulses.struck(col)
+        t_strike = float(a.events_f[k, L.EV_TIME])
+        if self._hold_keys[col] and self.pulses.until_strike[col] \
+                and self.pulses.stroking(col, t_strike):
+            self.pulses.struck(col, t_strike, follow=False)
+            self._grip(col)  # the key kept down holds the baton
+        else:
+            self.pulses.struck(col, t_strike)  # the hand follows the baton up
         msg = strike_message(self.strike_seq, self.bells[col],
                              float(a.events_f[k, L.EV_TIME]),
                              float(a.events_f[k, L.EV_VELOCITY]),
@@ -332,12 +340,18 @@ class Engine:
         if col is None:
             raise ValueError(f"MIDI key {key} is not on this clavier")
         if kind == "note_on" and velocity > 0:
+            self._let_go(col)
             self._hold_keys[col] = self.midi.hold
             self.pulses.stroke(col, self.midi.peak_n(velocity, float(self.hold_force_n[col])),
                                self.midi.press_s, self.time_s, until_strike=True)
         else:
             self._hold_keys[col] = False
-            self.action.inputs[L.U_FINGER_STIFFNESS, col] = 0.0  # the hand lets go
+            self._let_go(col)  # a gripping hand lets go; a following one goes on following
+
+    def _let_go(self, col: int) -> None:
+        if self._gripped[col]:
+            self._gripped[col] = False
+            self.action.inputs[L.U_FINGER_STIFFNESS, col] = 0.0
 
     def _grip(self, col: int) -> None:
         """Hold bell ``col``'s baton at full stroke with a hand-like finger."""
@@ -347,6 +361,7 @@ class Engine:
         u[L.U_FINGER_STIFFNESS, col] = self.midi.hold_stiffness_n_m
         u[L.U_FINGER_DAMPING, col] = 2.0 * math.sqrt(self.midi.hold_stiffness_n_m
                                                      * self._tip_mass_kg[col])
+        self._gripped[col] = True
 
     def _command(self, msg: dict[str, Any]) -> None:
         kind = msg.get("type")
@@ -359,10 +374,13 @@ class Engine:
         cmd = parse_command(msg)
         if isinstance(cmd, ForceCommand):
             col = self._column(cmd.bell)
+            self.pulses.lift(col)  # a force command takes the baton from a following hand
             getattr(self.held, cmd.action)(col, *(
                 (cmd.force_n,) if cmd.action in ("press", "drag") else ()))
-        elif isinstance(cmd, StrokeCommand):
-            self.pulses.stroke(self._column(cmd.bell), cmd.peak_n, cmd.press_s, self.time_s)
+        elif isinstance(cmd, StrokeCommand):  # pressed until the strike, then followed up
+            col = self._column(cmd.bell)
+            self._let_go(col)
+            self.pulses.stroke(col, cmd.peak_n, cmd.press_s, self.time_s)
         elif isinstance(cmd, NoteCommand):
             self._midi("note_on" if cmd.velocity else "note_off", cmd.key, cmd.velocity)
         elif isinstance(cmd, CueCommand):
@@ -394,5 +412,8 @@ class Engine:
 
 
 def make_hello(engine: Engine, token: str, engine_id: str) -> dict[str, Any]:
+    """The engine's hello. Its ``sched`` is the loop's as it stands: None before the loop has
+    run and asked for SCHED_FIFO (an engine dials the server before its warm-up), after which
+    every ``health`` says what the loop got (``loop.sched``), and the server reports that."""
     return hello_message(token, engine_id, engine.instrument.id, engine.bells,
                          engine.config.tick_s, engine.action.dt_s, engine.loop.sched)

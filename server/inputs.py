@@ -2,7 +2,8 @@
 
 - ``Pulses``: stroke-shaped force pulses (a half sine of a peak force over a press time), one per
   bell at a time: from MIDI note-ons, scripted performances, the server's ``stroke`` command and
-  the teacher's haptic cues.
+  the teacher's haptic cues. A stroke's press stops when its bell sounds, and its hand then
+  follows the baton back up for a moment (the follow-through, below).
 - ``HeldForces``: the server's ``force`` commands: ``press`` (ramp to a force and keep it),
   ``hold`` (keep the present force), ``release`` (ramp to zero), ``drag`` (follow a continuously
   updated force).
@@ -21,14 +22,35 @@ from pathlib import Path
 
 import numpy as np
 
+from dynamics import layout as L
+
 RAMP_S = 0.005  # press and release ramps of HeldForces
+
+# The follow-through: after its strike a stroke's hand stays on the baton and follows it back up,
+# a light damped finger that pushes but never pulls (no spring: it holds nothing down). It lets
+# the baton rise at FOLLOW_RISE_M_S and resists anything faster with a damping of the action's
+# tip mass / FOLLOW_TAU_S, so it takes the clapper's rebound and the action comes back to
+# détente too slowly to bounce its clapper back onto the bell; it lifts off after FOLLOW_S.
+FOLLOW_S = 0.25
+FOLLOW_TAU_S = 0.025
+FOLLOW_RISE_M_S = 0.15
+FOLLOW_STIFFNESS_N_M = 1e-6  # the kernel's finger needs a stiffness > 0; this one is nil
+LET_OFF_S = 0.3  # a strike this long after a stroke's press has ended is still that stroke's
 
 
 class Pulses:
     """At most one stroke pulse per bell; a new one replaces the old. A stroke may be held: once
-    past its peak its force does not fall below ``hold_n`` until ``release`` (a key kept down)."""
+    past its peak its force does not fall below ``hold_n`` until ``release`` (a key kept down).
 
-    def __init__(self, n_bells: int) -> None:
+    A stroke's press stops at its strike (``struck``): pressing on into the clapper's kick-back
+    would sound the bell again. Unless held, the hand then follows the baton back up for
+    ``FOLLOW_S``: the action's virtual finger (``fingers``, the action's ``inputs`` array) becomes
+    a damper of ``tip_mass_kg / FOLLOW_TAU_S`` (N·s/m) on anything faster than ``FOLLOW_RISE_M_S``
+    going up, pushing only, which takes the rebound's energy: the clapper does not come back to
+    the bell a second time. ``follow`` (each tick) lifts the finger off when the time is up."""
+
+    def __init__(self, n_bells: int, tip_mass_kg: np.ndarray | None = None,
+                 fingers: np.ndarray | None = None) -> None:
         self.start = np.full(n_bells, -1.0)
         self.peak = np.zeros(n_bells)
         self.press = np.ones(n_bells)
@@ -38,23 +60,78 @@ class Pulses:
         self._phase = np.zeros(n_bells)
         self._active = np.zeros(n_bells, dtype=bool)
         self._check = np.zeros(n_bells, dtype=bool)
+        # the follow-through
+        mass = np.ones(n_bells) if tip_mass_kg is None else np.asarray(tip_mass_kg, dtype=float)
+        self.follow_damping = mass / FOLLOW_TAU_S  # N·s/m
+        self.follow_until = np.full(n_bells, -1.0)  # engine time the finger lifts off (-1: none)
+        self.fingers = fingers  # the action's (N_INPUTS, n_bells) inputs, or None: no fingers
+        self._ended = np.zeros(n_bells, dtype=bool)
+        self._following = np.zeros(n_bells, dtype=bool)
+        self._struck = np.zeros(n_bells, dtype=bool)  # the stroke has had its strike
 
     def stroke(self, index: int, peak_n: float, press_s: float, t_s: float,
-               hold_n: float = 0.0, until_strike: bool = False) -> None:
-        """Start a stroke at ``t_s``. ``until_strike``: the press ends when the bell sounds, as
-        a player's stroke does (no pushing on into the clapper's kick-back)."""
+               hold_n: float = 0.0, until_strike: bool = True) -> None:
+        """Start a stroke at ``t_s`` (a follow-through under way ends: the hand strikes again).
+        ``until_strike`` (the default, every stroke the engine makes): the press ends when the
+        bell sounds, as a player's stroke does, and the follow-through begins; False keeps a
+        whole half sine pressing on through its strike (and no follow-through)."""
+        self.lift(index)
         self.start[index] = t_s
         self.peak[index] = peak_n
         self.press[index] = press_s
         self.hold[index] = hold_n
         self.until_strike[index] = until_strike
+        self._struck[index] = False
 
-    def struck(self, index: int) -> None:
-        """The bell sounded: a stroke pressing until the strike stops pressing (its hold, if
-        any, remains until released)."""
-        if self.until_strike[index]:
-            self.until_strike[index] = False
-            self.start[index] = -1.0  # the rise and fall stop; a hold stays (see value)
+    def stroking(self, index: int, t_s: float) -> bool:
+        """Whether a strike of bell ``index`` at ``t_s`` is its stroke's first (pressing, or just
+        done: the clapper flies on after the press, LET_OFF_S at most)."""
+        start = self.start[index]
+        return bool(not self._struck[index]
+                    and 0.0 <= start <= t_s <= start + self.press[index] + LET_OFF_S)
+
+    def struck(self, index: int, t_s: float, follow: bool = True) -> None:
+        """The bell sounded at ``t_s``. If it was this stroke's first strike and the stroke
+        presses until the strike, the press stops (its hold, if any, remains until released)
+        and, with ``follow`` and no hold, the follow-through begins."""
+        if not self.stroking(index, t_s):
+            return
+        self._struck[index] = True
+        if not self.until_strike[index]:
+            return  # a whole half sine: it presses on
+        self.until_strike[index] = False
+        self.start[index] = -1.0  # the rise and fall stop; a hold stays (see value)
+        u = self.fingers
+        if not follow or self.hold[index] > 0.0 or u is None:
+            return
+        u[L.U_FINGER_TARGET, index] = 0.0
+        u[L.U_FINGER_SPEED, index] = -FOLLOW_RISE_M_S
+        u[L.U_FINGER_STIFFNESS, index] = FOLLOW_STIFFNESS_N_M
+        u[L.U_FINGER_DAMPING, index] = self.follow_damping[index]
+        self.follow_until[index] = t_s + FOLLOW_S
+        self._following[index] = True
+
+    def following(self, index: int) -> bool:
+        return bool(self._following[index])
+
+    def lift(self, index: int) -> None:
+        """End bell ``index``'s follow-through now, if one is under way."""
+        if self._following[index]:
+            self._following[index] = False
+            self.follow_until[index] = -1.0
+            if self.fingers is not None:
+                self.fingers[L.U_FINGER_STIFFNESS, index] = 0.0
+
+    def follow(self, t_s: float) -> None:
+        """Lift off every follow-through whose time is up (each tick; allocates nothing)."""
+        ended = self._ended
+        np.less_equal(self.follow_until, t_s, out=ended)
+        np.logical_and(ended, self._following, out=ended)
+        if ended.any():
+            if self.fingers is not None:
+                np.copyto(self.fingers[L.U_FINGER_STIFFNESS], 0.0, where=ended)
+            np.copyto(self.follow_until, -1.0, where=ended)
+            np.logical_xor(self._following, ended, out=self._following)
 
     def release(self, index: int) -> None:
         """Let go of a held stroke (its rise and fall, if still under way, complete)."""

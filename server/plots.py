@@ -1,8 +1,8 @@
 """Figures for ``carillon simulate ... --plot FILE.png`` (matplotlib, Agg backend: no display).
 
 Imported only when a plot is asked for. Each function takes ``dynamics.analysis`` results in SI
-units, draws tip positions in mm, saves to ``path`` (creating its folder) and returns the
-absolute path it wrote.
+units, draws tip positions in mm (cm for a sweep, as the papers do), saves to ``path`` (creating
+its folder) and returns the absolute path it wrote.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from dynamics.analysis import FreeMotion, StaticCurve, StrikeResponse, Sweep
+    from dynamics.calibrate import SweepLine
 
 
 def _figure(title: str) -> tuple[Figure, Axes]:
@@ -71,15 +72,25 @@ def static_curve(curve: StaticCurve, path: Path, title: str) -> Path:
     return _save(fig, path)
 
 
-def sweep(result: Sweep, curve: StaticCurve, path: Path, title: str) -> Path:
-    """Finger force (N) against tip position both ways, the static curves dashed."""
+def sweep(result: Sweep, curve: StaticCurve, line: SweepLine, path: Path, title: str) -> Path:
+    """Finger force (N) against tip position both ways as points, with each way's regression
+    line (as the papers draw bell 9), the static curves dashed."""
     fig, ax = _figure(f"{title}: sweep")
-    ax.plot(1e3 * result.down_tip_m, result.down_force_n, "-", color="C3", label="down")
-    ax.plot(1e3 * result.up_tip_m, result.up_force_n, "-", color="C0", label="up")
-    _static_lines(ax, curve, "--")
-    ax.set_xlabel("tip travel from détente (mm)")
+    for tips, forces, slope, intercept, color, name in (
+            (result.down_tip_m, result.down_force_n, line.down_slope_n_per_m,
+             line.down_intercept_n, "C3", "down"),
+            (result.up_tip_m, result.up_force_n, line.up_slope_n_per_m, line.up_intercept_n,
+             "C0", "up")):
+        cm = 1e2 * tips
+        ax.plot(cm, forces, "o", ms=3, color=color, alpha=0.6, label=f"{name} stroke")
+        x = np.array([0.0, float(cm.max())])
+        ax.plot(x, intercept + slope * x / 1e2, "-", color=color,
+                label=f"{name}: F = {slope / 1e2:.2f} x + {intercept:.2f} (N, x in cm)")
+    ax.plot(1e2 * curve.tip_m, curve.down_n, "--", color="C3", lw=0.8, label="static, down")
+    ax.plot(1e2 * curve.tip_m, curve.up_n, "--", color="C0", lw=0.8, label="static, up")
+    ax.set_xlabel("tip travel from détente (cm)")
     ax.set_ylabel("force at the baton tip (N)")
-    ax.legend()
+    ax.legend(fontsize=8)
     return _save(fig, path)
 
 

@@ -5,44 +5,66 @@ AudioWorklet for live listening. The worklet must follow these formulas exactly.
 
 The modes of a strike of bell B at impact speed v (m/s) with contact time τ (s)
 -------------------------------------------------------------------------------
-Profile data: ``acoustics.partials`` (name, ratio, top_octave_ratio, level_db,
-slope_db_per_octave, t0_s, b, split), ``acoustics.t60_max_s``, the bell's ``note`` (MIDI m),
-``sound.cents`` (c) and ``sound.t60_s`` (per-partial T60 overrides).
+Profile data: ``acoustics.partials`` (name, ratio, top_octave_ratio, ratio_cents_per_octave,
+level_db, slope_db_per_octave, t0_s, b, t60_min_s, beat_hz, doublet_db), ``acoustics``'s
+t60_max_s, clang_db, clang_modes, clang_t60_s, the bell's ``note`` (MIDI m), ``sound.cents``
+(c), ``sound.t60_s`` (per-partial T60 overrides) and ``sound.seed``.
 
-- Strike note: f_s = 440 · 2^((m − 69)/12 + c/1200) Hz.
+- Strike note: f_s = 440 · 2^((m − 69)/12 + c/1200) Hz; o = log2(f_s / 440 Hz).
 - Top octave: bell B is in the top octave when m_top − m < 12 (m_top: the instrument's highest
   bell by note, so the twelve highest semitones); there a partial uses ``top_octave_ratio`` when
-  it has one, elsewhere ``ratio``. Partial frequency f_p = ratio · f_s.
-- Level (dB against the nominal): L_p = level_db + slope_db_per_octave · log2(f_s / 440 Hz).
+  it has one. Elsewhere its ratio drifts with the bell's size: ratio · 2^(r_c · o / 1200),
+  r_c = ``ratio_cents_per_octave`` (the upper partials of treble bells run flat of a bass
+  bell's). Partial frequency f_p = ratio · f_s.
+- Level (dB against the nominal): L_p = level_db + slope_db_per_octave · o.
 - Decay: T60_p = t0_s · (f_s / 200 Hz)^(−b), replaced by ``sound.t60_s[name]`` when the bell
-  gives one, then min(T60_p, t60_max_s). Amplitude decay rate α_p = ln(1000) / T60_p (1/s).
-- Modes: a partial without ``split`` is one mode at f_p; a split partial (doublet) is two modes,
-  f_p · (1 − split/2) at the partial's level and f_p · (1 + split/2) ``DOUBLET_DB`` (3 dB) lower,
-  both decaying at α_p; they beat at f_p · split.
-- Brightness (contact low-pass): H(f; τ) = 1 / sqrt(1 + (f τ / 0.6)²), a first-order magnitude,
-  −3 dB at 0.6/τ. The level table holds the reference strike, at 1 m/s with the bell's own
-  Hertzian contact τ_ref (``reference_contact_s``: 2.9432 · (m_ball² / k²)^(1/5), m_ball the
-  crank and clapper seen at the ball, k the bell contact stiffness; how ``profiles.generate``
-  sets k). A strike multiplies each mode by G(f) = H(f; τ) / H(f; τ_ref), so at 1 m/s with
-  τ = τ_ref the table holds exactly, and a harder strike (shorter τ ∝ v^(−1/5)) is brighter.
-  When τ is not a real impact (τ ≤ 0, or a resting strike, whose ``contact_s`` is the time until
-  it was declared resting) the Hertzian τ = τ_ref · v^(−1/5) is used.
-- Amplitude (full scale 1): a = ``NOMINAL_AMPLITUDE`` (0.1) · (v / 1 m/s) · 10^(L/20) · G(f):
-  linear in impact speed; at 1 m/s the nominal of every bell starts at 0.1.
+  gives one, then clipped to [t60_min_s, t60_max_s] (treble bells ring longer than the power
+  law says). Amplitude decay rate α_p = ln(1000) / T60_p (1/s).
+- The bell's draws (``bell_draws``): a numpy ``default_rng(seed)``, seed = ``sound.seed``, else
+  1000 · m + B; in this order: for each partial with ``beat_hz`` two uniforms u₁, u₂ in [0, 1):
+  its beat β = lo + (hi − lo) · u₁ (Hz, from ``beat_hz``) and its twin's depth
+  d = lo + (hi − lo) · u₂ (dB, from ``doublet_db``); then for each of the K = ``clang_modes``
+  clang modes k = 0..K−1 three uniforms: ratio CLANG_FROM · (CLANG_TO / CLANG_FROM)^((k + u₁)/K),
+  level clang_db − 10 log10 K + CLANG_SPREAD_DB · (2u₂ − 1) dB against the nominal,
+  T60 = clang_t60_s · (f_s / 200 Hz)^(−CLANG_B) · 2^(u₃ − 1/2), clipped to t60_max_s. Computed
+  here and sent to the browser with the voices: the worklet does not draw.
+- Modes: a partial without ``beat_hz`` is one mode at f_p; a doublet is two sharing the
+  partial's level, with r = 10^(−d/20): f_p − β/2 at 1/(1 + r) of it and f_p + β/2 (its twin,
+  named with a trailing "+") at r/(1 + r), d dB lower, both at α_p; in phase at the strike they
+  sum to the partial's level, and beat at β, (1 + r)/(1 − r) deep. The clang modes ("clang1"...)
+  follow the partials: the dense upper series above the double octave, fading in about a second.
+- Brightness (the contact): a Hertzian impact pushes on the bell with a half-sine of length τ,
+  whose spectrum is |cos(π x) / (1 − 4x²)|, x = f τ: flat, −3 dB at x = 0.6, a first notch at
+  x = 1.5, then lobes under 1/(4x² − 1). The notches move with every strike (a real contact
+  is not an exact half-sine), so the model takes the spectrum up to x = 1 and the lobes'
+  envelope above, which meet there with the same slope: E(x) = cos(π x)/(1 − 4x²) (written
+  (π/2) · sinc(1/2 − x) / (1 + 2x), sinc(y) = sin(π y)/(π y)) for x ≤ 1, 1/(4x² − 1) above.
+  The level table holds the reference strike, at 1 m/s with the bell's own Hertzian contact
+  τ_ref (``reference_contact_s``: 2.9432 · (m_ball² / k²)^(1/5), m_ball the crank and clapper
+  seen at the ball, k the bell contact stiffness). A strike multiplies each mode by
+  G(f) = E(f τ) / E(f τ_ref), so at 1 m/s with τ = τ_ref the table holds exactly. When τ is not
+  a real impact (τ ≤ 0, or a resting strike, whose ``contact_s`` is the time until it was
+  declared resting) the Hertzian τ = τ_ref · v^(−1/5) is used. Where f τ ≫ 1, E ∝ (f τ)^−2 ∝
+  v^(2/5): a mode far above the contact's band grows as v^1.4, 2.4 dB more per doubling of
+  speed than the modes under it (docs/sound.md, "Brightness").
+- Amplitude (full scale 1): a = ``NOMINAL_AMPLITUDE`` (0.1) · (v / 1 m/s) · 10^(L/20) · G(f).
 - Phase φ = 0 (a velocity impulse: each mode starts at zero displacement).
 - Dropped: modes at or above 0.45 × the sample rate, then modes more than 60 dB below the
   strike's loudest remaining mode.
 
 Sound of the strike, from its onset t_k: y(t) = Σ a · exp(−α (t − t_k)) · sin(2π f (t − t_k) + φ).
 
-Splash (the attack), added from the first sample at or after t_k
-----------------------------------------------------------------
-- Length N = round(D · sample rate) samples, D = ``splash_s`` clipped to [0.02, 0.05] s.
+The strike transient ("splash"), added from the first sample at or after t_k
+-------------------------------------------------------------------------------
+The metallic hit: the contact's own burst, shorter and brighter for a harder, shorter contact.
+- Length N = round(D · sample rate) samples, D = ``splash_s`` · τ / τ_ref clipped to
+  [SPLASH_MIN_S, SPLASH_MAX_S] = [0.005, 0.05] s (τ as the strike's modes use it).
 - Noise: seed = (65536 · bell + seq) mod 2³²; for n = 0..N−1, x = (seed · 0x9E3779B1 +
   n · 0x85EBCA77) mod 2³², hashed by lowbias32 (x ^= x >> 16; x *= 0x7feb352d; x ^= x >> 15;
   x *= 0x846ca68b; x ^= x >> 16, all mod 2³²); u_n = x / 2³¹ − 1 in [−1, 1).
-- Band-pass: the RBJ cookbook band-pass biquad (0 dB peak) at f_c = min(f_nominal, 0.45 · rate),
-  Q = ``SPLASH_Q`` (1): w = 2π f_c / rate, α = sin(w) / (2Q), b = (α, 0, −α) / (1 + α),
+- Band-pass: the RBJ cookbook band-pass biquad (0 dB peak) at f_c = min(1/τ, 0.45 · rate)
+  (the top of the contact's band, where E has fallen to a third), Q = ``SPLASH_Q`` (0.7):
+  w = 2π f_c / rate, α = sin(w) / (2Q), b = (α, 0, −α) / (1 + α),
   a = (1, −2 cos w, 1 − α) / (1 + α), from rest: z = biquad(u).
 - Level: g = (a_nom / √2) · 10^(splash_db/20) / rms(z), a_nom the nominal partial's amplitude
   for this strike (its lower mode; the partial of highest level_db if none is "nominal").
@@ -70,7 +92,7 @@ import functools
 import math
 import time
 import wave
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,12 +101,18 @@ import numpy as np
 
 import profiles
 from profiles.params import clapper_inertia
+from profiles.schema import Partial
 
 NOMINAL_AMPLITUDE = 0.1
 """Amplitude (full scale 1) of the nominal of a 1 m/s reference strike."""
-DOUBLET_DB = 3.0
-"""The upper mode of a doublet sits this many dB under the lower."""
-SPLASH_Q = 1.0
+SPLASH_Q = 0.7
+SPLASH_MIN_S = 0.005
+SPLASH_MAX_S = 0.05
+CLANG_FROM = 8.6
+"""The clang's lowest ratio to the strike note (just above the double octave, 8.02)."""
+CLANG_TO = 20.0
+CLANG_SPREAD_DB = 4.0
+CLANG_B = 0.5
 DROP_BELOW_DB = 60.0
 CULL_DB = 80.0
 NYQUIST_SHARE = 0.45
@@ -110,6 +138,15 @@ class Modes:
     decay_per_s: np.ndarray
     phase: np.ndarray
     names: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class BellDraws:
+    """A bell's own draws from its seed: per doublet partial (beat Hz, twin's depth dB), and the
+    clang's modes as (ratio to the strike note, level dB against the nominal, T60 s)."""
+
+    doublets: dict[str, tuple[float, float]]
+    clang: tuple[tuple[float, float, float], ...]
 
 
 @dataclass(frozen=True)
@@ -151,19 +188,53 @@ def reference_contact_s(instrument: profiles.Instrument, bell_number: int) -> fl
     return float(2.9432 * float(m_ball**2 / stiffness**2) ** 0.2)
 
 
+def _partial_t60(p: Partial, bell: profiles.Bell, f_s: float, t60_max: float) -> float:
+    t60 = bell.sound.t60_s.get(p.name, p.t0_s * (f_s / 200.0) ** (-p.b))
+    return float(min(max(t60, p.t60_min_s), t60_max))
+
+
 def t60_s(instrument: profiles.Instrument, bell_number: int, partial: str = "nominal") -> float:
-    """T60 (s) of one partial of a bell: the bell's override or t0·(f_s/200)^-b, clipped."""
+    """T60 (s) of one partial of a bell: the bell's override or t0·(f_s/200)^-b, clipped to
+    [t60_min_s, t60_max_s]."""
     bell = instrument.bells[instrument.bell_index(bell_number)]
     ac = instrument.acoustics
     p = next((p for p in ac.partials if p.name == partial), None)
     if p is None:
         raise KeyError(f"{instrument.id}: no partial {partial!r}")
+    return _partial_t60(p, bell, strike_hz(instrument, bell_number), ac.t60_max_s)
+
+
+def bell_seed(instrument: profiles.Instrument, bell_number: int) -> int:
+    """The seed of a bell's draws: its ``sound.seed``, else 1000 · MIDI note + bell number."""
+    b = instrument.bells[instrument.bell_index(bell_number)]
+    return b.sound.seed if b.sound.seed is not None else 1000 * b.midi + b.bell
+
+
+def bell_draws(instrument: profiles.Instrument, bell_number: int) -> BellDraws:
+    """The bell's doublets and clang, drawn from its seed within the profile's ranges (the
+    module docstring gives the order of the draws)."""
+    ac = instrument.acoustics
+    rng = np.random.default_rng(bell_seed(instrument, bell_number))
+    doublets: dict[str, tuple[float, float]] = {}
+    for p in ac.partials:
+        if p.beat_hz is not None and p.doublet_db is not None:
+            u1, u2 = rng.random(2)
+            (b_lo, b_hi), (d_lo, d_hi) = p.beat_hz, p.doublet_db
+            doublets[p.name] = (float(b_lo + (b_hi - b_lo) * u1),
+                                float(d_lo + (d_hi - d_lo) * u2))
+    k_total = ac.clang_modes
     f_s = strike_hz(instrument, bell_number)
-    return float(min(bell.sound.t60_s.get(p.name, p.t0_s * (f_s / 200.0) ** (-p.b)),
-                     ac.t60_max_s))
+    clang = []
+    for k in range(k_total):
+        u1, u2, u3 = rng.random(3)
+        ratio = CLANG_FROM * (CLANG_TO / CLANG_FROM) ** ((k + u1) / k_total)
+        level = ac.clang_db - 10.0 * math.log10(k_total) + CLANG_SPREAD_DB * (2.0 * u2 - 1.0)
+        t60 = ac.clang_t60_s * (f_s / 200.0) ** (-CLANG_B) * 2.0 ** (u3 - 0.5)
+        clang.append((float(ratio), float(level), float(min(t60, ac.t60_max_s))))
+    return BellDraws(doublets, tuple(clang))
 
 
-VOICES_VERSION = 1
+VOICES_VERSION = 2
 """Version of the ``voices`` document's shape (the browser checks it)."""
 
 
@@ -179,24 +250,34 @@ def voices(instrument: profiles.Instrument) -> dict[str, Any]:
         "instrument": instrument.id,
         "name": instrument.name,
         "model": {
-            "NOMINAL_AMPLITUDE": NOMINAL_AMPLITUDE, "DOUBLET_DB": DOUBLET_DB,
-            "SPLASH_Q": SPLASH_Q, "DROP_BELOW_DB": DROP_BELOW_DB, "CULL_DB": CULL_DB,
+            "NOMINAL_AMPLITUDE": NOMINAL_AMPLITUDE, "SPLASH_Q": SPLASH_Q,
+            "SPLASH_MIN_S": SPLASH_MIN_S, "SPLASH_MAX_S": SPLASH_MAX_S,
+            "DROP_BELOW_DB": DROP_BELOW_DB, "CULL_DB": CULL_DB,
             "NYQUIST_SHARE": NYQUIST_SHARE, "TOP_OCTAVE_SEMITONES": TOP_OCTAVE_SEMITONES,
         },
         "acoustics": {
             "partials": [{"name": p.name, "ratio": p.ratio,
-                          "top_octave_ratio": p.top_octave_ratio, "level_db": p.level_db,
-                          "slope_db_per_octave": p.slope_db_per_octave, "t0_s": p.t0_s,
-                          "b": p.b, "split": p.split} for p in ac.partials],
+                          "top_octave_ratio": p.top_octave_ratio,
+                          "ratio_cents_per_octave": p.ratio_cents_per_octave,
+                          "level_db": p.level_db, "slope_db_per_octave": p.slope_db_per_octave,
+                          "t0_s": p.t0_s, "b": p.b, "t60_min_s": p.t60_min_s}
+                         for p in ac.partials],
             "t60_max_s": ac.t60_max_s, "splash_db": ac.splash_db, "splash_s": ac.splash_s,
             "resting_damping_factor": ac.resting_damping_factor,
         },
-        "bells": [{"bell": b.bell, "note": b.note, "midi": b.midi,
-                   "strike_hz": strike_hz(instrument, b.bell),
-                   "top_octave": in_top_octave(instrument, b.bell),
-                   "reference_contact_s": reference_contact_s(instrument, b.bell),
-                   "t60_s": dict(b.sound.t60_s)} for b in instrument.bells],
+        "bells": [_voice(instrument, b) for b in instrument.bells],
     }
+
+
+def _voice(instrument: profiles.Instrument, b: profiles.Bell) -> dict[str, Any]:
+    draws = bell_draws(instrument, b.bell)
+    return {"bell": b.bell, "note": b.note, "midi": b.midi,
+            "strike_hz": strike_hz(instrument, b.bell),
+            "top_octave": in_top_octave(instrument, b.bell),
+            "reference_contact_s": reference_contact_s(instrument, b.bell),
+            "t60_s": dict(b.sound.t60_s),
+            "doublets": {name: list(d) for name, d in draws.doublets.items()},
+            "clang": [list(c) for c in draws.clang]}
 
 
 def _bell_table(instrument: profiles.Instrument, bell_number: int,
@@ -206,7 +287,7 @@ def _bell_table(instrument: profiles.Instrument, bell_number: int,
     f_s = strike_hz(instrument, bell_number)
     top = in_top_octave(instrument, bell_number)
     octaves = math.log2(f_s / 440.0)
-    doublet = 10.0 ** (-DOUBLET_DB / 20.0)
+    draws = bell_draws(instrument, bell_number)
     freq: list[float] = []
     decay: list[float] = []
     level: list[float] = []
@@ -217,16 +298,20 @@ def _bell_table(instrument: profiles.Instrument, bell_number: int,
             nominal = p
     nominal_level, nominal_hz = 0.0, 0.0
     for p in ac.partials:
-        ratio = p.top_octave_ratio if top and p.top_octave_ratio is not None else p.ratio
+        if top and p.top_octave_ratio is not None:
+            ratio = p.top_octave_ratio
+        else:
+            ratio = p.ratio * 2.0 ** (p.ratio_cents_per_octave * octaves / 1200.0)
         f = ratio * f_s
         lin = 10.0 ** ((p.level_db + p.slope_db_per_octave * octaves) / 20.0)
-        t60 = bell.sound.t60_s.get(p.name, p.t0_s * (f_s / 200.0) ** (-p.b))
-        alpha = _LN1000 / min(t60, ac.t60_max_s)
+        alpha = _LN1000 / _partial_t60(p, bell, f_s, ac.t60_max_s)
         if p is nominal:
             nominal_level, nominal_hz = lin, f
-        if p.split:
-            freq += [f * (1.0 - p.split / 2.0), f * (1.0 + p.split / 2.0)]
-            level += [lin, lin * doublet]
+        if p.name in draws.doublets:
+            beat, depth = draws.doublets[p.name]
+            freq += [f - beat / 2.0, f + beat / 2.0]
+            twin = 10.0 ** (-depth / 20.0)
+            level += [lin / (1.0 + twin), lin * twin / (1.0 + twin)]
             decay += [alpha, alpha]
             names += [p.name, p.name + "+"]
         else:
@@ -234,6 +319,11 @@ def _bell_table(instrument: profiles.Instrument, bell_number: int,
             level.append(lin)
             decay.append(alpha)
             names.append(p.name)
+    for k, (ratio, level_db, t60) in enumerate(draws.clang):
+        freq.append(ratio * f_s)
+        level.append(10.0 ** (level_db / 20.0))
+        decay.append(_LN1000 / t60)
+        names.append(f"clang{k + 1}")
     f_arr = np.array(freq)
     keep = f_arr < NYQUIST_SHARE * sample_rate
     return _BellTable(bell_number, f_arr[keep], np.array(decay)[keep], np.array(level)[keep],
@@ -241,23 +331,42 @@ def _bell_table(instrument: profiles.Instrument, bell_number: int,
                       nominal_level, nominal_hz, reference_contact_s(instrument, bell_number))
 
 
-def _lowpass(f: np.ndarray | float, contact_s: float) -> np.ndarray:
-    return np.asarray(1.0 / np.sqrt(1.0 + (np.asarray(f) * contact_s / 0.6) ** 2))
+def contact_spectrum(f: np.ndarray | float, contact_s: float) -> np.ndarray:
+    """E(f τ): the Hertzian half-sine's spectrum up to f τ = 1, its lobes' envelope above (the
+    module docstring); 1 at f = 0."""
+    x = np.asarray(f, dtype=np.float64) * contact_s
+    d = 0.5 - x
+    main = 0.5 * math.pi * np.sinc(d) / (1.0 + 2.0 * x)
+    with np.errstate(divide="ignore"):
+        lobes = 1.0 / np.maximum(4.0 * x * x - 1.0, 3.0)
+    return np.asarray(np.where(x <= 1.0, main, lobes))
+
+
+def strike_contact_s(table_contact_ref_s: float, velocity_m_s: float, contact_s: float,
+                     resting: bool) -> float:
+    """The contact time a strike's modes use: its own when it is a real impact, else the
+    Hertzian τ_ref · v^(−1/5)."""
+    v = max(float(velocity_m_s), 0.0)
+    if contact_s > 0.0 and not resting:
+        return float(contact_s)
+    return float(table_contact_ref_s * max(v, 1e-6) ** -0.2)
 
 
 def _strike_amps(table: _BellTable, velocity_m_s: float, contact_s: float,
-                 resting: bool) -> tuple[np.ndarray, float]:
-    """Amplitudes of every candidate mode (0 where dropped) and the nominal's amplitude."""
+                 resting: bool) -> tuple[np.ndarray, float, float]:
+    """Amplitudes of every candidate mode (0 where dropped), the nominal's amplitude and the
+    contact time used."""
     v = max(float(velocity_m_s), 0.0)
     tau_ref = table.contact_ref_s
-    tau = contact_s if contact_s > 0.0 and not resting else tau_ref * max(v, 1e-6) ** -0.2
+    tau = strike_contact_s(tau_ref, v, contact_s, resting)
     gain = NOMINAL_AMPLITUDE * v
-    amps = gain * table.level * _lowpass(table.freq_hz, tau) / _lowpass(table.freq_hz, tau_ref)
-    a_nom = float(gain * table.nominal_level * _lowpass(table.nominal_hz, tau)
-                  / _lowpass(table.nominal_hz, tau_ref))
+    amps = gain * table.level * (contact_spectrum(table.freq_hz, tau)
+                                 / contact_spectrum(table.freq_hz, tau_ref))
+    a_nom = float(gain * table.nominal_level * contact_spectrum(table.nominal_hz, tau)
+                  / contact_spectrum(table.nominal_hz, tau_ref))
     if amps.size:
         amps = np.where(amps >= amps.max() * 10.0 ** (-DROP_BELOW_DB / 20.0), amps, 0.0)
-    return amps, a_nom
+    return amps, a_nom, tau
 
 
 def modes_for(instrument: profiles.Instrument, bell_number: int, velocity_m_s: float,
@@ -265,7 +374,7 @@ def modes_for(instrument: profiles.Instrument, bell_number: int, velocity_m_s: f
     """The modes of one strike of ``bell_number`` at ``velocity_m_s`` (m/s) with contact
     ``contact_s`` (s); see the module docstring for every formula."""
     table = _bell_table(instrument, bell_number, sample_rate)
-    amps, _ = _strike_amps(table, velocity_m_s, contact_s, resting)
+    amps, _, _ = _strike_amps(table, velocity_m_s, contact_s, resting)
     on = amps > 0.0
     return Modes(table.freq_hz[on], amps[on], table.decay_per_s[on], np.zeros(int(on.sum())),
                  tuple(n for n, k in zip(table.names, on, strict=True) if k))
@@ -280,20 +389,22 @@ def _lowbias32(x: np.ndarray) -> np.ndarray:
 
 
 def splash(instrument: profiles.Instrument, bell_number: int, seq: int, nominal_amp: float,
-           nominal_hz: float, sample_rate: float = 48000.0) -> np.ndarray:
-    """The attack noise burst of one strike (float64, full scale 1): deterministic in bell and
-    ``seq``; its RMS before the envelope is ``splash_db`` under a sine of ``nominal_amp``."""
+           contact_s: float, sample_rate: float = 48000.0) -> np.ndarray:
+    """The strike transient of one strike (float64, full scale 1) whose contact lasted
+    ``contact_s``: deterministic in bell and ``seq``; its RMS before the envelope is
+    ``splash_db`` under a sine of ``nominal_amp``."""
     # (imported here: scipy.signal takes about a second to import, and the server imports this
     # module at start for ``voices``)
     from scipy.signal import lfilter  # type: ignore[import-untyped]
 
     ac = instrument.acoustics
-    n = max(1, round(min(max(ac.splash_s, 0.02), 0.05) * sample_rate))
+    ratio = contact_s / reference_contact_s(instrument, bell_number)
+    n = max(1, round(min(max(ac.splash_s * ratio, SPLASH_MIN_S), SPLASH_MAX_S) * sample_rate))
     seed = np.array([(65536 * bell_number + seq) % 2**32], dtype=np.uint32)
     idx = np.arange(n, dtype=np.uint32)
     x = _lowbias32(seed * np.uint32(0x9E3779B1) + idx * np.uint32(0x85EBCA77))
     u = x.astype(np.float64) / 2.0**31 - 1.0
-    w = 2.0 * math.pi * min(nominal_hz, NYQUIST_SHARE * sample_rate) / sample_rate
+    w = 2.0 * math.pi * min(1.0 / contact_s, NYQUIST_SHARE * sample_rate) / sample_rate
     alpha = math.sin(w) / (2.0 * SPLASH_Q)
     a0 = 1.0 + alpha
     z = np.asarray(lfilter([alpha / a0, 0.0, -alpha / a0],
@@ -455,7 +566,7 @@ def render(strikes: Iterable[Mapping[str, Any]], instrument: profiles.Instrument
             for s in parsed]
     if duration_s is None:
         end = 0.0
-        for s, (a, _) in zip(parsed, amps, strict=True):
+        for s, (a, _, _) in zip(parsed, amps, strict=True):
             live = a > 0.0
             tail = np.log(a[live] * 1000.0 / a.max()) / tables[s.bell].decay_per_s[live]
             end = max(end, s.t + max(float(np.max(tail, initial=0.0)), 0.05))
@@ -484,7 +595,7 @@ def render(strikes: Iterable[Mapping[str, Any]], instrument: profiles.Instrument
 
 
 def _play(events: list[tuple[int, int, int, int]], parsed: list[_Strike],
-          amps: list[tuple[np.ndarray, float]], tables: dict[int, _BellTable], bank: _Bank,
+          amps: list[tuple[np.ndarray, float, float]], tables: dict[int, _BellTable], bank: _Bank,
           out: np.ndarray, instrument: profiles.Instrument, sr: float) -> None:
     n_total = out.size
     now = 0
@@ -500,7 +611,7 @@ def _play(events: list[tuple[int, int, int, int]], parsed: list[_Strike],
             bank.changed()
             continue
         s = parsed[what]
-        a, a_nom = amps[what]
+        a, a_nom, tau = amps[what]
         lo = bank.offset[s.bell]
         ringing = np.flatnonzero(a > 0.0)
         idx = lo + ringing
@@ -509,7 +620,7 @@ def _play(events: list[tuple[int, int, int, int]], parsed: list[_Strike],
         if not bank.active[idx].all():
             bank.active[idx] = True
             bank.changed()
-        burst = splash(instrument, s.bell, s.seq, a_nom, tables[s.bell].nominal_hz, sr)
+        burst = splash(instrument, s.bell, s.seq, a_nom, tau, sr)
         m = min(burst.size, n_total - n)
         out[n:n + m] += burst[:m].astype(np.float32)
     bank.render(out, now, n_total)
@@ -547,10 +658,12 @@ def synthetic_playing(instrument: profiles.Instrument, seconds: float = 60.0,
             for i, (t, b, v) in enumerate(zip(times, bells, speeds, strict=True))]
 
 
-def realtime_factor(instrument: profiles.Instrument, seconds: float = 60.0) -> float:
-    """Audio seconds rendered per wall-clock second for ``seconds`` of synthetic playing
-    (2 strikes/s over every bell), at 48 kHz."""
+def realtime_factor(instrument: profiles.Instrument, seconds: float = 60.0,
+                    clock: Callable[[], float] = time.perf_counter) -> float:
+    """Audio seconds rendered per second of ``clock`` (wall time; ``time.process_time`` for
+    CPU time, which other tenants of a busy machine do not inflate) for ``seconds`` of
+    synthetic playing (2 strikes/s over every bell), at 48 kHz."""
     strikes = synthetic_playing(instrument, seconds)
-    start = time.perf_counter()
+    start = clock()
     render(strikes, instrument, 48000, duration_s=seconds, t0=0.0)
-    return seconds / (time.perf_counter() - start)
+    return seconds / (clock() - start)

@@ -145,13 +145,13 @@ def test_bell_model_recomputes_modes_for_every_bell(open_page: OpenPage,
         cases.map(([bell, seq, v, rate]) => {
           const v_ = window.carillon.voices;
           const t = M.bellTable(v_, bell, rate);
-          const { nominalAmp } = M.strikeAmps(t, v, 0, false, v_.model);
-          return [...M.splash(v_, bell, seq, nominalAmp, t.nominalHz, rate)];
+          const { nominalAmp, contact } = M.strikeAmps(t, v, 0, false, v_.model);
+          return [...M.splash(v_, bell, seq, nominalAmp, contact, rate)];
         }))""", SPLASHES)
     for (bell, seq, v, rate), got_splash in zip(SPLASHES, splashes, strict=True):
         table = sound._bell_table(inst, bell, float(rate))
-        _, a_nom = sound._strike_amps(table, v, 0.0, False)
-        burst = sound.splash(inst, bell, seq, a_nom, table.nominal_hz, float(rate))
+        _, a_nom, tau = sound._strike_amps(table, v, 0.0, False)
+        burst = sound.splash(inst, bell, seq, a_nom, tau, float(rate))
         assert len(got_splash) == burst.size
         np.testing.assert_allclose(got_splash, burst, rtol=0, atol=1e-12 * np.abs(burst).max())
     # a bell the instrument lacks is named, not guessed
@@ -184,7 +184,8 @@ def test_partial_frequencies_levels_and_decays_agree(open_page: OpenPage,
                 continue  # a doublet's upper mode: searched with its partial
             f = modes.freq_hz[i]
             split = name + "+" in modes.names
-            half = max(3.0, 2.5 * f * 0.0015) if split else 3.0
+            beat = modes.freq_hz[modes.names.index(name + "+")] - f if split else 0.0
+            half = max(3.0, 2.5 * beat)
             (pj, lj), (pp, lp) = peak_near(fj, dbj, f, half), peak_near(fp, dbp, f, half)
             assert abs(pj - pp) <= 0.25 * bin_hz, (bell, v, name, pj, pp)
             assert abs(lj - lp) <= 0.5, (bell, v, name, lj, lp)
@@ -210,18 +211,19 @@ def test_partial_frequencies_levels_and_decays_agree(open_page: OpenPage,
 
 def test_a_doublet_beats_alike(open_page: OpenPage, inst: profiles.Instrument) -> None:
     page = lab(open_page)
-    bell, seconds = 30, 3.5  # C6: the nominal's doublet beats at about 1.7 Hz
+    bell, seconds = 30, 3.5  # C6: its tierce's doublet beats at about 1.2 Hz, deep
     schedule = [strike(bell, 0.02, 1.0)]
     js, py = render_js(page, schedule, seconds), render_py(inst, schedule, seconds)
     assert_same_waveform(js, py, first_cull_s(inst, schedule))
     modes = sound.modes_for(inst, bell, 1.0, 0.0, SR)
-    low, high = modes.names.index("nominal"), modes.names.index("nominal+")
+    low, high = modes.names.index("tierce"), modes.names.index("tierce+")
     f_nom = 0.5 * (modes.freq_hz[low] + modes.freq_hz[high])
     beat_hz = modes.freq_hz[high] - modes.freq_hz[low]
     alpha = modes.decay_per_s[low]
     t = np.arange(js.size) / SR
     sel = (t > 0.2) & (t < 0.02 + math.log(1e-2 / CULL_SHARE) / alpha)  # to 40 dB over culling
-    ratio = 10.0 ** (-sound.DOUBLET_DB / 20.0)
+    ratio = modes.amp[high] / modes.amp[low]
+    assert 0.5 < ratio < 0.95 and beat_hz > 0.8  # a deep, quick beat: the test can see it
     for y in (js, py):
         flat = envelope(y, f_nom, 15.0)[sel] * np.exp(alpha * (t[sel] - 0.02))
         # the beat: the envelope's strongest slow component
@@ -248,23 +250,30 @@ def test_a_resting_clapper_damps_alike(open_page: OpenPage, inst: profiles.Instr
     i = modes.names.index("upper_fourth")  # a single mode, clear of every other bell's
     f, alpha = modes.freq_hz[i], modes.decay_per_s[i]
     factor = inst.acoustics.resting_damping_factor
+    # the fits span 20 dB (damped: it is culled 80 dB under its strike's level, soon) to 40 dB
+    damped_s = 2.3 / (alpha * factor)
+    free_s = min(1.1, 4.6 / alpha)
     for y in (js, py):
-        env = envelope(y, f, 40.0)
+        env = envelope(y, f, 160.0)
         assert decay_rate(env, 0.26, 0.46) == pytest.approx(alpha, rel=0.05)
-        assert decay_rate(env, 0.55, 0.75) == pytest.approx(alpha * factor, rel=0.05)
-        assert decay_rate(env, 1.7, 2.8) == pytest.approx(alpha, rel=0.05)
+        assert decay_rate(env, 0.53, 0.53 + damped_s) == pytest.approx(alpha * factor, rel=0.05)
+        assert decay_rate(env, 1.7, 1.7 + free_s) == pytest.approx(alpha, rel=0.05)
         # while damped the bell loses 60 dB in a tenth of its T60
         assert env[int(0.85 * SR)] < 1e-3 * env[int(0.45 * SR)]
 
 
-def test_the_lab_plays_counts_and_refuses_bad_strikes(open_page: OpenPage) -> None:
+def test_the_lab_plays_counts_and_refuses_bad_strikes(open_page: OpenPage,
+                                                     inst: profiles.Instrument) -> None:
     page = lab(open_page)
     page.select_option("#bell", "28")
     page.click("#strike")
     page.wait_for_function("window.carillon.sound && window.carillon.sound.last.strikes >= 1")
     counts = page.evaluate("window.carillon.sound.counts()")
-    assert counts["strikes"] == 1 and counts["modes"] == 18 and counts["lost"] == 0
-    assert page.locator("#modes tbody tr").count() == 18
+    rate = page.evaluate("window.carillon.sound.context.sampleRate")
+    n_modes = len(sound.modes_for(inst, 28, 0.8, 0.0, rate).names)  # the lab's 0.8 m/s
+    assert n_modes > 20  # partials, doublets and the clang
+    assert counts["strikes"] == 1 and counts["modes"] == n_modes and counts["lost"] == 0
+    assert page.locator("#modes tbody tr").count() == n_modes
     page.evaluate("window.carillon.sound.strike({bell: 1, velocity_m_s: 1.0, contact_s: null})")
     page.wait_for_function("window.carillon.sound.last.strikes >= 2")
     assert page.evaluate("window.carillon.sound.ringing()") == 2

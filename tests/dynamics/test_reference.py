@@ -118,15 +118,20 @@ def _finger_phase(action: Action, state: np.ndarray, n_steps: int) -> tuple[np.n
 
 @pytest.mark.nojit_ok
 def test_virtual_finger(canberra_slice: np.ndarray) -> None:
-    """A finger sweeps each baton down; bell 55's adds to a commanded force. Then bell 28's
-    finger lifts faster than the baton can return, so its force is clipped at zero."""
+    """A finger sweeps each baton down; bell 55's adds to a commanded force. Bell 1's heavy
+    action keeps it pushing all the way; the light batons of bells 28 and 55, flung by its start
+    and falling by their own weight (more than their felt friction), run ahead of it and it
+    stops pushing. Then bell 28's finger lifts faster than the baton can return, so its force is
+    clipped at zero."""
     action = _at_detente(canberra_slice)
     action.press(0.0)
     for b in range(action.n_bells):
         action.follow(b, 0.0, 0.3, 2.0e4, 400.0)
     action.inputs[L.U_FORCE, 2] = 3.0
     state, down = _finger_phase(action, action.state.copy(), 1000)
-    assert (down[1:] > 0.0).all()
+    assert (down[1:100] > 0.0).all()
+    assert (down[1:, 0] > 0.0).all()
+    assert (down[-1, 1:] == 0.0).all()  # ahead of the finger, which cannot pull it back
 
     assert (down[1:, 2] > 3.0).any()
 

@@ -112,7 +112,9 @@ def test_bell_entries_are_minimal(tmp_path: Path, source: str) -> None:
     defaults = _leaves(doc["defaults"])
     for entry in doc["bells"]:
         assert "baton" not in entry, entry["bell"]  # identical across the instrument
-        assert "friction" not in entry and "resting_after_s" not in entry, entry["bell"]
+        assert "resting_after_s" not in entry, entry["bell"]
+        # friction differs by bell only in its breakaway (the pivots' part grows with the load)
+        assert set(entry.get("friction", {})) <= {"breakaway_n"}, entry["bell"]
         repeated = {k for k, v in _leaves(entry).items() if k in defaults and defaults[k] == v}
         assert repeated == set(), f"bell {entry['bell']} repeats defaults: {sorted(repeated)}"
     # and the minimal document still resolves to the same bells

@@ -44,3 +44,15 @@ def test_shipped_document_validates_against_schema() -> None:
         # and the schema's required keys are all present
         assert set(doc) <= set(schema["properties"])
         assert set(schema.get("required", [])) <= set(doc)
+
+
+def test_a_profile_saved_with_the_old_doublet_split_still_loads() -> None:
+    """Profiles saved before doublets were drawn per bell carry ``split`` on their partials:
+    they load, the old field dropped (docs/sound.md, voices version 2)."""
+    doc = json.loads(profiles.dump_json(profiles.load("canberra")))
+    for partial in doc["acoustics"]["partials"]:
+        partial.pop("beat_hz", None)
+        partial.pop("doublet_db", None)
+        partial["split"] = 0.0015
+    inst = profiles.resolve(doc)
+    assert all(p.beat_hz is None for p in inst.acoustics.partials)

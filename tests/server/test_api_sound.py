@@ -110,10 +110,11 @@ def test_the_voices_hold_what_sound_computes(name: str) -> None:
     v = sound.voices(inst)
     assert v["version"] == sound.VOICES_VERSION and v["instrument"] == inst.id
     assert v["model"] == {k: getattr(sound, k) for k in (
-        "NOMINAL_AMPLITUDE", "DOUBLET_DB", "SPLASH_Q", "DROP_BELOW_DB", "CULL_DB",
-        "NYQUIST_SHARE", "TOP_OCTAVE_SEMITONES")}
+        "NOMINAL_AMPLITUDE", "SPLASH_Q", "SPLASH_MIN_S", "SPLASH_MAX_S", "DROP_BELOW_DB",
+        "CULL_DB", "NYQUIST_SHARE", "TOP_OCTAVE_SEMITONES")}
     ac = inst.acoustics
-    assert v["acoustics"]["partials"] == [p.model_dump() for p in ac.partials]
+    drawn = {"beat_hz", "doublet_db"}  # the bells' own draws come per bell instead
+    assert v["acoustics"]["partials"] == [p.model_dump(exclude=drawn) for p in ac.partials]
     for key in ("t60_max_s", "splash_db", "splash_s", "resting_damping_factor"):
         assert v["acoustics"][key] == getattr(ac, key)
     assert [b["bell"] for b in v["bells"]] == [b.bell for b in inst.bells]
@@ -122,6 +123,11 @@ def test_the_voices_hold_what_sound_computes(name: str) -> None:
         assert entry["top_octave"] == sound.in_top_octave(inst, bell.bell)
         assert entry["reference_contact_s"] == sound.reference_contact_s(inst, bell.bell)
         assert entry["t60_s"] == bell.sound.t60_s
+        draws = sound.bell_draws(inst, bell.bell)
+        assert entry["doublets"] == {k: list(d) for k, d in draws.doublets.items()}
+        assert entry["clang"] == [list(c) for c in draws.clang]
+        assert len(entry["clang"]) == ac.clang_modes
+        assert set(entry["doublets"]) == {p.name for p in ac.partials if p.beat_hz}
         assert (entry["note"], entry["midi"]) == (bell.note, bell.midi)
     assert sum(b["top_octave"] for b in v["bells"]) == len(
         {b.midi for b in inst.bells if max(x.midi for x in inst.bells) - b.midi < 12})

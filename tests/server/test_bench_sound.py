@@ -7,7 +7,8 @@ import json
 
 import pytest
 
-from server import bench_sound
+import profiles
+from server import bench_sound, sound
 from server.cli import main
 
 
@@ -21,8 +22,11 @@ def test_a_short_run(capsys: pytest.CaptureFixture[str]) -> None:
     b, py = doc["browser"], doc["python"]
     assert (b["render_s"], b["sample_rate"], b["headroom"]) == (0.5, 48000, 1.5)
     assert [r["strikes"] for r in b["rows"]] == [3, 6]
+    canberra = profiles.load("canberra")
+    per_bell = [len(sound.modes_for(canberra, k, 1.0, 0.0).names) for k in range(1, 7)]
+    assert min(per_bell) >= 28  # partials, doublets and the clang
     for r in b["rows"]:
-        assert r["modes"] == 18 * r["strikes"]  # copies of Canberra's low bells: 18 modes each
+        assert r["modes"] == sum(per_bell[:r["strikes"]])  # copies of Canberra's low bells
         assert r["modes_at_end"] == r["modes"]  # all still ringing after 0.5 s
         assert r["worklet_wall_s"] > 0 and r["worklet_ratio"] == pytest.approx(
             0.5 / r["worklet_wall_s"])
@@ -30,7 +34,8 @@ def test_a_short_run(capsys: pytest.CaptureFixture[str]) -> None:
         assert r["worklet_cpu_s"] >= 0 and r["peer_cpu_s"] >= 0  # (10 ms ticks: may read 0)
     assert b["max_strikes_realtime"] in (0, 3, 6)
     m = b["merged"]
-    assert (m["strikes"], m["bells"]) == (240, 55) and 0 < m["modes_at_end"] <= 55 * 18
+    every = sum(len(sound.modes_for(canberra, k, 1.0, 0.0).names) for k in range(1, 56))
+    assert (m["strikes"], m["bells"]) == (240, 55) and 0 < m["modes_at_end"] <= every
     assert m["worklet_ratio"] > 0
     # (b): a recording of real strikes, rendered
     assert py["notes"] == 9 and py["strikes"] >= 9 and py["strikes_heard"] >= py["strikes"]
@@ -40,7 +45,7 @@ def test_a_short_run(capsys: pytest.CaptureFixture[str]) -> None:
     assert len(py["render_walls_s"]) == 2 and min(py["render_walls_s"]) > 0
     assert py["factor"] == pytest.approx(py["duration_s"] / py["render_wall_s"])
     assert py["cpu_factor"] == pytest.approx(py["duration_s"] / py["render_cpu_s"])
-    assert doc["targets"] == {"strikes_realtime": 60, "python_factor": 50}
+    assert doc["targets"] == {"strikes_realtime": 200, "python_factor": 50}
     assert doc["machine"].split()[1] == "cpu,"
 
 

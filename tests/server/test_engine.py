@@ -102,7 +102,8 @@ def test_bad_commands_get_an_error_and_change_nothing(running: Running) -> None:
 def test_a_profile_change_applies_without_a_restart(running: Running,
                                                     canberra: profiles.Instrument) -> None:
     doc = json.loads(profiles.dump_json(canberra))
-    doc["defaults"]["friction"]["breakaway_n"] = 0.5
+    for bell in doc["bells"]:  # each bell's own breakaway (a law of its weight, issue 14)
+        bell.setdefault("friction", {})["breakaway_n"] = 0.5
     running.engine.submit({"type": "profile", "profile": doc})
     assert running.wait_for(lambda: any(ev["type"] == "profile_applied"
                                         for ev in running.events))
@@ -215,6 +216,46 @@ def test_a_dropped_link_loses_no_strike(
     assert server.link.counters.connections >= 2
 
 
+def test_the_room_reports_the_scheduler_the_loop_got(
+        canberra: profiles.Instrument, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The engine dials the server (its hello) before its loop asks for SCHED_FIFO: the hello
+    says nothing of it, and once the loop has it, ``welcome.engine.sched`` says what
+    ``health.loop.sched`` says. (SCHED_FIFO granted is stood in for: no real-time thread.)"""
+    from server import rtloop
+    from tests.server.inprocess import serve
+
+    monkeypatch.setattr(rtloop, "request_fifo", lambda: "fifo")
+    monkeypatch.setattr(rtloop, "drop_fifo", lambda: None)
+    with serve(tmp_path) as site:
+        room = site.room()
+        url, token = site.call(lambda: (room.link.url, room.link.token))
+        engine = Engine(canberra, EngineConfig(realtime=True))
+        client = LinkClient(url, make_hello(engine, token, "engine-test"), engine.submit)
+        engine.link = client
+        thread = threading.Thread(target=engine.run, daemon=True)
+        early = site.peer("teacher")
+        late = None
+        try:
+            assert early.wait_for("welcome")["engine"]["connected"] is False
+            client.start()
+            hello = early.wait_for("engine", lambda m: m["connected"])
+            assert hello["sched"] is None  # not "other": the loop has not asked yet
+            thread.start()
+            health = early.wait_for("health", lambda m: m["loop"]["sched"] is not None)
+            assert health["loop"]["sched"] == "fifo"
+            late = site.peer("teacher")
+            assert late.wait_for("welcome")["engine"]["sched"] == "fifo"
+            assert site.call(room.engine_status)["sched"] == "fifo"  # GET /api/rooms's
+        finally:
+            engine.stop()
+            if thread.is_alive():
+                thread.join(5.0)
+            client.stop()
+            early.close()
+            if late is not None:
+                late.close()
+
+
 def test_a_wrong_token_is_refused(canberra: profiles.Instrument) -> None:
     with ThreadedLinkServer(TOKEN) as server:
         engine = Engine(canberra, EngineConfig(realtime=False))
@@ -304,3 +345,90 @@ def test_a_held_midi_key_keeps_the_baton_down_until_note_off(
     finally:
         engine.stop()
         r.thread.join(5.0)
+
+
+def _play(canberra: profiles.Instrument, start: Any, seconds: float = 3.0) -> Engine:
+    """A fresh engine (not real time) ticked by hand: ``start(engine)``, then ``seconds``."""
+    engine = Engine(canberra, EngineConfig(realtime=False))
+    engine.warm_up()
+    start(engine)
+    for _ in range(round(seconds / engine.config.tick_s)):
+        engine.tick()
+    return engine
+
+
+FOLLOWED_BELLS = (7, 9, 13, 15)  # where the bouncing action sent the clapper back (issue 14)
+
+
+@pytest.mark.parametrize("factor", [1.5, 3.0, 6.0])
+def test_every_stroke_sounds_its_bell_once(canberra: profiles.Instrument,
+                                           factor: float) -> None:
+    """After the strike the hand follows the baton up (a light damped finger, 0.25 s): the
+    clapper's rebound, bounced off the détente stop, does not come back to the bell. Strokes
+    of 0.1 and 0.2 s at ``factor`` × the bell's sounding threshold, and MIDI note-ons whose
+    peak is ``factor`` × the holding force (1.5: the softest note-on, 2.5 ×), all sound once,
+    and every follow-through has lifted off by the end."""
+    from dynamics.analysis import sounding_thresholds
+
+    params = canberra.params()
+    cols = [canberra.bell_index(b) for b in FOLLOWED_BELLS]
+    keys = {k["bell"]: k["key_midi"] for k in profiles.keyboard(canberra)}
+    plays: list[tuple[str, Any]] = []
+    for press in (0.1, 0.2):
+        peaks = [factor * float(sounding_thresholds(params, c, np.array([press]))[0])
+                 for c in cols]
+
+        def strokes(engine: Engine, press: float = press, peaks: list[float] = peaks) -> None:
+            for bell, peak in zip(FOLLOWED_BELLS, peaks, strict=True):
+                engine.submit({"type": "stroke", "bell": bell, "peak_n": peak,
+                               "press_s": press})
+        plays.append((f"{press} s stroke", strokes))
+    velocity = max(1, round((factor - 2.5) / 3.5 * 127))  # peak = (2.5 + 3.5 v/127) × hold
+
+    def notes(engine: Engine) -> None:
+        for bell in FOLLOWED_BELLS:
+            engine.note_on(keys[bell], velocity)
+    plays.append((f"note-on {velocity}", notes))
+    wrong = []
+    for name, start in plays:
+        strikes: list[dict[str, Any]] = []
+        engine = _play(canberra, lambda e, start=start, heard=strikes.append: (
+            e.strike_listeners.append(heard), start(e)))
+        for bell in FOLLOWED_BELLS:
+            mine = [round(s["velocity_m_s"], 3) for s in strikes if s["bell"] == bell]
+            if len(mine) != 1:
+                wrong.append(f"bell {bell}, {name}: {mine}")
+        assert {s["bell"] for s in strikes} <= set(FOLLOWED_BELLS)
+        assert (engine.action.inputs[L.U_FINGER_STIFFNESS, cols] == 0.0).all()
+    assert not wrong, wrong
+
+
+def test_a_new_stroke_or_force_takes_the_baton_from_a_following_hand(
+        canberra: profiles.Instrument) -> None:
+    col = canberra.bell_index(28)
+    strikes: list[dict[str, Any]] = []
+
+    def start(e: Engine) -> None:
+        e.strike_listeners.append(strikes.append)
+        e.submit({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
+
+    engine = _play(canberra, start, 0.15)
+    assert len(strikes) == 1 and engine.pulses.following(col)
+    assert engine.action.inputs[L.U_FINGER_STIFFNESS, col] > 0.0
+    engine.submit({"type": "force", "bell": 28, "action": "press", "force_n": 5.0})
+    engine.tick()
+    assert not engine.pulses.following(col)
+    assert engine.action.inputs[L.U_FINGER_STIFFNESS, col] == 0.0
+    engine.submit({"type": "force", "bell": 28, "action": "release"})
+    for _ in range(1500):
+        engine.tick()
+    engine.submit({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
+    for _ in range(150):
+        engine.tick()
+    assert len(strikes) == 2 and engine.pulses.following(col)
+    engine.submit({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
+    engine.tick()
+    assert not engine.pulses.following(col)  # the hand strikes again: it presses, not follows
+    for _ in range(1500):
+        engine.tick()
+    assert len(strikes) == 3 and engine.action.inputs[L.U_FINGER_STIFFNESS, col] == 0.0

@@ -117,7 +117,9 @@ def disagreements(loop: Loop, canberra: profiles.Instrument, rel: float) -> list
         pure = pure_first_strikes(params, canberra.bell_index(bell), mine, 3.0)
         assert pure, bell
         played = [s["velocity_m_s"] for s in loop.strikes if s["bell"] == bell]
-        if len(played) != len(pure) or any(got != pytest.approx(want, rel=rel)
+        # within rel, or 1 mm/s for a clapper's soft rebound (the calibrated action bounces:
+        # a 0.02 m/s touch moves by a few tenths of a mm/s with the device's force estimate)
+        if len(played) != len(pure) or any(got != pytest.approx(want, rel=rel, abs=1e-3)
                                            for got, want in zip(played, pure, strict=True)):
             out.append(f"bell {bell}: played {played}, the model {pure}")
     return out

@@ -118,7 +118,9 @@ def test_late_joiner_gets_welcome_then_the_state(served: ServeProcess) -> None:
         holds = {b["bell"]: b["hold_force_n"] for b in welcome["instrument"]["bells"]}
         # the force to hold each baton at full stroke: tens of N at the bass, a few at the top
         assert 40.0 < holds[1] < 150.0 and 0.5 < holds[55] < 5.0
-        assert all(holds[b] > holds[55] for b in range(1, 50))
+        # the forward-sprung bells (1-27) all above the top; the spring-less 28-34 hold below
+        # the return-sprung top bells, whose springs resist at full stroke (issue 14's laws)
+        assert all(holds[b] > holds[55] for b in range(1, 28))
         late.close()
     finally:
         first.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 import wave
 from pathlib import Path
 from typing import Any
@@ -55,10 +56,15 @@ def decay_rate(env: np.ndarray, t_from: float, t_to: float) -> float:
 def test_render_is_the_sum_of_the_modes(inst: profiles.Instrument) -> None:
     s = strike(28, v=0.4, contact=0.0006)
     y = sound.render([s], inst, SR, duration_s=3.0)
-    ref = direct(sound.modes_for(inst, 28, 0.4, 0.0006), y.size)
+    modes = sound.modes_for(inst, 28, 0.4, 0.0006)
+    ref = direct(modes, y.size)
     after_splash = int(0.05 * SR)
+    first_cull = int(math.log(10 ** (sound.CULL_DB / 20)) / modes.decay_per_s.max() * SR)
     assert y.dtype == np.float32
-    assert np.abs(y - ref)[after_splash:].max() < 1e-5 * np.abs(ref).max()
+    assert np.abs(y - ref)[after_splash:first_cull].max() < 1e-5 * np.abs(ref).max()
+    # then a mode 80 dB under its start may be dropped: within the culling step
+    culled = 10 ** (-sound.CULL_DB / 20) * modes.amp.sum()
+    assert np.abs(y - ref)[first_cull:].max() < 1e-5 * np.abs(ref).max() + culled
     assert np.abs(y - ref)[:after_splash].max() > 1e-4  # the splash is there, at the start
 
 
@@ -70,11 +76,12 @@ def test_partial_frequencies_match_the_ratios(inst: profiles.Instrument) -> None
     freq = np.fft.rfftfreq(4 * y.size, 1.0 / SR)
     modes = sound.modes_for(inst, bell, 1.0, 0.0)
     found = 0
+    octaves = math.log2(f_s / 440.0)
     for p in inst.acoustics.partials:
         if p.name not in modes.names:
             continue
-        expect = p.ratio * f_s
-        width = max(2.0, expect * (p.split or 0.0))
+        expect = p.ratio * 2 ** (p.ratio_cents_per_octave * octaves / 1200) * f_s
+        width = 2.0  # a doublet's two modes are under 2 Hz apart
         near = np.abs(freq - expect) <= 20.0
         peak = freq[near][np.argmax(spec[near])]
         assert abs(peak - expect) <= width, (p.name, peak, expect)
@@ -87,9 +94,14 @@ def test_top_octave_uses_its_ratios(inst: profiles.Instrument) -> None:
     assert sound.in_top_octave(inst, top) and not sound.in_top_octave(inst, top - 12)
     assert sound.in_top_octave(inst, top - 11)
     m = sound.modes_for(inst, top - 3, 1.0, 0.0)
-    sq = m.freq_hz[m.names.index("superquint")]
+    low, high = m.freq_hz[m.names.index("superquint")], m.freq_hz[m.names.index("superquint+")]
     f_s = sound.strike_hz(inst, top - 3)
-    assert sq / f_s == pytest.approx(2.92 * (1 - 0.001 / 2))
+    assert (low + high) / 2 / f_s == pytest.approx(2.85)  # the top octave's own, measured ratio
+    below = sound.modes_for(inst, top - 12, 1.0, 0.0)  # elsewhere: 2.975, drifting flat
+    f_below = sound.strike_hz(inst, top - 12)
+    mean = below.freq_hz[[below.names.index("superquint"), below.names.index("superquint+")]]
+    assert mean.mean() / f_below == pytest.approx(
+        2.975 * 2 ** (-6.0 * math.log2(f_below / 440) / 1200))
 
 
 def test_level_is_linear_in_velocity(inst: profiles.Instrument) -> None:
@@ -123,13 +135,17 @@ def test_reference_strike_has_the_table_levels(inst: profiles.Instrument) -> Non
     bell = 20
     m = sound.modes_for(inst, bell, 1.0, sound.reference_contact_s(inst, bell))
     f_s = sound.strike_hz(inst, bell)
-    nominal = m.amp[m.names.index("nominal")]
+    # a doublet's two modes share its level: in phase at the strike they sum to it
+    nominal = m.amp[m.names.index("nominal")] + m.amp[m.names.index("nominal+")]
     assert nominal == pytest.approx(sound.NOMINAL_AMPLITUDE)
     p = next(p for p in inst.acoustics.partials if p.name == "tierce")
     level = p.level_db + p.slope_db_per_octave * math.log2(f_s / 440.0)
-    assert 20 * math.log10(m.amp[m.names.index("tierce")] / nominal) == pytest.approx(level)
-    assert 20 * math.log10(m.amp[m.names.index("tierce+")] / nominal) == pytest.approx(
-        level - sound.DOUBLET_DB)
+    tierce, twin = m.amp[m.names.index("tierce")], m.amp[m.names.index("tierce+")]
+    assert 20 * math.log10((tierce + twin) / nominal) == pytest.approx(level)
+    _, depth = sound.bell_draws(inst, bell).doublets["tierce"]
+    assert 20 * math.log10(tierce / twin) == pytest.approx(depth)
+    lo, hi = p.doublet_db or (0.0, 0.0)
+    assert lo <= depth <= hi
 
 
 def test_decay_matches_t60(inst: profiles.Instrument) -> None:
@@ -181,8 +197,10 @@ def test_resting_strike_damps_the_earlier_ringing(inst: profiles.Instrument) -> 
     slowest = m.decay_per_s.min()  # the hum: after 0.5 s damped it has lost (factor-1)·α·0.5
     bound = math.exp(-(factor - 1) * slowest * 0.5)
     assert np.sqrt(np.mean(damped[after] ** 2)) < 1.1 * bound * np.sqrt(np.mean(free[after] ** 2))
-    # another bell is not damped: bells add linearly
-    assert np.abs(play(first, rest, other) - damped - play(other)).max() < 1e-6
+    # another bell is not damped: bells add linearly (to within the culling step: a mode 80 dB
+    # under its start may leave at another block's end when other bells' events cut the blocks)
+    step = 10 ** (-sound.CULL_DB / 20) * sound.modes_for(inst, 30, 1.0, 0.0004).amp.sum()
+    assert np.abs(play(first, rest, other) - damped - play(other)).max() < 1e-6 + step
 
 
 def test_explicit_damping_interval(inst: profiles.Instrument) -> None:
@@ -205,9 +223,11 @@ def test_later_strikes_add_to_the_ringing(inst: profiles.Instrument) -> None:
 
 
 def test_doublet_beats_at_the_split(inst: profiles.Instrument) -> None:
-    bell = 45  # a small bell: the hum's doublet beats at about 2 Hz
+    bell = 30  # its tierce's doublet beats at about 1.2 Hz, deep
     m = sound.modes_for(inst, bell, 1.0, 0.0)
-    lo, hi = m.freq_hz[m.names.index("hum")], m.freq_hz[m.names.index("hum+")]
+    lo, hi = m.freq_hz[m.names.index("tierce")], m.freq_hz[m.names.index("tierce+")]
+    beat, _ = sound.bell_draws(inst, bell).doublets["tierce"]
+    assert hi - lo == pytest.approx(beat) and beat > 0.8
     y = sound.render([strike(bell, v=1.0)], inst, SR, duration_s=4.0).astype(np.float64)
     env = np.abs(band(y, (lo + hi) / 2, 20.0))
     t = np.arange(env.size) / SR
@@ -218,7 +238,7 @@ def test_doublet_beats_at_the_split(inst: profiles.Instrument) -> None:
     freq = np.fft.rfftfreq(16 * residual.size, 1.0 / SR)
     beat = freq[1:][np.argmax(spec[1:])]
     assert beat == pytest.approx(hi - lo, rel=0.05)
-    assert residual.max() - residual.min() > 1.0  # deep modulation (3 dB doublet)
+    assert residual.max() - residual.min() > 1.0  # deep modulation
 
 
 def test_drops_modes_above_nyquist_share_and_quiet_ones(inst: profiles.Instrument) -> None:
@@ -232,11 +252,12 @@ def test_drops_modes_above_nyquist_share_and_quiet_ones(inst: profiles.Instrumen
 
 
 def test_splash_is_deterministic_and_at_its_level(inst: profiles.Instrument) -> None:
-    a = sound.splash(inst, 10, 7, 0.1, 660.0)
-    b = sound.splash(inst, 10, 7, 0.1, 660.0)
-    c = sound.splash(inst, 10, 8, 0.1, 660.0)
+    tau = sound.reference_contact_s(inst, 10)
+    a = sound.splash(inst, 10, 7, 0.1, tau)
+    b = sound.splash(inst, 10, 7, 0.1, tau)
+    c = sound.splash(inst, 10, 8, 0.1, tau)
     assert np.array_equal(a, b) and not np.array_equal(a, c)
-    assert a.size == round(inst.acoustics.splash_s * SR)
+    assert a.size == round(inst.acoustics.splash_s * SR)  # at the reference contact
     env = (1 - np.arange(a.size) / a.size) ** 2
     rms = np.sqrt(np.mean((a / env)[:-1] ** 2))
     assert 20 * np.log10(rms / (0.1 / math.sqrt(2))) == pytest.approx(
@@ -244,6 +265,23 @@ def test_splash_is_deterministic_and_at_its_level(inst: profiles.Instrument) -> 
     r1 = sound.render([strike(10, seq=3)], inst, SR, duration_s=0.5)
     r2 = sound.render([strike(10, seq=3)], inst, SR, duration_s=0.5)
     assert np.array_equal(r1, r2)
+
+
+def test_a_shorter_contact_makes_a_shorter_brighter_strike(inst: profiles.Instrument) -> None:
+    tau = sound.reference_contact_s(inst, 10)
+
+    def centroid(y: np.ndarray) -> float:
+        spec = np.abs(np.fft.rfft(y, 8192)) ** 2
+        return float(np.sum(np.fft.rfftfreq(8192, 1 / SR) * spec) / spec.sum())
+
+    soft = sound.splash(inst, 10, 7, 0.1, tau * 1.25)
+    hard = sound.splash(inst, 10, 7, 0.1, tau / 1.25)
+    assert soft.size == round(inst.acoustics.splash_s * 1.25 * SR)
+    assert hard.size == round(inst.acoustics.splash_s / 1.25 * SR)
+    assert centroid(hard) > 1.3 * centroid(soft)
+    # bounded: never under 5 ms nor over 50 ms
+    assert sound.splash(inst, 10, 7, 0.1, tau / 100).size == round(0.005 * SR)
+    assert sound.splash(inst, 10, 7, 0.1, tau * 100).size == round(0.05 * SR)
 
 
 def test_default_duration_rings_out(inst: profiles.Instrument) -> None:
@@ -264,6 +302,7 @@ def test_write_wav(tmp_path: Path, inst: profiles.Instrument) -> None:
 
 
 def test_realtime_factor(inst: profiles.Instrument) -> None:
-    # the full benchmark is a minute; a shorter run keeps the suite fast (and a loaded
-    # machine far from the bound)
-    assert sound.realtime_factor(inst, seconds=15.0) > 20.0
+    # the full benchmark is a minute; a shorter run keeps the suite fast. CPU time: a busy
+    # machine's other tenants inflate the wall clock (about 100x per CPU second here)
+    sound.render([strike(1)], inst, SR, duration_s=0.1)  # imports scipy.signal: not timed
+    assert sound.realtime_factor(inst, seconds=15.0, clock=time.process_time) > 20.0

@@ -2,10 +2,11 @@
 // of one strike and its splash, computed from the room's voices (GET /api/rooms/{room}/sound,
 // server.sound.voices). Pure functions: no DOM, no audio nodes; imported by the AudioWorklet
 // (bell_worklet.js) and by pages. Each function follows its Python namesake line for line
-// (_bell_table, _strike_amps, modes_for, splash), in float64 like numpy, so the two agree to
-// rounding.
+// (_bell_table, contact_spectrum, _strike_amps, modes_for, splash), in float64 like numpy, so
+// the two agree to rounding. What the model draws from each bell's seed (its doublets and
+// clang) comes drawn, in the voices.
 
-export const VOICES_VERSION = 1;
+export const VOICES_VERSION = 2;
 const LN1000 = Math.log(1000.0);
 
 // Throws an Error naming what is wrong with a voices document; returns it when usable.
@@ -15,8 +16,8 @@ export function checkVoices(voices) {
   if (voices.version !== VOICES_VERSION) {
     throw new Error(`${where}: version ${voices.version}, this page reads version ${VOICES_VERSION}`);
   }
-  for (const key of ["NOMINAL_AMPLITUDE", "DOUBLET_DB", "SPLASH_Q", "DROP_BELOW_DB", "CULL_DB",
-    "NYQUIST_SHARE", "TOP_OCTAVE_SEMITONES"]) {
+  for (const key of ["NOMINAL_AMPLITUDE", "SPLASH_Q", "SPLASH_MIN_S", "SPLASH_MAX_S",
+    "DROP_BELOW_DB", "CULL_DB", "NYQUIST_SHARE", "TOP_OCTAVE_SEMITONES"]) {
     if (!Number.isFinite(voices.model?.[key])) throw new Error(`${where}: model.${key} is missing`);
   }
   const ac = voices.acoustics;
@@ -27,7 +28,8 @@ export function checkVoices(voices) {
     if (!Number.isFinite(ac[key])) throw new Error(`${where}: acoustics.${key} is missing`);
   }
   ac.partials.forEach((p, i) => {
-    for (const key of ["ratio", "level_db", "slope_db_per_octave", "t0_s", "b"]) {
+    for (const key of ["ratio", "ratio_cents_per_octave", "level_db", "slope_db_per_octave",
+      "t0_s", "b", "t60_min_s"]) {
       if (!Number.isFinite(p[key])) throw new Error(`${where}: acoustics.partials[${i}].${key} is missing`);
     }
   });
@@ -36,6 +38,10 @@ export function checkVoices(voices) {
     for (const key of ["bell", "strike_hz", "reference_contact_s"]) {
       if (!Number.isFinite(b[key])) throw new Error(`${where}: bells[${i}].${key} is missing`);
     }
+    if (!b.doublets || typeof b.doublets !== "object") {
+      throw new Error(`${where}: bells[${i}].doublets is missing`);
+    }
+    if (!Array.isArray(b.clang)) throw new Error(`${where}: bells[${i}].clang is missing`);
   });
   return voices;
 }
@@ -64,8 +70,8 @@ export function bellTable(voices, bellNumber, sampleRate) {
   const fs = voice.strike_hz;
   const top = Boolean(voice.top_octave);
   const octaves = Math.log2(fs / 440.0);
-  const doublet = 10.0 ** (-model.DOUBLET_DB / 20.0);
   const overrides = voice.t60_s || {};
+  const doublets = voice.doublets;
   const nominal = nominalPartial(ac.partials);
   const freq = [];
   const decay = [];
@@ -75,16 +81,18 @@ export function bellTable(voices, bellNumber, sampleRate) {
   let nominalHz = 0.0;
   for (const p of ac.partials) {
     const ratio = top && p.top_octave_ratio !== null && p.top_octave_ratio !== undefined
-      ? p.top_octave_ratio : p.ratio;
+      ? p.top_octave_ratio : p.ratio * 2.0 ** (p.ratio_cents_per_octave * octaves / 1200.0);
     const f = ratio * fs;
     const lin = 10.0 ** ((p.level_db + p.slope_db_per_octave * octaves) / 20.0);
     const t60 = Object.prototype.hasOwnProperty.call(overrides, p.name)
       ? overrides[p.name] : p.t0_s * (fs / 200.0) ** (-p.b);
-    const alpha = LN1000 / Math.min(t60, ac.t60_max_s);
+    const alpha = LN1000 / Math.min(Math.max(t60, p.t60_min_s), ac.t60_max_s);
     if (p === nominal) { nominalLevel = lin; nominalHz = f; }
-    if (p.split) {
-      freq.push(f * (1.0 - p.split / 2.0), f * (1.0 + p.split / 2.0));
-      level.push(lin, lin * doublet);
+    if (Object.prototype.hasOwnProperty.call(doublets, p.name)) {
+      const [beat, depth] = doublets[p.name];
+      const twin = 10.0 ** (-depth / 20.0);
+      freq.push(f - beat / 2.0, f + beat / 2.0);
+      level.push(lin / (1.0 + twin), lin * twin / (1.0 + twin));
       decay.push(alpha, alpha);
       names.push(p.name, `${p.name}+`);
     } else {
@@ -94,6 +102,12 @@ export function bellTable(voices, bellNumber, sampleRate) {
       names.push(p.name);
     }
   }
+  voice.clang.forEach(([ratio, levelDb, t60], k) => {
+    freq.push(ratio * fs);
+    level.push(10.0 ** (levelDb / 20.0));
+    decay.push(LN1000 / t60);
+    names.push(`clang${k + 1}`);
+  });
   const keep = freq.map((f) => f < model.NYQUIST_SHARE * sampleRate);
   const pick = (xs) => xs.filter((_, i) => keep[i]);
   return {
@@ -103,10 +117,17 @@ export function bellTable(voices, bellNumber, sampleRate) {
   };
 }
 
-// The contact's low-pass magnitude H(f; tau) = 1 / sqrt(1 + (f tau / 0.6)^2).
-export function lowpass(f, contactS) {
-  const x = f * contactS / 0.6;
-  return 1.0 / Math.sqrt(1.0 + x * x);
+// The Hertzian contact's spectrum E(f tau) (server.sound.contact_spectrum): the half-sine's
+// cos(pi x) / (1 - 4x^2) up to x = f tau = 1, written (pi/2) sinc(1/2 - x) / (1 + 2x) as numpy's
+// sinc computes it; its lobes' envelope 1 / (4x^2 - 1) above.
+export function contactSpectrum(f, contactS) {
+  const x = f * contactS;
+  if (x <= 1.0) {
+    const d = 0.5 - x;
+    const y = Math.PI * (d === 0 ? 1.0e-20 : d);
+    return 0.5 * Math.PI * (Math.sin(y) / y) / (1.0 + 2.0 * x);
+  }
+  return 1.0 / Math.max(4.0 * x * x - 1.0, 3.0);
 }
 
 // The contact time a strike's modes use: its own contact when it is a real impact, else the
@@ -116,8 +137,8 @@ export function strikeContact(table, velocity, contactS, resting) {
   return contactS > 0.0 && !resting ? contactS : table.contactRef * Math.max(v, 1e-6) ** -0.2;
 }
 
-// Amplitudes of every candidate mode of a table (0 where dropped) and the nominal's amplitude
-// (server.sound._strike_amps). `dropBelowDb` is the model's DROP_BELOW_DB.
+// Amplitudes of every candidate mode of a table (0 where dropped), the nominal's amplitude and
+// the contact time used (server.sound._strike_amps).
 export function strikeAmps(table, velocity, contactS, resting, model) {
   const v = Math.max(velocity, 0.0);
   const tauRef = table.contactRef;
@@ -128,16 +149,16 @@ export function strikeAmps(table, velocity, contactS, resting, model) {
   let loudest = -Infinity;
   for (let i = 0; i < n; i++) {
     const f = table.freq[i];
-    amps[i] = gain * table.level[i] * lowpass(f, tau) / lowpass(f, tauRef);
+    amps[i] = gain * table.level[i] * (contactSpectrum(f, tau) / contactSpectrum(f, tauRef));
     if (amps[i] > loudest) loudest = amps[i];
   }
-  const nominalAmp = gain * table.nominalLevel * lowpass(table.nominalHz, tau)
-    / lowpass(table.nominalHz, tauRef);
+  const nominalAmp = gain * table.nominalLevel * contactSpectrum(table.nominalHz, tau)
+    / contactSpectrum(table.nominalHz, tauRef);
   if (n) {
     const floor = loudest * 10.0 ** (-model.DROP_BELOW_DB / 20.0);
     for (let i = 0; i < n; i++) if (!(amps[i] >= floor)) amps[i] = 0.0;
   }
-  return { amps, nominalAmp };
+  return { amps, nominalAmp, contact: tau };
 }
 
 // The modes of one strike (server.sound.modes_for): {freq, amp, decay, phase, names}; typed
@@ -172,20 +193,24 @@ export function lowbias32(x) {
   return (x ^ (x >>> 16)) >>> 0;
 }
 
-// Samples in a splash burst at this rate.
-export function splashLength(voices, sampleRate) {
-  const d = Math.min(Math.max(voices.acoustics.splash_s, 0.02), 0.05);
+// Samples in a strike transient at this rate, for a contact of `contactS` on this bell.
+export function splashLength(voices, bellNumber, contactS, sampleRate) {
+  const { model } = voices;
+  const ratio = contactS / voiceOf(voices, bellNumber).reference_contact_s;
+  const d = Math.min(Math.max(voices.acoustics.splash_s * ratio, model.SPLASH_MIN_S),
+    model.SPLASH_MAX_S);
   return Math.max(1, roundHalfEven(d * sampleRate));
 }
 
-// The attack noise burst of one strike (server.sound.splash): Float64Array, full scale 1,
-// deterministic in bell and seq; its RMS before the envelope is splash_db under a sine of
-// `nominalAmp`.
-export function splash(voices, bellNumber, seq, nominalAmp, nominalHz, sampleRate = 48000) {
+// The strike transient of one strike whose contact lasted `contactS` (server.sound.splash):
+// Float64Array, full scale 1, deterministic in bell and seq; its RMS before the envelope is
+// splash_db under a sine of `nominalAmp`.
+export function splash(voices, bellNumber, seq, nominalAmp, contactS, sampleRate = 48000) {
   const { model } = voices;
-  const n = splashLength(voices, sampleRate);
+  const n = splashLength(voices, bellNumber, contactS, sampleRate);
   const seed = (((65536 * bellNumber + seq) % 2 ** 32) + 2 ** 32) % 2 ** 32;
-  const w = 2.0 * Math.PI * Math.min(nominalHz, model.NYQUIST_SHARE * sampleRate) / sampleRate;
+  const w = 2.0 * Math.PI * Math.min(1.0 / contactS, model.NYQUIST_SHARE * sampleRate)
+    / sampleRate;
   const alpha = Math.sin(w) / (2.0 * model.SPLASH_Q);
   const a0 = 1.0 + alpha;
   const b0 = alpha / a0;

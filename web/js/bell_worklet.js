@@ -2,10 +2,12 @@
 //
 // Each mode of a bell is one resonator X (complex, float64): a strike adds a·e^(λ·frac) to it
 // (frac: the part of a sample between the strike's onset and its first sample, so a strike lands
-// on its exact sample and phase), every sample the output takes Im X and X ← X·e^λ with
-// λ = (−α + 2πif)/rate. A bell's modes share frequency and decay across strikes, so a bell's
-// later strikes add to its resonators (the model is linear): at most bells × modes resonators
-// ring, however many strikes. While a clapper rests on its bell, that bell's resonators use
+// on its exact sample and phase), every sample the output takes Im X and X ← X·z with
+// z = e^λ, λ = (−α + 2πif)/rate. The bank keeps X as the pair (p, q) = (Im X, Im X/z), on
+// which the step is real: Im(X z) = 2 Re z · p − |z|² · q (two multiplies a sample, not four);
+// a strike, a damping change and culling go through X itself (xOf, setX). A bell's modes share
+// frequency and decay across strikes, so a bell's later strikes add to its resonators (the
+// model is linear): at most bells × modes resonators ring, however many strikes. While a clapper rests on its bell, that bell's resonators use
 // λ with α × resting_damping_factor: a resting strike damps from its onset + contact_s until
 // the bell's next strike. A resonator is culled once 80 dB (CULL_DB) under its level just after
 // the last strike that fed it. Each strike also adds its splash (bell_model.splash) from its
@@ -54,10 +56,11 @@ class BellBank extends AudioWorkletProcessor {
     const old = this.cap ? this : null;
     const f64 = (name) => { const a = new Float64Array(capacity); if (old) a.set(old[name]); return a; };
     const i32 = (name) => { const a = new Int32Array(capacity); if (old) a.set(old[name]); return a; };
-    this.xr = f64("xr"); this.xi = f64("xi");  // state
-    this.fr = f64("fr"); this.fi = f64("fi");  // e^λ ringing freely
-    this.dr = f64("dr"); this.di = f64("di");  // e^λ damped by a resting clapper
+    this.p = f64("p"); this.q = f64("q");  // state: Im X, Im X/z
+    this.fr = f64("fr"); this.fi = f64("fi");  // z ringing freely
+    this.dr = f64("dr"); this.di = f64("di");  // z damped by a resting clapper
     this.cr = f64("cr"); this.ci = f64("ci");  // the one in use
+    this.c1 = f64("c1"); this.c2 = f64("c2");  // its 2 Re z and |z|²
     this.alpha = f64("alpha"); this.omega = f64("omega");  // α (1/s, free) and 2πf/rate
     this.floor2 = f64("floor2");  // |X|² under which the slot is culled
     this.slotBell = i32("slotBell"); this.slotMode = i32("slotMode"); this.slotGen = i32("slotGen");
@@ -140,9 +143,25 @@ class BellBank extends AudioWorkletProcessor {
     for (const b of this.bells.values()) { b.strikes = 0; b.slotsOn = 0; b.damped = false; b.token++; }
   }
 
+  // The resonator's X = (re, im) from its (p, q) and the z in use.
+  xOf(s) {
+    const zr = this.cr[s]; const zi = this.ci[s];
+    const im = this.p[s];
+    return [(im * zr - this.q[s] * (zr * zr + zi * zi)) / zi, im];
+  }
+
+  // Sets the resonator's X = (re, im) under the z in use (and its coefficients).
+  setX(s, re, im) {
+    const zr = this.cr[s]; const zi = this.ci[s];
+    const z2 = zr * zr + zi * zi;
+    this.c1[s] = 2 * zr; this.c2[s] = z2;
+    this.p[s] = im;
+    this.q[s] = (im * zr - re * zi) / z2;
+  }
+
   // A slot leaves the bank (the caller removes it from the active list).
   release(s) {
-    this.xr[s] = 0; this.xi[s] = 0;
+    this.p[s] = 0; this.q[s] = 0;
     const b = this.bells.get(this.slotBell[s]);
     if (b) {
       if (b.slots && this.slotGen[s] === b.gen && b.slots[this.slotMode[s]] === s) {
@@ -161,7 +180,11 @@ class BellBank extends AudioWorkletProcessor {
     const [srcR, srcI] = damped ? [this.dr, this.di] : [this.fr, this.fi];
     for (let j = 0; j < this.nActive; j++) {
       const s = this.active[j];
-      if (slotBell[s] === number) { cr[s] = srcR[s]; ci[s] = srcI[s]; }
+      if (slotBell[s] === number) {
+        const [re, im] = this.xOf(s);
+        cr[s] = srcR[s]; ci[s] = srcI[s];
+        this.setX(s, re, im);
+      }
     }
   }
 
@@ -201,7 +224,8 @@ class BellBank extends AudioWorkletProcessor {
     }
     const velocity = Number(msg.velocity_m_s) || 0;
     const { table } = b;
-    const { amps, nominalAmp } = strikeAmps(table, velocity, contact, resting, this.voices.model);
+    const { amps, nominalAmp, contact: tau } = strikeAmps(table, velocity, contact, resting,
+      this.voices.model);
     const frac = frame - exact;
     let added = false;
     for (let i = 0; i < amps.length; i++) {
@@ -212,16 +236,17 @@ class BellBank extends AudioWorkletProcessor {
       const alpha = b.damped ? this.alpha[s] * this.dampFactor : this.alpha[s];
       const mag = a * Math.exp(-alpha * frac / this.rate);
       const ph = this.omega[s] * frac;
-      this.xr[s] += mag * Math.cos(ph);
-      this.xi[s] += mag * Math.sin(ph);
-      this.floor2[s] = (this.xr[s] ** 2 + this.xi[s] ** 2) * this.cullFactor2;
+      const [re0, im0] = this.xOf(s);
+      const re = re0 + mag * Math.cos(ph);
+      const im = im0 + mag * Math.sin(ph);
+      this.setX(s, re, im);
+      this.floor2[s] = (re * re + im * im) * this.cullFactor2;
       added = true;
     }
     if (added) b.strikes += 1;
     if (nominalAmp > 0) {
       const seq = Number.isInteger(msg.seq) ? msg.seq : 0;
-      const buf = Float32Array.from(splash(this.voices, number, seq, nominalAmp, table.nominalHz,
-        this.rate));
+      const buf = Float32Array.from(splash(this.voices, number, seq, nominalAmp, tau, this.rate));
       this.splashes.push({ buf, pos: 0, start: frame });
     }
   }
@@ -240,7 +265,7 @@ class BellBank extends AudioWorkletProcessor {
     this.cr[s] = b.damped ? this.dr[s] : this.fr[s];
     this.ci[s] = b.damped ? this.di[s] : this.fi[s];
     this.alpha[s] = alpha; this.omega[s] = omega;
-    this.xr[s] = 0; this.xi[s] = 0;
+    this.setX(s, 0, 0);
     this.slotBell[s] = number; this.slotMode[s] = i; this.slotGen[s] = b.gen;
     b.slots[i] = s;
     b.slotsOn += 1;
@@ -248,44 +273,47 @@ class BellBank extends AudioWorkletProcessor {
     return s;
   }
 
-  // Every ringing resonator into acc[k0, k1): four at a time (four independent chains).
+  // Every ringing resonator into acc[k0, k1): four at a time (four independent chains), each
+  // sample out = p, then (p, q) ← (c1·p − c2·q, p).
   ring(k0, k1) {
-    const { acc, active, xr: XR, xi: XI, cr: CR, ci: CI } = this;
+    const { acc, active, p: P, q: Q, c1: C1, c2: C2 } = this;
     const n = this.nActive;
     let j = 0;
     for (; j + 4 <= n; j += 4) {
       const s0 = active[j]; const s1 = active[j + 1]; const s2 = active[j + 2]; const s3 = active[j + 3];
-      let r0 = XR[s0]; let i0 = XI[s0]; const m0 = CR[s0]; const n0 = CI[s0];
-      let r1 = XR[s1]; let i1 = XI[s1]; const m1 = CR[s1]; const n1 = CI[s1];
-      let r2 = XR[s2]; let i2 = XI[s2]; const m2 = CR[s2]; const n2 = CI[s2];
-      let r3 = XR[s3]; let i3 = XI[s3]; const m3 = CR[s3]; const n3 = CI[s3];
+      let p0 = P[s0]; let q0 = Q[s0]; const a0 = C1[s0]; const b0 = C2[s0];
+      let p1 = P[s1]; let q1 = Q[s1]; const a1 = C1[s1]; const b1 = C2[s1];
+      let p2 = P[s2]; let q2 = Q[s2]; const a2 = C1[s2]; const b2 = C2[s2];
+      let p3 = P[s3]; let q3 = Q[s3]; const a3 = C1[s3]; const b3 = C2[s3];
       for (let k = k0; k < k1; k++) {
-        acc[k] += (i0 + i1) + (i2 + i3);
-        const t0 = r0 * m0 - i0 * n0; i0 = r0 * n0 + i0 * m0; r0 = t0;
-        const t1 = r1 * m1 - i1 * n1; i1 = r1 * n1 + i1 * m1; r1 = t1;
-        const t2 = r2 * m2 - i2 * n2; i2 = r2 * n2 + i2 * m2; r2 = t2;
-        const t3 = r3 * m3 - i3 * n3; i3 = r3 * n3 + i3 * m3; r3 = t3;
+        acc[k] += (p0 + p1) + (p2 + p3);
+        const t0 = a0 * p0 - b0 * q0; q0 = p0; p0 = t0;
+        const t1 = a1 * p1 - b1 * q1; q1 = p1; p1 = t1;
+        const t2 = a2 * p2 - b2 * q2; q2 = p2; p2 = t2;
+        const t3 = a3 * p3 - b3 * q3; q3 = p3; p3 = t3;
       }
-      XR[s0] = r0; XI[s0] = i0; XR[s1] = r1; XI[s1] = i1;
-      XR[s2] = r2; XI[s2] = i2; XR[s3] = r3; XI[s3] = i3;
+      P[s0] = p0; Q[s0] = q0; P[s1] = p1; Q[s1] = q1;
+      P[s2] = p2; Q[s2] = q2; P[s3] = p3; Q[s3] = q3;
     }
     for (; j < n; j++) {
       const s = active[j];
-      let r = XR[s]; let i = XI[s]; const m = CR[s]; const q = CI[s];
+      let p = P[s]; let q = Q[s]; const a = C1[s]; const b = C2[s];
       for (let k = k0; k < k1; k++) {
-        acc[k] += i;
-        const t = r * m - i * q; i = r * q + i * m; r = t;
+        acc[k] += p;
+        const t = a * p - b * q; q = p; p = t;
       }
-      XR[s] = r; XI[s] = i;
+      P[s] = p; Q[s] = q;
     }
   }
 
   cull() {
-    const { active, xr, xi, floor2 } = this;
+    const { active, floor2, p, q, cr, ci } = this;
     let j = 0;
     while (j < this.nActive) {
       const s = active[j];
-      if (xr[s] * xr[s] + xi[s] * xi[s] < floor2[s]) {
+      const zr = cr[s]; const zi = ci[s]; const im = p[s];  // X, as xOf (no allocation)
+      const re = (im * zr - q[s] * (zr * zr + zi * zi)) / zi;
+      if (re * re + im * im < floor2[s]) {
         this.release(s);
         active[j] = active[--this.nActive];
       } else {
