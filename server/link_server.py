@@ -47,7 +47,8 @@ class LinkCounters:
     bad_messages: int = 0
     refused: int = 0
     connections: int = 0
-    last_seq: int = 0
+    last_seq: int = 0  # the latest strike number held of the present engine run
+    runs: int = 1  # engine runs served (a restarted engine is a new run, numbered from 1)
     hellos: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -115,6 +116,12 @@ class LinkServer:
             await self._engine.close(4409, "replaced by a newer engine connection")
         self._engine = ws
         self.counters.connections += 1
+        previous = self.counters.hellos[-1] if self.counters.hellos else None
+        if previous is not None and previous.get("engine") != hello.get("engine"):
+            # another engine run (a restart): it numbers its strikes from 1 again; held
+            # numbers are the old run's, which would drop the new run's first strikes
+            self.counters.runs += 1
+            self.counters.last_seq = 0
         self.counters.hellos.append({k: v for k, v in hello.items() if k != "token"})
         await ws.send(dumps({"type": "welcome", "resend_from": self.counters.last_seq + 1}))
         self.sink.connected(hello)

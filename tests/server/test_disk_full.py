@@ -60,7 +60,7 @@ def served(request: pytest.FixtureRequest, tmp_path: Path
         if full_disk:
             data = stack.enter_context(small_disk(tmp_path / "disk"))
             s = ServeProcess(data, "--no-viser", "--no-realtime", secret=SECRET)
-        else:  # files up to 120 kB: the profiles (~50 kB) fit, a 160 kB one does not
+        else:  # files up to 120 kB: the profiles fit, one with 160 kB more of notes does not
             data = tmp_path / "data"
             s = ServeProcess(data, "--no-viser", "--no-realtime", secret=SECRET,
                              file_size_limit=120_000)
@@ -84,13 +84,14 @@ def check(s: ServeProcess, data: Path, full_disk: bool, api: httpx.Client) -> No
     before = stored.read_bytes()
     filler = fill(data) if full_disk else None
     # a bigger file than the disk has room for (or than the server may write)
-    edited["notes"] = [*edited["notes"], "re-hung in 2026 " * 10_000]
+    notes = list(edited["notes"])  # (each note at most 2,000 characters, 100 notes)
+    edited["notes"] = [*notes, *["re-hung in 2026 " * 124] * 80]
     r = api.put("/api/profiles/tower", json=edited)
     assert r.status_code == 507, r.text
     assert "disk is full" in r.json()["detail"] and "as it was" in r.json()["detail"]
     assert stored.read_bytes() == before  # the old version, to the byte
     assert api.get("/api/profiles/tower/versions").json() == []  # and not kept twice
-    assert api.get("/api/profiles/tower").json()["notes"] == edited["notes"][:-1]
+    assert api.get("/api/profiles/tower").json()["notes"] == notes
     leftovers = [p.name for p in (data / "profiles").rglob(".*") if p.is_file()]
     assert leftovers == []  # no temporary file left behind
 
@@ -108,7 +109,7 @@ def check(s: ServeProcess, data: Path, full_disk: bool, api: httpx.Client) -> No
     if filler is not None:
         filler.unlink()
     else:
-        edited["notes"][-1] = "re-hung in 2026"
+        edited["notes"] = [*notes, "re-hung in 2026"]
     r = api.put("/api/profiles/tower", json=edited)
     assert r.status_code == 200, r.text
     assert stored.read_bytes() != before

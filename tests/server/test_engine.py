@@ -216,6 +216,33 @@ def test_a_dropped_link_loses_no_strike(
     assert server.link.counters.connections >= 2
 
 
+def test_a_restarted_engine_is_heard_from_its_first_strike(
+        canberra: profiles.Instrument) -> None:
+    """A new engine run numbers its strikes from 1 again: none of them may be taken for a
+    resend of the old run's (they were dropped as duplicates up to the old run's count)."""
+    with ThreadedLinkServer(TOKEN) as server:
+        for run, bells in (("engine-1", (28, 29, 30)), ("engine-2", (31,))):
+            engine = Engine(canberra, EngineConfig(realtime=False))
+            client = LinkClient(server.url, make_hello(engine, TOKEN, run), engine.submit)
+            engine.link = client
+            r = Running(engine)
+            client.start()
+            r.thread.start()
+            try:
+                assert client.connected.wait(5.0)
+                for k, bell in enumerate(bells):
+                    engine.submit({"type": "stroke", "bell": bell, "peak_n": 14.0,
+                                   "press_s": 0.1})
+                    assert r.wait_for(lambda k=k, r=r: len(r.strikes) > k, 5.0)
+                assert server.wait_for(lambda c=client: c.unacked == 0, 5.0)
+            finally:
+                engine.stop()
+                r.thread.join(5.0)
+                client.stop()
+        assert [m["bell"] for m, _ in server.strikes] == [28, 29, 30, 31]
+        assert server.link.counters.duplicates == 0 and server.link.counters.runs == 2
+
+
 def test_the_room_reports_the_scheduler_the_loop_got(
         canberra: profiles.Instrument, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The engine dials the server (its hello) before its loop asks for SCHED_FIFO: the hello
