@@ -165,8 +165,9 @@ def test_a_recording_is_listed_and_reviewed_with_the_same_views(open_page: OpenP
     review = page.evaluate("window.carillon.review")
     assert review["strikes"] >= 1 and review["frames"] > 10 and review["force"] == "recorded"
     stroke_seen = loops["strokes"][0]
-    # the tip force the recording kept (the stroke's half-sine of 30 N, sampled by the trace)
-    assert_goes_down_and_back(stroke_seen, min_depth_m=0.03, min_force_n=15.0)
+    # the tip force the recording kept: the stroke's half-sine toward 30 N, sampled by the
+    # trace, until the bell sounds (the press ends there, the hand following the baton up)
+    assert_goes_down_and_back(stroke_seen, min_depth_m=0.03, min_force_n=3.0)  # frames ~60 Hz
     assert stroke_seen["velocity_m_s"] == pytest.approx(strike["velocity_m_s"], rel=1e-9)
     assert page.evaluate(f"window.carillon.velocities[{bell}]") == pytest.approx(
         strike["velocity_m_s"], rel=1e-9)
