@@ -23,6 +23,7 @@ from playwright.sync_api import Page
 
 import profiles
 from server import sound
+from server.sound_survey import envelope  # (at this file's SR, 48 kHz)
 from tests.browser.conftest import OpenPage
 
 SR = 48000
@@ -102,15 +103,6 @@ def peak_near(freq: np.ndarray, db: np.ndarray, f_hz: float, half_hz: float
     shift = 0.5 * (a - c) / (a - 2 * b + c) if a - 2 * b + c != 0 else 0.0
     step = freq[1] - freq[0]
     return float(freq[k] + shift * step), float(b - 0.25 * (a - c) * shift)
-
-
-def envelope(y: np.ndarray, f_hz: float, half_hz: float) -> np.ndarray:
-    """|analytic signal| of ``y`` in a Hann-shaped band of ±``half_hz`` around ``f_hz``."""
-    spec = np.fft.fft(y)
-    f = np.fft.fftfreq(y.size, 1.0 / SR)
-    x = np.clip(np.abs(f - f_hz) / half_hz, 0.0, 1.0)
-    mask = np.where(f > 0, 0.5 + 0.5 * np.cos(np.pi * x), 0.0)
-    return np.asarray(np.abs(np.fft.ifft(2.0 * spec * mask)))
 
 
 def decay_rate(env: np.ndarray, t_from: float, t_to: float) -> float:
