@@ -40,9 +40,14 @@ chromium:
 		exit 1; \
 	fi
 
+# Two workers (this is a 2-core machine; `make test WORKERS=1` for one), each test file on one
+# worker so that a module's server starts once. The tests wait for events, never for durations,
+# so they hold on a busy machine and beside another run.
+WORKERS ?= 2
+
 test: $(STAMP) chromium
-	$(PY) -m pytest -q
-	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -m nojit_ok tests/dynamics
+	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile
+	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -n $(WORKERS) -m nojit_ok tests/dynamics
 
 bench: $(STAMP) chromium
 	$(VENV)/bin/carillon bench dynamics
@@ -53,9 +58,12 @@ bench: $(STAMP) chromium
 screenshots: $(STAMP) chromium
 	$(VENV)/bin/carillon screenshots
 
+LINTED := dynamics hw_bridge server profiles tests
+
 lint: $(STAMP)
-	$(VENV)/bin/ruff check dynamics hw_bridge server
-	$(VENV)/bin/mypy dynamics hw_bridge server
+	$(VENV)/bin/ruff format --check $(LINTED)
+	$(VENV)/bin/ruff check $(LINTED)
+	$(VENV)/bin/mypy $(LINTED)
 
 clean:
 	rm -rf $(VENV) build data *.egg-info

@@ -25,7 +25,7 @@ def _column(params: np.ndarray, index: int) -> np.ndarray:
     check_params(params)
     if not 0 <= index < params.shape[1]:
         raise ValueError(f"bell column {index} is outside 0..{params.shape[1] - 1}")
-    return np.ascontiguousarray(params[:, index:index + 1])
+    return np.ascontiguousarray(params[:, index : index + 1])
 
 
 @dataclass(frozen=True)
@@ -101,9 +101,15 @@ def static_curve(params: np.ndarray, index: int, n_points: int = 41) -> StaticCu
         fric[k] = friction_n(p, 0, float(a))
         last = eq
     return StaticCurve(
-        tip_m=angles * tip, down_n=static + fric, up_n=static - fric,
-        break_force_n=float(static[0] + fric[0]), hold_force_n=float(static[-1] + fric[-1]),
-        baton_rad=full, crank_rad=last.crank_rad, clapper_rad=last.clapper_rad(p, 0))
+        tip_m=angles * tip,
+        down_n=static + fric,
+        up_n=static - fric,
+        break_force_n=float(static[0] + fric[0]),
+        hold_force_n=float(static[-1] + fric[-1]),
+        baton_rad=full,
+        crank_rad=last.crank_rad,
+        clapper_rad=last.clapper_rad(p, 0),
+    )
 
 
 def clapper_hold_force_n(params: np.ndarray, index: int, with_spring: bool = True) -> float:
@@ -121,8 +127,9 @@ def spring_share(params: np.ndarray, index: int) -> float:
     return float((without - with_spring) / without) if without != 0.0 else 0.0
 
 
-def at_rest(params: np.ndarray, baton_rad: float = 0.0, dt_s: float = REALTIME_STEP_S,
-             columns: int = 1) -> Action:
+def at_rest(
+    params: np.ndarray, baton_rad: float = 0.0, dt_s: float = REALTIME_STEP_S, columns: int = 1
+) -> Action:
     """An ``Action`` of ``columns`` copies of a one-bell ``params``, each at rest at
     ``baton_rad`` (held there by whatever force balances it)."""
     wide = np.repeat(params, columns, axis=1)
@@ -153,8 +160,13 @@ def tip_mass_kg(params: np.ndarray, index: int) -> float:
     return float((p[L.P_BATON_INERTIA] + j * gear * gear) / p[L.P_BATON_TIP_ARM] ** 2)
 
 
-def sweep(params: np.ndarray, index: int, speed_m_s: float, dt_s: float = REALTIME_STEP_S,
-          n_points: int = 60) -> Sweep:
+def sweep(
+    params: np.ndarray,
+    index: int,
+    speed_m_s: float,
+    dt_s: float = REALTIME_STEP_S,
+    n_points: int = 60,
+) -> Sweep:
     """Drive the tip from détente to full stroke and back at ``speed_m_s`` (m/s) with a stiff,
     critically damped virtual finger (a spring gauge pulled at constant speed, easing in over the
     first tenth of each way), recording its force against the tip position both ways."""
@@ -197,8 +209,13 @@ class FreeMotion:
     settle_s: float
 
 
-def free_motion(params: np.ndarray, index: int, duration_s: float = 8.0,
-                sample_s: float = 1e-3, dt_s: float = REALTIME_STEP_S) -> FreeMotion:
+def free_motion(
+    params: np.ndarray,
+    index: int,
+    duration_s: float = 8.0,
+    sample_s: float = 1e-3,
+    dt_s: float = REALTIME_STEP_S,
+) -> FreeMotion:
     """Hold bell ``index`` still at full stroke, then let go."""
     if not duration_s > 0.0:
         raise ValueError(f"duration_s must be > 0, got {duration_s}")
@@ -242,10 +259,16 @@ def press_pulse(peak_n: np.ndarray, press_s: np.ndarray, t_s: float) -> np.ndarr
     return np.where(t_s < press_s, peak_n * np.sin(np.pi * phase), 0.0)
 
 
-def first_impacts(params: np.ndarray, index: int, peak_n: np.ndarray, press_s: np.ndarray,
-                  dt_s: float = REALTIME_STEP_S, settle_s: float = 0.4,
-                  after_s: float | None = None, previous_n: np.ndarray | float = 0.0
-                  ) -> np.ndarray:
+def first_impacts(
+    params: np.ndarray,
+    index: int,
+    peak_n: np.ndarray,
+    press_s: np.ndarray,
+    dt_s: float = REALTIME_STEP_S,
+    settle_s: float = 0.4,
+    after_s: float | None = None,
+    previous_n: np.ndarray | float = 0.0,
+) -> np.ndarray:
     """Impact velocity (m/s) of the first strike of each press (0 if none), all simulated at once
     as columns of one ``Action``.
 
@@ -278,10 +301,16 @@ def first_impacts(params: np.ndarray, index: int, peak_n: np.ndarray, press_s: n
     return velocity
 
 
-def sounding_thresholds(params: np.ndarray, index: int, press_times_s: np.ndarray,
-                        dt_s: float = REALTIME_STEP_S, rel_tol: float = 0.01,
-                        max_force_n: float = 5e3, after_s: float | None = None,
-                        previous_n: np.ndarray | float = 0.0) -> np.ndarray:
+def sounding_thresholds(
+    params: np.ndarray,
+    index: int,
+    press_times_s: np.ndarray,
+    dt_s: float = REALTIME_STEP_S,
+    rel_tol: float = 0.01,
+    max_force_n: float = 5e3,
+    after_s: float | None = None,
+    previous_n: np.ndarray | float = 0.0,
+) -> np.ndarray:
     """For each press time (s), the smallest peak force (N) of a half-sine press that makes the
     clapper strike (``inf`` above ``max_force_n``): a bisection run for all press times at once,
     eight candidates per press a round. ``after_s`` and ``previous_n`` (one per press time, or
@@ -292,8 +321,15 @@ def sounding_thresholds(params: np.ndarray, index: int, press_times_s: np.ndarra
     prev = np.broadcast_to(np.asarray(previous_n, dtype=np.float64), press.shape).copy()
 
     def impacts(cand: np.ndarray, rows: np.ndarray, per: int) -> np.ndarray:
-        return first_impacts(params, index, cand, np.repeat(press[rows], per), dt_s,
-                             after_s=after_s, previous_n=np.repeat(prev[rows], per))
+        return first_impacts(
+            params,
+            index,
+            cand,
+            np.repeat(press[rows], per),
+            dt_s,
+            after_s=after_s,
+            previous_n=np.repeat(prev[rows], per),
+        )
 
     curve = static_curve(params, index, n_points=9)
     start = max(2.0 * float(curve.down_n.max()), 1.0)
@@ -325,8 +361,13 @@ def sounding_thresholds(params: np.ndarray, index: int, press_times_s: np.ndarra
     return np.where(sounds, hi, np.inf)
 
 
-def strike_response(params: np.ndarray, index: int, peak_forces_n: np.ndarray,
-                    press_times_s: np.ndarray, dt_s: float = REALTIME_STEP_S) -> StrikeResponse:
+def strike_response(
+    params: np.ndarray,
+    index: int,
+    peak_forces_n: np.ndarray,
+    press_times_s: np.ndarray,
+    dt_s: float = REALTIME_STEP_S,
+) -> StrikeResponse:
     """Impact velocity over a grid of peak forces × press times, and the sounding thresholds."""
     forces = np.asarray(peak_forces_n, dtype=np.float64).ravel()
     times = np.asarray(press_times_s, dtype=np.float64).ravel()
@@ -336,8 +377,15 @@ def strike_response(params: np.ndarray, index: int, peak_forces_n: np.ndarray,
     v = first_impacts(params, index, f_grid.ravel(), t_grid.ravel(), dt_s)
     thresholds = sounding_thresholds(params, index, times, dt_s)
     best = int(np.argmin(thresholds))
-    return StrikeResponse(f_grid.ravel(), t_grid.ravel(), v, times, thresholds,
-                          float(thresholds[best]), float(times[best]))
+    return StrikeResponse(
+        f_grid.ravel(),
+        t_grid.ravel(),
+        v,
+        times,
+        thresholds,
+        float(thresholds[best]),
+        float(times[best]),
+    )
 
 
 @dataclass(frozen=True)
@@ -357,8 +405,13 @@ PREVIOUS_STROKE = 1.5
 """The previous stroke of a repeated note, as a multiple of the press's threshold from rest."""
 
 
-def repeated_note(params: np.ndarray, index: int, press_times_s: np.ndarray, after_s: float,
-                  dt_s: float = REALTIME_STEP_S) -> RepeatedNote:
+def repeated_note(
+    params: np.ndarray,
+    index: int,
+    press_times_s: np.ndarray,
+    after_s: float,
+    dt_s: float = REALTIME_STEP_S,
+) -> RepeatedNote:
     """Thresholds of a repeated note against the same press from rest (MODEL.md §5: a stroke
     that starts while the action is still moving can need less force). ``ValueError`` if the
     previous stroke alone sounds the bell again after ``after_s`` (a rebound): no threshold
@@ -366,12 +419,14 @@ def repeated_note(params: np.ndarray, index: int, press_times_s: np.ndarray, aft
     press = np.asarray(press_times_s, dtype=np.float64).ravel()
     rest = sounding_thresholds(params, index, press, dt_s)
     previous = np.where(np.isfinite(rest), PREVIOUS_STROKE * rest, 0.0)
-    alone = first_impacts(params, index, np.zeros(press.size), press, dt_s, after_s=after_s,
-                          previous_n=previous)
+    alone = first_impacts(
+        params, index, np.zeros(press.size), press, dt_s, after_s=after_s, previous_n=previous
+    )
     if (alone > 0.0).any():
         p = press[np.flatnonzero(alone > 0.0)[0]]
-        raise ValueError(f"after {after_s:g} s the previous stroke ({p:g} s press) sounds the "
-                         "bell again by itself: choose another time")
-    repeated = sounding_thresholds(params, index, press, dt_s, after_s=after_s,
-                                   previous_n=previous)
+        raise ValueError(
+            f"after {after_s:g} s the previous stroke ({p:g} s press) sounds the "
+            "bell again by itself: choose another time"
+        )
+    repeated = sounding_thresholds(params, index, press, dt_s, after_s=after_s, previous_n=previous)
     return RepeatedNote(press, float(after_s), rest, previous, repeated)

@@ -41,8 +41,9 @@ _REST = (L.P_CLAPPER_REST, 0.0, math.radians(45.0), 1e-3)
 TOLERANCE_N = 1e-3
 
 
-def break_force_targets(weights_kg: np.ndarray | Sequence[float],
-                        anchors: Sequence[tuple[float, float]]) -> np.ndarray:
+def break_force_targets(
+    weights_kg: np.ndarray | Sequence[float], anchors: Sequence[tuple[float, float]]
+) -> np.ndarray:
     """Breakaway force (N) for each bell weight (kg), log–log between (weight, force) anchors
     and constant beyond the outermost ones."""
     pts = sorted((float(w), float(f)) for w, f in anchors)
@@ -96,8 +97,15 @@ class BellFit:
     converged: bool
 
 
-def fit_bell(params: np.ndarray, index: int, target_break_n: float, *,
-             share: float | None = None, ratio: float = 0.0, max_iterations: int = 40) -> BellFit:
+def fit_bell(
+    params: np.ndarray,
+    index: int,
+    target_break_n: float,
+    *,
+    share: float | None = None,
+    ratio: float = 0.0,
+    max_iterations: int = 40,
+) -> BellFit:
     """Newton iteration (finite-difference Jacobian, clamped to bounds) on the bell's free
     quantities; ``params`` is modified in place for column ``index``.
 
@@ -200,8 +208,9 @@ class Laws:
 
 def clapper_load_n(params: np.ndarray, index: int) -> float:
     """The clapper's weight (N) at its cable point, were it horizontal: ``M g / l1``."""
-    return float(params[L.P_CLAPPER_MOMENT, index] * L.GRAVITY_M_S2
-                 / params[L.P_CLAPPER_CABLE_ARM, index])
+    return float(
+        params[L.P_CLAPPER_MOMENT, index] * L.GRAVITY_M_S2 / params[L.P_CLAPPER_CABLE_ARM, index]
+    )
 
 
 def forward_ratio_of(weight_kg: float, laws: Laws) -> float:
@@ -226,11 +235,14 @@ def cable_damping_n_s_per_m(stiffness_n_per_m: float, mass_kg: float, ratio: flo
 def apply_laws(params: np.ndarray, laws: Laws) -> None:
     """Set every bell's friction and cable damping from ``laws`` (``params`` in place)."""
     for b in range(params.shape[1]):
-        params[L.P_FRICTION_BREAKAWAY, b] = (laws.friction_felt_n
-                                             + laws.friction_pivot * clapper_load_n(params, b))
+        params[L.P_FRICTION_BREAKAWAY, b] = (
+            laws.friction_felt_n + laws.friction_pivot * clapper_load_n(params, b)
+        )
         params[L.P_CABLE_DAMPING, b] = cable_damping_n_s_per_m(
-            float(params[L.P_CABLE_STIFFNESS, b]), cable_mass_kg(params, b),
-            laws.cable_damping_ratio)
+            float(params[L.P_CABLE_STIFFNESS, b]),
+            cable_mass_kg(params, b),
+            laws.cable_damping_ratio,
+        )
 
 
 # --- the figures the dynamic targets are about ------------------------------------------------
@@ -259,8 +271,9 @@ class SweepLine:
         return float(down - up)
 
 
-def sweep_line(down_tip_m: np.ndarray, down_force_n: np.ndarray, up_tip_m: np.ndarray,
-               up_force_n: np.ndarray) -> SweepLine:
+def sweep_line(
+    down_tip_m: np.ndarray, down_force_n: np.ndarray, up_tip_m: np.ndarray, up_force_n: np.ndarray
+) -> SweepLine:
     """The two regression lines of a sweep (simulated or measured)."""
     for name, x in (("down", down_tip_m), ("up", up_tip_m)):
         if np.asarray(x).size < 3 or np.ptp(x) <= 0.0:
@@ -279,8 +292,9 @@ def quasi_static_line(params: np.ndarray, index: int, n_points: int = 21) -> Swe
     return sweep_line(c.tip_m, c.down_n, c.tip_m, c.up_n)
 
 
-def moving_time_s(t_s: np.ndarray, tip_m: np.ndarray, band_m: float = L.SETTLE_BAND_M,
-                  smooth_s: float = 0.02) -> float:
+def moving_time_s(
+    t_s: np.ndarray, tip_m: np.ndarray, band_m: float = L.SETTLE_BAND_M, smooth_s: float = 0.02
+) -> float:
     """How long (s) a free motion keeps the tip past ``±band_m`` of détente: the last time it
     is outside, after a ``smooth_s`` moving average (a measured trace's noise is not motion);
     ``inf`` if it is still outside at the end."""
@@ -293,7 +307,7 @@ def moving_time_s(t_s: np.ndarray, tip_m: np.ndarray, band_m: float = L.SETTLE_B
         x = np.convolve(x, np.ones(width) / width, mode="same")
         edge = width // 2
         x[:edge] = tip_m[:edge]
-        x[x.size - edge:] = tip_m[x.size - edge:]
+        x[x.size - edge :] = tip_m[x.size - edge :]
     outside = np.flatnonzero(np.abs(x) >= band_m)
     if outside.size == 0:
         return 0.0
@@ -339,8 +353,9 @@ class Fit:
     converged: bool
 
 
-def _bisect(f: Callable[[float], float], lo: float, hi: float, iterations: int,
-            log: bool = False) -> tuple[float, bool]:
+def _bisect(
+    f: Callable[[float], float], lo: float, hi: float, iterations: int, log: bool = False
+) -> tuple[float, bool]:
     """Root of a decreasing ``f`` on [lo, hi] (log-spaced if ``log``); clamps to an end (and
     says it did not converge) when the target lies beyond it."""
     g = (lambda x: math.log(x)) if log else (lambda x: x)
@@ -359,12 +374,19 @@ def _bisect(f: Callable[[float], float], lo: float, hi: float, iterations: int,
     return h(0.5 * (a + b)), True
 
 
-def fit_instrument(params: np.ndarray, targets_n: np.ndarray | Sequence[float],
-                   weights_kg: np.ndarray | Sequence[float], laws: Laws, *,
-                   reference: int | None = None, forward_share: float = 0.5,
-                   sweep: SweepTarget | None = None, free: Sequence[FreeTarget] = (),
-                   progress: Callable[[BellFit], None] | None = None,
-                   stage: Callable[[str], None] | None = None) -> Fit:
+def fit_instrument(
+    params: np.ndarray,
+    targets_n: np.ndarray | Sequence[float],
+    weights_kg: np.ndarray | Sequence[float],
+    laws: Laws,
+    *,
+    reference: int | None = None,
+    forward_share: float = 0.5,
+    sweep: SweepTarget | None = None,
+    free: Sequence[FreeTarget] = (),
+    progress: Callable[[BellFit], None] | None = None,
+    stage: Callable[[str], None] | None = None,
+) -> Fit:
     """Fit every bell's springs and rest angles to its breakaway force, and the instrument's laws
     to the dynamic targets (``params`` modified in place).
 
@@ -377,8 +399,10 @@ def fit_instrument(params: np.ndarray, targets_n: np.ndarray | Sequence[float],
     weights = np.asarray(weights_kg, dtype=float)
     n = params.shape[1]
     if targets.shape != (n,) or weights.shape != (n,):
-        raise ValueError(f"need one target and one weight per bell ({n}), got "
-                         f"{targets.shape} and {weights.shape}")
+        raise ValueError(
+            f"need one target and one weight per bell ({n}), got "
+            f"{targets.shape} and {weights.shape}"
+        )
     say = stage or (lambda _text: None)
     converged = True
     if reference is not None:
@@ -395,8 +419,11 @@ def fit_instrument(params: np.ndarray, targets_n: np.ndarray | Sequence[float],
 
     def ratio_of(index: int, current: Laws) -> float:
         sense = params[L.P_SPRING_SENSE, index]
-        return forward_ratio_of(float(weights[index]), current) if sense > 0 else (
-            current.return_ratio)
+        return (
+            forward_ratio_of(float(weights[index]), current)
+            if sense > 0
+            else (current.return_ratio)
+        )
 
     if reference is not None:
         laws = fit_reference()
@@ -406,7 +433,8 @@ def fit_instrument(params: np.ndarray, targets_n: np.ndarray | Sequence[float],
         say(f"sweep target: bell column {i}, offset {sweep.offset_n:.2f} N")
         growth = float(params[L.P_FRICTION_GROWTH, i] * params[L.P_BATON_FULL_STROKE, i])
         pivot = (0.5 * sweep.offset_n - 0.5 * growth - laws.friction_felt_n) / clapper_load_n(
-            params, i)
+            params, i
+        )
         if pivot < 0.0:
             converged = False
             pivot = 0.0
@@ -432,8 +460,9 @@ def fit_instrument(params: np.ndarray, targets_n: np.ndarray | Sequence[float],
         if index == reference:
             fits[index] = fit_bell(params, index, float(targets[index]), share=forward_share)
         else:
-            fits[index] = fit_bell(params, index, float(targets[index]),
-                                   ratio=ratio_of(index, laws))
+            fits[index] = fit_bell(
+                params, index, float(targets[index]), ratio=ratio_of(index, laws)
+            )
         if progress is not None:
             progress(fits[index])
     if sweep is not None:
@@ -441,14 +470,17 @@ def fit_instrument(params: np.ndarray, targets_n: np.ndarray | Sequence[float],
     moving: dict[int, float] = {}
     if free:
         duration = max(t.moving_s for t in free) + 3.0
-        say("free-motion targets: " + ", ".join(
-            f"bell column {t.index} {t.moving_s:g} s" for t in free))
+        say(
+            "free-motion targets: "
+            + ", ".join(f"bell column {t.index} {t.moving_s:g} s" for t in free)
+        )
 
         def moving_error(ratio: float) -> float:
             apply_laws(params, replace(laws, cable_damping_ratio=ratio))
             got = [free_moving_s(params, t.index, duration) for t in free]
-            return float(np.mean([min(g, duration) - t.moving_s
-                                  for g, t in zip(got, free, strict=True)]))
+            return float(
+                np.mean([min(g, duration) - t.moving_s for g, t in zip(got, free, strict=True)])
+            )
 
         ratio, ok = _bisect(moving_error, 0.005, 0.6, 10, log=True)
         laws = replace(laws, cable_damping_ratio=ratio)

@@ -55,10 +55,18 @@ _PARAM_NAMES = (
     "CABLE_STIFFNESS",  # N/m
     "CABLE_DAMPING",  # N·s/m while taut
     # contacts: Hunt–Crossley F = k d^n (1 + a d'), never pulling
-    "UPPER_FELT_K", "UPPER_FELT_N", "UPPER_FELT_A",  # at the tip, détente beam
-    "LOWER_FELT_K", "LOWER_FELT_N", "LOWER_FELT_A",  # at the tip, full-stroke beam
-    "BELL_K", "BELL_N", "BELL_A",  # at the ball, bronze
-    "DAMPER_K", "DAMPER_N", "DAMPER_A",  # at the clapper cable point, rubber
+    "UPPER_FELT_K",
+    "UPPER_FELT_N",
+    "UPPER_FELT_A",  # at the tip, détente beam
+    "LOWER_FELT_K",
+    "LOWER_FELT_N",
+    "LOWER_FELT_A",  # at the tip, full-stroke beam
+    "BELL_K",
+    "BELL_N",
+    "BELL_A",  # at the ball, bronze
+    "DAMPER_K",
+    "DAMPER_N",
+    "DAMPER_A",  # at the clapper cable point, rubber
     # strike detector
     "RESTING_AFTER",  # s of unbroken bell contact after which the clapper counts as resting
 )
@@ -92,12 +100,22 @@ _INPUT_NAMES = (
 )
 
 _OUTPUT_NAMES = (
-    "CLAPPER_ANGLE", "CLAPPER_RATE", "CRANK_ANGLE", "CRANK_RATE", "BATON_ANGLE", "BATON_RATE",
+    "CLAPPER_ANGLE",
+    "CLAPPER_RATE",
+    "CRANK_ANGLE",
+    "CRANK_RATE",
+    "BATON_ANGLE",
+    "BATON_RATE",
     "TIP_POSITION",  # m, arc length of the tip from détente, down +
     "TIP_VELOCITY",  # m/s
-    "BATON_CABLE_TENSION", "CLAPPER_CABLE_TENSION",  # N
-    "UPPER_FELT_FORCE", "LOWER_FELT_FORCE", "BELL_FORCE", "DAMPER_FORCE",  # N
-    "PLAYER_FORCE", "FRICTION_FORCE",  # N at the tip
+    "BATON_CABLE_TENSION",
+    "CLAPPER_CABLE_TENSION",  # N
+    "UPPER_FELT_FORCE",
+    "LOWER_FELT_FORCE",
+    "BELL_FORCE",
+    "DAMPER_FORCE",  # N
+    "PLAYER_FORCE",
+    "FRICTION_FORCE",  # N at the tip
     "RESTING",  # 1 while the clapper rests on (damps) the bell
 )
 

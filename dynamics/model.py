@@ -50,10 +50,21 @@ def check_params(params: np.ndarray) -> None:
     if bad.any():
         row, col = np.argwhere(bad)[0]
         raise ValueError(f"bell column {col}: {L.PARAM_NAMES[row]} is not finite")
-    positive = (L.P_BATON_TIP_ARM, L.P_BATON_CABLE_ARM, L.P_BATON_INERTIA, L.P_CRANK_BATON_ARM,
-                L.P_CRANK_CLAPPER_ARM, L.P_CRANK_INERTIA, L.P_CLAPPER_CABLE_ARM,
-                L.P_CLAPPER_BALL_ARM, L.P_CLAPPER_INERTIA, L.P_BATON_FULL_STROKE,
-                L.P_CLAPPER_BELL, L.P_CABLE_STIFFNESS, L.P_RESTING_AFTER)
+    positive = (
+        L.P_BATON_TIP_ARM,
+        L.P_BATON_CABLE_ARM,
+        L.P_BATON_INERTIA,
+        L.P_CRANK_BATON_ARM,
+        L.P_CRANK_CLAPPER_ARM,
+        L.P_CRANK_INERTIA,
+        L.P_CLAPPER_CABLE_ARM,
+        L.P_CLAPPER_BALL_ARM,
+        L.P_CLAPPER_INERTIA,
+        L.P_BATON_FULL_STROKE,
+        L.P_CLAPPER_BELL,
+        L.P_CABLE_STIFFNESS,
+        L.P_RESTING_AFTER,
+    )
     for row in positive:
         cols = np.flatnonzero(params[row] <= 0.0)
         if cols.size:
@@ -101,8 +112,16 @@ class Action:
     def step_into(self, n_steps: int) -> int:
         """Advance ``n_steps`` fixed steps; strikes land in ``events_i/events_f``. Returns how
         many. Allocates nothing: this is the real-time loop's call."""
-        status, n = K.advance(self.params, self.state, self.inputs, n_steps, self.dt_s,
-                              self.time_s, self.events_i, self.events_f)
+        status, n = K.advance(
+            self.params,
+            self.state,
+            self.inputs,
+            n_steps,
+            self.dt_s,
+            self.time_s,
+            self.events_i,
+            self.events_f,
+        )
         self.time_s += n_steps * self.dt_s
         if status != L.OK:
             self.overflows += n - self.events_i.shape[0]
@@ -116,12 +135,14 @@ class Action:
         n_steps = int(round(duration_s / self.dt_s))
         n = self.step_into(n_steps)
         strikes = [
-            Strike(index=int(self.events_i[k, L.EV_BELL]),
-                   time_s=float(self.events_f[k, L.EV_TIME]),
-                   impact_velocity_m_s=float(self.events_f[k, L.EV_VELOCITY]),
-                   contact_s=float(self.events_f[k, L.EV_DURATION]),
-                   still_moving=bool(self.events_i[k, L.EV_FLAGS] & L.FLAG_STILL_MOVING),
-                   resting=bool(self.events_i[k, L.EV_FLAGS] & L.FLAG_RESTING))
+            Strike(
+                index=int(self.events_i[k, L.EV_BELL]),
+                time_s=float(self.events_f[k, L.EV_TIME]),
+                impact_velocity_m_s=float(self.events_f[k, L.EV_VELOCITY]),
+                contact_s=float(self.events_f[k, L.EV_DURATION]),
+                still_moving=bool(self.events_i[k, L.EV_FLAGS] & L.FLAG_STILL_MOVING),
+                resting=bool(self.events_i[k, L.EV_FLAGS] & L.FLAG_RESTING),
+            )
             for k in range(n)
         ]
         strikes.sort(key=lambda s: s.time_s)
@@ -132,8 +153,14 @@ class Action:
         self.inputs[L.U_FORCE] = force_n
         self.inputs[L.U_FINGER_STIFFNESS] = 0.0
 
-    def follow(self, index: int, target_m: float, speed_m_s: float,
-               stiffness_n_m: float, damping_n_s_m: float) -> None:
+    def follow(
+        self,
+        index: int,
+        target_m: float,
+        speed_m_s: float,
+        stiffness_n_m: float,
+        damping_n_s_m: float,
+    ) -> None:
         """Drive bell ``index`` with a virtual finger tracking ``target_m + speed_m_s·t`` (m)."""
         u = self.inputs
         u[L.U_FORCE, index] = 0.0

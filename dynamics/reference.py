@@ -33,16 +33,18 @@ FRICTION_SPEED_M_S = 1e-3
 """Tip speed (m/s) over which ``rhs`` ramps the regularised felt friction up to its limit."""
 
 
-def _hunt_crossley(k: np.ndarray, n: np.ndarray, a: np.ndarray, depth: np.ndarray,
-                   rate: np.ndarray) -> np.ndarray:
+def _hunt_crossley(
+    k: np.ndarray, n: np.ndarray, a: np.ndarray, depth: np.ndarray, rate: np.ndarray
+) -> np.ndarray:
     """Contact force (N), ``k d^n (1 + a d')`` while ``d > 0``, never pulling."""
     d = np.maximum(depth, 0.0)  # a negative base with n = 1.5 would give nan
     f = k * d**n * (1.0 + a * rate)
     return np.where(depth > 0.0, np.maximum(f, 0.0), 0.0)
 
 
-def _player_force(inputs: np.ndarray, t_rel: float, tip_m: np.ndarray,
-                  tip_rate: np.ndarray) -> np.ndarray:
+def _player_force(
+    inputs: np.ndarray, t_rel: float, tip_m: np.ndarray, tip_rate: np.ndarray
+) -> np.ndarray:
     """Force (N, down +) at the tip: the commanded force plus the virtual finger, which tracks
     ``target + speed * t_rel`` (m) and can push but never pull."""
     force = inputs[L.U_FORCE]
@@ -54,16 +56,18 @@ def _player_force(inputs: np.ndarray, t_rel: float, tip_m: np.ndarray,
     return force_n
 
 
-def _torques(p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray,
-             w3: np.ndarray, fp: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _torques(
+    p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray, w3: np.ndarray, fp: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(acc2, torque3, friction_limit)``: the crank+clapper's angular acceleration (rad/s²),
     the baton's torque (N·m) without friction, and the friction limit as a torque (N·m)."""
     f = forces(p, th2, w2, th3, w3, fp)
     return f["acc2"], f["torque3"], f["friction_limit"]
 
 
-def forces(p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray, w3: np.ndarray,
-           fp: np.ndarray) -> dict[str, np.ndarray]:
+def forces(
+    p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray, w3: np.ndarray, fp: np.ndarray
+) -> dict[str, np.ndarray]:
     """Every torque (N·m) and force (N) at one instant, by name: ``tau1`` (on the clapper),
     ``tension`` (baton cable), ``clapper_tension``, ``f_bell``, ``f_damper``, ``f_upper``,
     ``f_lower``, ``acc2`` (rad/s²), ``torque3`` (baton, without friction), ``friction_limit``."""
@@ -83,10 +87,16 @@ def forces(p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray, w3: 
     sense = p[L.P_SPRING_SENSE]
     spring = p[L.P_SPRING_PRELOAD] - sense * p[L.P_SPRING_STIFFNESS] * (l1 * th1)
     tau1 = tau1 + sense * np.maximum(spring, 0.0) * l1
-    f_bell = _hunt_crossley(p[L.P_BELL_K], p[L.P_BELL_N], p[L.P_BELL_A],
-                            rb * (th1 - p[L.P_CLAPPER_BELL]), rb * w1)
-    f_damper = _hunt_crossley(p[L.P_DAMPER_K], p[L.P_DAMPER_N], p[L.P_DAMPER_A],
-                              l1 * (p[L.P_CLAPPER_DAMPER] - th1), -l1 * w1)
+    f_bell = _hunt_crossley(
+        p[L.P_BELL_K], p[L.P_BELL_N], p[L.P_BELL_A], rb * (th1 - p[L.P_CLAPPER_BELL]), rb * w1
+    )
+    f_damper = _hunt_crossley(
+        p[L.P_DAMPER_K],
+        p[L.P_DAMPER_N],
+        p[L.P_DAMPER_A],
+        l1 * (p[L.P_CLAPPER_DAMPER] - th1),
+        -l1 * w1,
+    )
     tau1 = tau1 + f_damper * l1 - f_bell * rb
 
     tau2 = -p[L.P_CRANK_MOMENT] * G * np.sin(p[L.P_CRANK_REST] + th2)
@@ -94,10 +104,16 @@ def forces(p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray, w3: 
     # baton: its weight helps the player; viscous loss and the two felt beams at the tip
     tau3 = p[L.P_BATON_MOMENT] * G * np.cos(p[L.P_BATON_TILT] - th3)
     tau3 = tau3 - p[L.P_VISCOUS] * tip * tip * w3
-    f_upper = _hunt_crossley(p[L.P_UPPER_FELT_K], p[L.P_UPPER_FELT_N], p[L.P_UPPER_FELT_A],
-                             -tip * th3, -tip * w3)
-    f_lower = _hunt_crossley(p[L.P_LOWER_FELT_K], p[L.P_LOWER_FELT_N], p[L.P_LOWER_FELT_A],
-                             tip * (th3 - p[L.P_BATON_FULL_STROKE]), tip * w3)
+    f_upper = _hunt_crossley(
+        p[L.P_UPPER_FELT_K], p[L.P_UPPER_FELT_N], p[L.P_UPPER_FELT_A], -tip * th3, -tip * w3
+    )
+    f_lower = _hunt_crossley(
+        p[L.P_LOWER_FELT_K],
+        p[L.P_LOWER_FELT_N],
+        p[L.P_LOWER_FELT_A],
+        tip * (th3 - p[L.P_BATON_FULL_STROKE]),
+        tip * w3,
+    )
     tau3 = tau3 + (f_upper - f_lower) * tip
 
     # baton cable: pulls only, and only while stretched
@@ -110,13 +126,23 @@ def forces(p: np.ndarray, th2: np.ndarray, w2: np.ndarray, th3: np.ndarray, w3: 
     torque3 = tau3 + fp * tip - tension * l3
     limit = (p[L.P_FRICTION_BREAKAWAY] + p[L.P_FRICTION_GROWTH] * np.maximum(th3, 0.0)) * tip
     clapper_tension = (p[L.P_CLAPPER_INERTIA] * rho * acc2 - tau1) / l1
-    return {"tau1": tau1, "tension": tension, "clapper_tension": clapper_tension,
-            "f_bell": f_bell, "f_damper": f_damper, "f_upper": f_upper, "f_lower": f_lower,
-            "acc2": acc2, "torque3": torque3, "friction_limit": limit}
+    return {
+        "tau1": tau1,
+        "tension": tension,
+        "clapper_tension": clapper_tension,
+        "f_bell": f_bell,
+        "f_damper": f_damper,
+        "f_upper": f_upper,
+        "f_lower": f_lower,
+        "acc2": acc2,
+        "torque3": torque3,
+        "friction_limit": limit,
+    }
 
 
-def step_numpy(params: np.ndarray, state: np.ndarray, inputs: np.ndarray, dt: float,
-               t_rel: float) -> np.ndarray:
+def step_numpy(
+    params: np.ndarray, state: np.ndarray, inputs: np.ndarray, dt: float, t_rel: float
+) -> np.ndarray:
     """One semi-implicit Euler step of ``dt`` s for every bell; returns the new state.
 
     ``params``, ``state`` and ``inputs`` follow ``dynamics.layout``; ``t_rel`` (s) is the time
@@ -159,7 +185,7 @@ def rhs(t: float, y: np.ndarray, params: np.ndarray, inputs: np.ndarray) -> np.n
     kernel's implicit-step friction, so a baton "at rest" here creeps slowly instead of sticking.
     """
     n = params.shape[1]
-    th2, w2, th3, w3 = y[:n], y[n:2 * n], y[2 * n:3 * n], y[3 * n:]
+    th2, w2, th3, w3 = y[:n], y[n : 2 * n], y[2 * n : 3 * n], y[3 * n :]
     tip = params[L.P_BATON_TIP_ARM]
     fp = _player_force(inputs, t, tip * th3, tip * w3)
     acc2, torque3, limit = _torques(params, th2, w2, th3, w3, fp)

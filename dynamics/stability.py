@@ -53,12 +53,18 @@ def stiffnesses(params: np.ndarray, dt_s: float) -> list[Stiffness]:
         m_cable = 1.0 / (1.0 / m_baton_cable + 1.0 / m_crank_cable)
         elements = (
             ("bell_k", _hertz_omega(p[L.P_BELL_K], p[L.P_BELL_N], m_ball, MAX_STRIKE_M_S)),
-            ("damper_k", _hertz_omega(p[L.P_DAMPER_K], p[L.P_DAMPER_N], m_cable_point,
-                                      MAX_STRIKE_M_S)),
-            ("upper_felt_k", _hertz_omega(p[L.P_UPPER_FELT_K], p[L.P_UPPER_FELT_N], m_tip,
-                                          MAX_STRIKE_M_S)),
-            ("lower_felt_k", _hertz_omega(p[L.P_LOWER_FELT_K], p[L.P_LOWER_FELT_N], m_tip,
-                                          MAX_STRIKE_M_S)),
+            (
+                "damper_k",
+                _hertz_omega(p[L.P_DAMPER_K], p[L.P_DAMPER_N], m_cable_point, MAX_STRIKE_M_S),
+            ),
+            (
+                "upper_felt_k",
+                _hertz_omega(p[L.P_UPPER_FELT_K], p[L.P_UPPER_FELT_N], m_tip, MAX_STRIKE_M_S),
+            ),
+            (
+                "lower_felt_k",
+                _hertz_omega(p[L.P_LOWER_FELT_K], p[L.P_LOWER_FELT_N], m_tip, MAX_STRIKE_M_S),
+            ),
             ("cable_stiffness", float(np.sqrt(p[L.P_CABLE_STIFFNESS] / m_cable))),
             # a viscous element c is stable in explicit form while c dt / m < 2: report it as
             # an equivalent omega dt so that one limit serves

@@ -62,8 +62,15 @@ class ActuatorSpec:
     internal_step_s: float = 2.0e-4
 
     def __post_init__(self) -> None:
-        for name in ("mass_kg", "force_constant_n_per_a", "back_emf_v_s_per_m",
-                     "resistance_ohm", "supply_v", "current_limit_a", "internal_step_s"):
+        for name in (
+            "mass_kg",
+            "force_constant_n_per_a",
+            "back_emf_v_s_per_m",
+            "resistance_ohm",
+            "supply_v",
+            "current_limit_a",
+            "internal_step_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"ActuatorSpec.{name} must be finite and > 0, got {value!r}")
@@ -88,8 +95,9 @@ class ActuatorSpec:
 class Actuator:
     """One baton's actuator. Starts enabled, at rest at ``position_m``."""
 
-    def __init__(self, spec: ActuatorSpec | None = None, position_m: float = 0.0,
-                 velocity_m_s: float = 0.0) -> None:
+    def __init__(
+        self, spec: ActuatorSpec | None = None, position_m: float = 0.0, velocity_m_s: float = 0.0
+    ) -> None:
         self.spec = spec if spec is not None else ActuatorSpec()
         self._x = float(position_m)
         self._v = float(velocity_m_s)
@@ -173,8 +181,9 @@ class Actuator:
             self._enabled = True
             self._v_ff_prev = None
 
-    def step(self, dt_s: float, position_set_m: float, velocity_ff_m_s: float,
-             finger_force_n: float) -> None:
+    def step(
+        self, dt_s: float, position_set_m: float, velocity_ff_m_s: float, finger_force_n: float
+    ) -> None:
         """Advance ``dt_s`` seconds (rounded to whole internal steps, at least one).
 
         Over the call the set-point moves on at ``velocity_ff_m_s`` from ``position_set_m``
@@ -202,9 +211,11 @@ class Actuator:
 
     def _drive_current(self, x_ref: float, v_ref: float, a_ff: float) -> float:
         spec = self.spec
-        force = (spec.position_gain_n_per_m * (x_ref - self._x_meas)
-                 + spec.velocity_gain_n_s_per_m * (v_ref - self._v_meas)
-                 + spec.mass_kg * a_ff)
+        force = (
+            spec.position_gain_n_per_m * (x_ref - self._x_meas)
+            + spec.velocity_gain_n_s_per_m * (v_ref - self._v_meas)
+            + spec.mass_kg * a_ff
+        )
         demand = force / spec.force_constant_n_per_a
         # What the supply can push through the winding against the back-EMF.
         emf = spec.back_emf_v_s_per_m * self._v
@@ -223,12 +234,15 @@ class Actuator:
             return lo
         return demand
 
-    def _substep(self, h: float, x_ref: float, v_ref: float, a_ff: float,
-                 finger_n: float) -> None:
+    def _substep(self, h: float, x_ref: float, v_ref: float, a_ff: float, finger_n: float) -> None:
         spec = self.spec
         self._i = self._drive_current(x_ref, v_ref, a_ff) if self._enabled else 0.0
-        force = (finger_n + spec.force_constant_n_per_a * self._i
-                 - spec.viscous_damping_n_s_per_m * self._v + self._end_stop_n())
+        force = (
+            finger_n
+            + spec.force_constant_n_per_a * self._i
+            - spec.viscous_damping_n_s_per_m * self._v
+            + self._end_stop_n()
+        )
         # Semi-implicit Euler: stable for the stiff end stops at this step.
         self._v += force / spec.mass_kg * h
         self._x += self._v * h
@@ -238,20 +252,27 @@ class Actuator:
         a_diff = (v_diff - self._v_diff) / h
         self._x_meas, self._v_diff = x_meas, v_diff
         self._v_meas += (v_diff - self._v_meas) * _blend(h, spec.velocity_filter_s)
-        f_raw = (spec.mass_kg * a_diff - spec.force_constant_n_per_a * self._i
-                 + spec.viscous_damping_n_s_per_m * v_diff)
+        f_raw = (
+            spec.mass_kg * a_diff
+            - spec.force_constant_n_per_a * self._i
+            + spec.viscous_damping_n_s_per_m * v_diff
+        )
         self._f_est += (f_raw - self._f_est) * _blend(h, spec.acceleration_filter_s)
 
     def _end_stop_n(self) -> float:
         spec = self.spec
         if self._x > spec.max_position_m:
             depth = self._x - spec.max_position_m
-            return -max(0.0, spec.end_stop_stiffness_n_per_m * depth
-                        + spec.end_stop_damping_n_s_per_m * self._v)
+            return -max(
+                0.0,
+                spec.end_stop_stiffness_n_per_m * depth + spec.end_stop_damping_n_s_per_m * self._v,
+            )
         if self._x < spec.min_position_m:
             depth = spec.min_position_m - self._x
-            return max(0.0, spec.end_stop_stiffness_n_per_m * depth
-                       - spec.end_stop_damping_n_s_per_m * self._v)
+            return max(
+                0.0,
+                spec.end_stop_stiffness_n_per_m * depth - spec.end_stop_damping_n_s_per_m * self._v,
+            )
         return 0.0
 
 

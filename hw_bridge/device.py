@@ -103,8 +103,9 @@ class _Baton:
         self.index = index
         self.actuator = Actuator(spec)
         self.actuator.limp()  # safe until the host enables it
-        self.limits = BatonLimits(index, spec.max_force_n, spec.max_velocity_m_s,
-                                  spec.min_position_m, spec.max_position_m)
+        self.limits = BatonLimits(
+            index, spec.max_force_n, spec.max_velocity_m_s, spec.min_position_m, spec.max_position_m
+        )
         self.faults = Fault(0)
         self.host_enable = False
         self.set_x = 0.0
@@ -133,11 +134,22 @@ class _Baton:
         self.actuator.limp()
         self.host_enable = False
         self.faults = Fault(0)
-        self.limits = BatonLimits(self.index, spec.max_force_n, spec.max_velocity_m_s,
-                                  spec.min_position_m, spec.max_position_m)
+        self.limits = BatonLimits(
+            self.index,
+            spec.max_force_n,
+            spec.max_velocity_m_s,
+            spec.min_position_m,
+            spec.max_position_m,
+        )
 
-    def advance(self, t0: float, dt: float, finger_n: float, counters: dict[str, int],
-                velocity_margin: float) -> None:
+    def advance(
+        self,
+        t0: float,
+        dt: float,
+        finger_n: float,
+        counters: dict[str, int],
+        velocity_margin: float,
+    ) -> None:
         act, lim = self.actuator, self.limits
         if not act.enabled:
             act.step(dt, act.position_m, 0.0, finger_n)
@@ -149,8 +161,9 @@ class _Baton:
         x_slewed = min(max(x, self.ref_x - slew), self.ref_x + slew)
         x_clipped = min(max(x_slewed, lim.min_position_m), lim.max_position_m)
         # Do not let the feed-forward carry the set-point past the travel within the step.
-        v_clipped = min(max(v, (lim.min_position_m - x_clipped) / dt),
-                        (lim.max_position_m - x_clipped) / dt)
+        v_clipped = min(
+            max(v, (lim.min_position_m - x_clipped) / dt), (lim.max_position_m - x_clipped) / dt
+        )
         if abs(x_clipped - x) > 1e-9 or abs(v_clipped - self.set_v) > 1e-9:
             self.clipped = True
         self.ref_x, self.ref_dt = x_clipped, dt
@@ -176,8 +189,9 @@ class _Baton:
         if hand or abs(force) > HAND_FORCE_N:
             status |= Status.HAND
         self.clipped = False
-        return BatonState(self.index, force, act.position_m, act.velocity_m_s, status,
-                          self.faults | extra)
+        return BatonState(
+            self.index, force, act.position_m, act.velocity_m_s, status, self.faults | extra
+        )
 
 
 class SimulatedDevice:
@@ -185,15 +199,25 @@ class SimulatedDevice:
     ``finger`` (if any) from ``finger_origin_s`` on the device's clock (by default the clock
     at ``start()`` or at the start of ``run()``). The caller owns ``channel`` and closes it."""
 
-    def __init__(self, channel: Channel, n_batons: int = 4, spec: ActuatorSpec | None = None,
-                 finger: Finger | None = None, clock: Callable[[], float] = time.monotonic,
-                 name: str = "sim", finger_origin_s: float | None = None,
-                 velocity_margin: float = 1.1, lockstep: bool = False) -> None:
+    def __init__(
+        self,
+        channel: Channel,
+        n_batons: int = 4,
+        spec: ActuatorSpec | None = None,
+        finger: Finger | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        name: str = "sim",
+        finger_origin_s: float | None = None,
+        velocity_margin: float = 1.1,
+        lockstep: bool = False,
+    ) -> None:
         if not 1 <= n_batons <= MAX_BATONS:
             raise ValueError(f"n_batons must be 1..{MAX_BATONS}, got {n_batons}")
         if finger is not None and finger.batons and max(finger.batons) >= n_batons:
-            raise ValueError(f"the finger's script plays baton {max(finger.batons)}, but the "
-                             f"device has batons 0..{n_batons - 1}")
+            raise ValueError(
+                f"the finger's script plays baton {max(finger.batons)}, but the "
+                f"device has batons 0..{n_batons - 1}"
+            )
         self.channel = channel
         self.spec = spec if spec is not None else ActuatorSpec()
         self.finger = finger
@@ -246,8 +270,9 @@ class SimulatedDevice:
         if self.finger_origin_s is None:
             self.finger_origin_s = 0.0 if self.lockstep else self.clock()
         self._stop.clear()
-        self._thread = threading.Thread(target=self.run, args=(self._stop,),
-                                        name=f"device-{self.name}", daemon=True)
+        self._thread = threading.Thread(
+            target=self.run, args=(self._stop,), name=f"device-{self.name}", daemon=True
+        )
         self._thread.start()
 
     def stop(self, timeout_s: float = 2.0) -> None:
@@ -333,8 +358,9 @@ class SimulatedDevice:
         origin = self.finger_origin_s or 0.0
         extra = Fault.TIMER if late else Fault(0)
         batons = tuple(
-            b.state(self.finger is not None and self.finger.touching(b.index, now_s - origin),
-                    extra)
+            b.state(
+                self.finger is not None and self.finger.touching(b.index, now_s - origin), extra
+            )
             for b in self.batons
         )
         state = State(self._next_seq(), _micros(now_s), self._echo_seq, batons)
@@ -390,8 +416,15 @@ class SimulatedDevice:
         for b in self.batons:
             b.reset(self.spec)
         spec = self.spec
-        caps = Capabilities(self._next_seq(), _micros(now), self.n_batons, spec.max_force_n,
-                            spec.max_velocity_m_s, spec.travel_m, self.name)
+        caps = Capabilities(
+            self._next_seq(),
+            _micros(now),
+            self.n_batons,
+            spec.max_force_n,
+            spec.max_velocity_m_s,
+            spec.travel_m,
+            self.name,
+        )
         if self._send(caps):
             self._counts["capabilities_sent"] += 1
 
@@ -402,12 +435,17 @@ class SimulatedDevice:
         spec = self.spec
         lo = max(lim.min_position_m, spec.min_position_m)
         hi = min(lim.max_position_m, spec.max_position_m)
-        if not (lim.max_force_n > 0.0 and lim.max_velocity_m_s > 0.0 and lo < hi
-                and all(map(math.isfinite, (lim.max_force_n, lim.max_velocity_m_s, lo, hi)))):
+        if not (
+            lim.max_force_n > 0.0
+            and lim.max_velocity_m_s > 0.0
+            and lo < hi
+            and all(map(math.isfinite, (lim.max_force_n, lim.max_velocity_m_s, lo, hi)))
+        ):
             self._counts["bad_limits"] += 1
             return
-        self.batons[lim.index].limits = BatonLimits(lim.index, lim.max_force_n,
-                                                    lim.max_velocity_m_s, lo, hi)
+        self.batons[lim.index].limits = BatonLimits(
+            lim.index, lim.max_force_n, lim.max_velocity_m_s, lo, hi
+        )
 
     def _check_watchdog(self, now: float) -> None:
         # 1 µs of slack: the clocks' float sums must not trip it a tick early

@@ -50,9 +50,16 @@ class FaultyChannel(Channel):
     """``inner`` with faults on its outgoing frames (see the module docstring). Closing it
     closes ``inner``."""
 
-    def __init__(self, inner: Channel, latency_s: float = 0.0, jitter_s: float = 0.0,
-                 drop: float = 0.0, corrupt: float = 0.0, seed: int = 0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        inner: Channel,
+        latency_s: float = 0.0,
+        jitter_s: float = 0.0,
+        drop: float = 0.0,
+        corrupt: float = 0.0,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         for name, value in (("drop", drop), ("corrupt", corrupt)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be a fraction in 0..1, got {value!r}")
@@ -76,8 +83,7 @@ class FaultyChannel(Channel):
     def datagram(self) -> bool:
         """Whether each recv is one whole datagram (as the inner channel's)."""
         inner_says = getattr(self.inner, "datagram", None)
-        return bool(inner_says) if inner_says is not None else isinstance(self.inner,
-                                                                           UdpChannel)
+        return bool(inner_says) if inner_says is not None else isinstance(self.inner, UdpChannel)
 
     @property
     def is_cut(self) -> bool:

@@ -38,8 +38,9 @@ class Stroke:
     def __post_init__(self) -> None:
         if isinstance(self.baton, bool) or not isinstance(self.baton, int):
             raise ValueError(f"Stroke.baton must be an integer >= 0, got {self.baton!r}")
-        for name, problem in _problems(self.baton, self.start_s, self.peak_n, self.press_s,
-                                       self.hold_s):
+        for name, problem in _problems(
+            self.baton, self.start_s, self.peak_n, self.press_s, self.hold_s
+        ):
             raise ValueError(f"Stroke.{name} {problem}")
 
     @property
@@ -104,8 +105,9 @@ class Finger:
         return bool(self._active(baton, t_s))
 
 
-def repeated(baton: int, start_s: float, count: int, interval_s: float, peak_n: float,
-             press_s: float) -> list[Stroke]:
+def repeated(
+    baton: int, start_s: float, count: int, interval_s: float, peak_n: float, press_s: float
+) -> list[Stroke]:
     """``count`` equal strokes ``interval_s`` apart: repeated notes, each (when ``interval_s``
     is short) on a baton still moving from the one before."""
     if count < 0:
@@ -159,16 +161,18 @@ def _stroke(k: int, item: Any) -> Stroke:
     return Stroke(baton, **values)
 
 
-def _problems(baton: int, start_s: float, peak_n: float, press_s: float,
-              hold_s: float) -> list[tuple[str, str]]:
+def _problems(
+    baton: int, start_s: float, peak_n: float, press_s: float, hold_s: float
+) -> list[tuple[str, str]]:
     out = []
     if baton < 0:
         out.append(("baton", f"must be >= 0, got {baton!r}"))
     if not (math.isfinite(start_s) and start_s >= 0.0):
         out.append(("start_s", f"must be a finite number >= 0, got {start_s!r}"))
     if not (math.isfinite(peak_n) and peak_n >= 0.0):
-        out.append(("peak_n", f"must be a finite number >= 0 (a finger only pushes), "
-                              f"got {peak_n!r}"))
+        out.append(
+            ("peak_n", f"must be a finite number >= 0 (a finger only pushes), got {peak_n!r}")
+        )
     if not (math.isfinite(press_s) and press_s > 0.0):
         out.append(("press_s", f"must be a finite number > 0, got {press_s!r}"))
     if not (math.isfinite(hold_s) and hold_s >= 0.0):

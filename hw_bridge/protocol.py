@@ -346,7 +346,13 @@ def _parse_capabilities(seq: int, time_us: int, body: bytes) -> Message | None:
         return None
     name = body[_CAPS.size :].decode("utf-8", errors="replace")
     return Capabilities(
-        seq, time_us, n, force / _MILLI, velocity / _MICRO, travel / _MICRO, name,
+        seq,
+        time_us,
+        n,
+        force / _MILLI,
+        velocity / _MICRO,
+        travel / _MICRO,
+        name,
         PROTOCOL_VERSION,
     )
 
@@ -422,8 +428,15 @@ class Decoder:
         self._overflow = False  # discarding an oversize frame until its 0x00
         self._counts = dict.fromkeys(
             (
-                "frames", "bad_cobs", "bad_crc", "bad_length", "bad_version", "unknown_type",
-                "unexpected", "oversize", "garbage_bytes",
+                "frames",
+                "bad_cobs",
+                "bad_crc",
+                "bad_length",
+                "bad_version",
+                "unknown_type",
+                "unexpected",
+                "oversize",
+                "garbage_bytes",
             ),
             0,
         )
@@ -545,4 +558,3 @@ class SequenceTracker:
         else:
             self.late += 1
         return 0
-

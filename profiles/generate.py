@@ -87,33 +87,110 @@ REFERENCE = Reference()
 # its beat (Hz) and its twin's depth (dB) within these ranges from its seed
 _BEATING = (0.5, 9.0)  # dB: beats 6–31 dB deep
 PARTIALS: list[dict[str, Any]] = [
-    dict(name="hum", ratio=0.5, level_db=-17, slope_db_per_octave=11.0, t0_s=100, b=1.09,
-         t60_min_s=4.0, beat_hz=(0.05, 0.6), doublet_db=_BEATING),
-    dict(name="prime", ratio=1.0, level_db=-17, slope_db_per_octave=7.5, t0_s=37, b=1.05,
-         t60_min_s=2.0, beat_hz=(0.1, 1.0), doublet_db=_BEATING),
-    dict(name="tierce", ratio=1.2, level_db=-12, slope_db_per_octave=7.5, t0_s=25, b=0.89,
-         t60_min_s=2.4, beat_hz=(0.1, 1.5), doublet_db=_BEATING),
+    dict(
+        name="hum",
+        ratio=0.5,
+        level_db=-17,
+        slope_db_per_octave=11.0,
+        t0_s=100,
+        b=1.09,
+        t60_min_s=4.0,
+        beat_hz=(0.05, 0.6),
+        doublet_db=_BEATING,
+    ),
+    dict(
+        name="prime",
+        ratio=1.0,
+        level_db=-17,
+        slope_db_per_octave=7.5,
+        t0_s=37,
+        b=1.05,
+        t60_min_s=2.0,
+        beat_hz=(0.1, 1.0),
+        doublet_db=_BEATING,
+    ),
+    dict(
+        name="tierce",
+        ratio=1.2,
+        level_db=-12,
+        slope_db_per_octave=7.5,
+        t0_s=25,
+        b=0.89,
+        t60_min_s=2.4,
+        beat_hz=(0.1, 1.5),
+        doublet_db=_BEATING,
+    ),
     dict(name="quint", ratio=1.5, level_db=-33, slope_db_per_octave=6.0, t0_s=12.6, b=0.97),
-    dict(name="nominal", ratio=2.0, level_db=0, slope_db_per_octave=0, t0_s=5.8, b=0.40,
-         t60_min_s=1.8, beat_hz=(0.05, 0.5), doublet_db=(18.0, 40.0)),
+    dict(
+        name="nominal",
+        ratio=2.0,
+        level_db=0,
+        slope_db_per_octave=0,
+        t0_s=5.8,
+        b=0.40,
+        t60_min_s=1.8,
+        beat_hz=(0.05, 0.5),
+        doublet_db=(18.0, 40.0),
+    ),
     dict(name="deciem", ratio=2.52, level_db=-33, slope_db_per_octave=2.0, t0_s=10, b=1.00),
     dict(name="undeciem", ratio=2.63, level_db=-22, slope_db_per_octave=-4.0, t0_s=9, b=0.90),
-    dict(name="superquint", ratio=2.975, top_octave_ratio=2.85, ratio_cents_per_octave=-6.0,
-         level_db=-6.5, slope_db_per_octave=-3.5, t0_s=10, b=0.71, t60_min_s=1.4,
-         beat_hz=(0.2, 2.0), doublet_db=(1.0, 12.0)),
-    dict(name="octave_nominal", ratio=4.085, top_octave_ratio=3.95, ratio_cents_per_octave=-15.0,
-         level_db=-7.5, slope_db_per_octave=-6.5, t0_s=7.5, b=0.70, beat_hz=(0.2, 2.0),
-         doublet_db=(1.0, 12.0)),
-    dict(name="upper_fourth", ratio=5.31, ratio_cents_per_octave=-10.0, level_db=-9,
-         slope_db_per_octave=-4.0, t0_s=6.5, b=0.90),
-    dict(name="upper_sixth", ratio=6.60, ratio_cents_per_octave=-12.0, level_db=-11.5,
-         slope_db_per_octave=0.0, t0_s=6.4, b=0.84),
-    dict(name="double_octave", ratio=8.02, ratio_cents_per_octave=-10.0, level_db=-20,
-         slope_db_per_octave=-6.0, t0_s=5.0, b=0.80),
+    dict(
+        name="superquint",
+        ratio=2.975,
+        top_octave_ratio=2.85,
+        ratio_cents_per_octave=-6.0,
+        level_db=-6.5,
+        slope_db_per_octave=-3.5,
+        t0_s=10,
+        b=0.71,
+        t60_min_s=1.4,
+        beat_hz=(0.2, 2.0),
+        doublet_db=(1.0, 12.0),
+    ),
+    dict(
+        name="octave_nominal",
+        ratio=4.085,
+        top_octave_ratio=3.95,
+        ratio_cents_per_octave=-15.0,
+        level_db=-7.5,
+        slope_db_per_octave=-6.5,
+        t0_s=7.5,
+        b=0.70,
+        beat_hz=(0.2, 2.0),
+        doublet_db=(1.0, 12.0),
+    ),
+    dict(
+        name="upper_fourth",
+        ratio=5.31,
+        ratio_cents_per_octave=-10.0,
+        level_db=-9,
+        slope_db_per_octave=-4.0,
+        t0_s=6.5,
+        b=0.90,
+    ),
+    dict(
+        name="upper_sixth",
+        ratio=6.60,
+        ratio_cents_per_octave=-12.0,
+        level_db=-11.5,
+        slope_db_per_octave=0.0,
+        t0_s=6.4,
+        b=0.84,
+    ),
+    dict(
+        name="double_octave",
+        ratio=8.02,
+        ratio_cents_per_octave=-10.0,
+        level_db=-20,
+        slope_db_per_octave=-6.0,
+        t0_s=5.0,
+        b=0.80,
+    ),
 ]
 # the strike transient and the clang (docs/sound.md, "The strike")
-ACOUSTICS: dict[str, Any] = dict(splash_db=0.0, splash_s=0.03, clang_db=-18.0, clang_modes=12,
-                                 clang_t60_s=2.5)
+ACOUSTICS: dict[str, Any] = dict(
+    splash_db=0.0, splash_s=0.03, clang_db=-18.0, clang_modes=12, clang_t60_s=2.5
+)
 
 BREAK_FORCE_ANCHORS = [(6000.0, 25.0), (3044.0, 10.0), (96.3, 1.5), (7.0, 1.1)]
 
@@ -132,8 +209,11 @@ class ListedBell:
     t60_s: dict[str, float] | None = None
 
 
-_ALIASES = {"note": ("note", "strike_note"), "diameter_m": ("diameter_m", "diameter_m_est"),
-            "clapper_kg": ("clapper_kg", "clapper_kg_est")}
+_ALIASES = {
+    "note": ("note", "strike_note"),
+    "diameter_m": ("diameter_m", "diameter_m_est"),
+    "clapper_kg": ("clapper_kg", "clapper_kg_est"),
+}
 
 
 def read_bell_list(path: str | Path) -> list[ListedBell]:
@@ -142,8 +222,11 @@ def read_bell_list(path: str | Path) -> list[ListedBell]:
     ``clapper_kg``, ``spring``, and ``t60_<partial>_s`` decay times. ``ValueError`` names the
     row and column of anything malformed."""
     text = Path(path).read_text(encoding="utf-8").splitlines()
-    lines = [(n, line) for n, line in enumerate(text, start=1)
-             if line.strip() and not line.startswith("#")]
+    lines = [
+        (n, line)
+        for n, line in enumerate(text, start=1)
+        if line.strip() and not line.startswith("#")
+    ]
     rows = list(csv.DictReader((line for _, line in lines), restval=""))
     if not rows:
         raise ValueError(f"{path}: no bells listed")
@@ -169,11 +252,23 @@ def read_bell_list(path: str | Path) -> list[ListedBell]:
                 raise ValueError(f"weight_kg must be > 0, got {weight}")
             d = pick(row, "diameter_m")
             c = pick(row, "clapper_kg")
-            t60 = {k[4:].removesuffix("_est").removesuffix("_s"): float(v)
-                   for k, v in row.items() if k.startswith("t60_") and v not in (None, "")}
-            out.append(ListedBell(bell, note, weight, row.get("weight_source") or "estimate",
-                                  float(d) if d else None, float(c) if c else None,
-                                  row.get("spring") or None, t60 or None))
+            t60 = {
+                k[4:].removesuffix("_est").removesuffix("_s"): float(v)
+                for k, v in row.items()
+                if k.startswith("t60_") and v not in (None, "")
+            }
+            out.append(
+                ListedBell(
+                    bell,
+                    note,
+                    weight,
+                    row.get("weight_source") or "estimate",
+                    float(d) if d else None,
+                    float(c) if c else None,
+                    row.get("spring") or None,
+                    t60 or None,
+                )
+            )
         except KeyError as e:
             raise ValueError(f"{path}: line {n}: missing column {e}") from None
         except ValueError as e:
@@ -190,17 +285,25 @@ def spring_by_weight(weight_kg: float) -> str:
 def contact_time_s(weight_kg: float, ref: Reference = REFERENCE) -> float:
     """Bell–clapper contact time (s) at 1 m/s, log–log between a 7 kg treble and a 6 t bourdon."""
     x = math.log(weight_kg / 7.0) / math.log(6000.0 / 7.0)
-    return math.exp(math.log(ref.contact_time_treble_s)
-                    + x * math.log(ref.contact_time_bourdon_s / ref.contact_time_treble_s))
+    return math.exp(
+        math.log(ref.contact_time_treble_s)
+        + x * math.log(ref.contact_time_bourdon_s / ref.contact_time_treble_s)
+    )
 
 
-def _clapper(weight: float, clapper_kg: float | None, diameter: float, ref: Reference
-             ) -> dict[str, float]:
+def _clapper(
+    weight: float, clapper_kg: float | None, diameter: float, ref: Reference
+) -> dict[str, float]:
     mass = clapper_kg or ref.clapper_kg * (weight / ref.weight_kg) ** ref.clapper_exponent
     r = ref.ball_arm_m * (diameter / ref.diameter_m) ** ref.ball_arm_exponent
     ball, rod, flight = (mass * s for s in ref.mass_split)
-    return dict(ball_kg=ball, rod_kg=rod, flight_kg=flight, ball_arm_m=r,
-                cable_arm_m=r * (1.0 + ref.flight_fraction))
+    return dict(
+        ball_kg=ball,
+        rod_kg=rod,
+        flight_kg=flight,
+        ball_arm_m=r,
+        cable_arm_m=r * (1.0 + ref.flight_fraction),
+    )
 
 
 def reference_rest_rad(ref: Reference = REFERENCE) -> float:
@@ -213,72 +316,100 @@ def reference_rest_rad(ref: Reference = REFERENCE) -> float:
 
 
 def _defaults(ref: Reference) -> dict[str, Any]:
-    felt = dict(stiffness=ref.felt_stiffness_n_per_m, exponent=1.0,
-                damping_s_per_m=ref.felt_damping_s_per_m)
+    felt = dict(
+        stiffness=ref.felt_stiffness_n_per_m, exponent=1.0, damping_s_per_m=ref.felt_damping_s_per_m
+    )
     return {
-        "baton": dict(tip_arm_m=ref.baton_tip_arm_m, cable_arm_m=ref.baton_cable_arm_m,
-                      inertia_kg_m2=ref.baton_inertia_kg_m2, moment_kg_m=ref.baton_moment_kg_m,
-                      tilt_rad=ref.baton_tilt_rad, full_stroke_rad=ref.baton_full_stroke_rad),
+        "baton": dict(
+            tip_arm_m=ref.baton_tip_arm_m,
+            cable_arm_m=ref.baton_cable_arm_m,
+            inertia_kg_m2=ref.baton_inertia_kg_m2,
+            moment_kg_m=ref.baton_moment_kg_m,
+            tilt_rad=ref.baton_tilt_rad,
+            full_stroke_rad=ref.baton_full_stroke_rad,
+        ),
         "crank": dict(moment_kg_m=ref.crank_moment_kg_m, rest_rad=ref.crank_rest_rad),
-        "clapper": dict(rest_rad=reference_rest_rad(ref), bell_rad=ref.clapper_travel_rad,
-                        damper_rad=-ref.damper_fraction * ref.clapper_travel_rad),
+        "clapper": dict(
+            rest_rad=reference_rest_rad(ref),
+            bell_rad=ref.clapper_travel_rad,
+            damper_rad=-ref.damper_fraction * ref.clapper_travel_rad,
+        ),
         "spring": dict(preload_n=0.0, stiffness_n_per_m=0.0),
-        "friction": dict(breakaway_n=ref.friction_breakaway_n,
-                         growth_n_per_rad=ref.friction_growth_n / ref.baton_full_stroke_rad,
-                         viscous_n_s_per_m=ref.viscous_n_s_per_m),
+        "friction": dict(
+            breakaway_n=ref.friction_breakaway_n,
+            growth_n_per_rad=ref.friction_growth_n / ref.baton_full_stroke_rad,
+            viscous_n_s_per_m=ref.viscous_n_s_per_m,
+        ),
         "cable": dict(stiffness_n_per_m=ref.cable_stiffness_n_per_m),
-        "contacts": {"upper_felt": felt,
-                     "lower_felt": {**felt, "damping_s_per_m": ref.lower_felt_damping_s_per_m},
-                     "bell": dict(exponent=1.5, damping_s_per_m=ref.bell_damping_s_per_m),
-                     "damper": dict(exponent=1.0, damping_s_per_m=ref.damper_damping_s_per_m)},
+        "contacts": {
+            "upper_felt": felt,
+            "lower_felt": {**felt, "damping_s_per_m": ref.lower_felt_damping_s_per_m},
+            "bell": dict(exponent=1.5, damping_s_per_m=ref.bell_damping_s_per_m),
+            "damper": dict(exponent=1.0, damping_s_per_m=ref.damper_damping_s_per_m),
+        },
         "resting_after_s": ref.resting_after_s,
         "sound": {"t60_s": {}, "cents": 0.0},
     }
 
 
-def _bell_entry(row: ListedBell, n_bells: int, position: int, ref: Reference
-                ) -> dict[str, Any]:
-    diameter = row.diameter_m or ref.diameter_m * (row.weight_kg / ref.weight_kg
-                                                    ) ** ref.diameter_exponent
+def _bell_entry(row: ListedBell, n_bells: int, position: int, ref: Reference) -> dict[str, Any]:
+    diameter = (
+        row.diameter_m or ref.diameter_m * (row.weight_kg / ref.weight_kg) ** ref.diameter_exponent
+    )
     clapper = _clapper(row.weight_kg, row.clapper_kg, diameter, ref)
     scale = ref.small_crank_scale if position >= n_bells - ref.small_crank_bells else 1.0
     baton_arm = ref.baton_cable_arm_m * ref.baton_full_stroke_rad / ref.crank_travel_rad
     rho = ref.let_off * ref.clapper_travel_rad / ref.crank_travel_rad
     clapper_arm = rho * clapper["cable_arm_m"]
     crank_mass = ref.crank_mass_kg * scale**2
-    crank = dict(baton_arm_m=baton_arm * scale, clapper_arm_m=clapper_arm * scale,
-                 inertia_kg_m2=crank_mass * ((baton_arm * scale) ** 2
-                                             + (clapper_arm * scale) ** 2) / 3.0)
+    crank = dict(
+        baton_arm_m=baton_arm * scale,
+        clapper_arm_m=clapper_arm * scale,
+        inertia_kg_m2=crank_mass * ((baton_arm * scale) ** 2 + (clapper_arm * scale) ** 2) / 3.0,
+    )
     i1, _moment = clapper_inertia(**clapper)
     rho_b = crank["clapper_arm_m"] / clapper["cable_arm_m"]
     j = crank["inertia_kg_m2"] + rho_b**2 * i1
     m_ball = j / (rho_b * clapper["ball_arm_m"]) ** 2  # crank + clapper seen at the ball
     m_cable = j / crank["baton_arm_m"] ** 2  # ... and at the baton cable
-    cable_damping = cable_damping_n_s_per_m(ref.cable_stiffness_n_per_m, m_cable,
-                                            ref.cable_damping_ratio)
+    cable_damping = cable_damping_n_s_per_m(
+        ref.cable_stiffness_n_per_m, m_cable, ref.cable_damping_ratio
+    )
     tc = contact_time_s(row.weight_kg, ref)
     hertz_k = math.sqrt(2.9432**5 * m_ball**2 / tc**5)  # t_c = 2.94 (m²/(k² v))^(1/5), v = 1
     clapper_mass = sum(clapper[k] for k in ("ball_kg", "rod_kg", "flight_kg"))
     entry: dict[str, Any] = {
-        "bell": row.bell, "note": row.note, "weight_kg": row.weight_kg,
+        "bell": row.bell,
+        "note": row.note,
+        "weight_kg": row.weight_kg,
         "weight_source": "stated" if row.weight_source == "stated" else "estimate",
-        "diameter_m": diameter, "crank": crank, "clapper": clapper,
+        "diameter_m": diameter,
+        "crank": crank,
+        "clapper": clapper,
         "cable": {"damping_n_s_per_m": cable_damping},
         "spring": {"kind": row.spring or spring_by_weight(row.weight_kg)},
         "contacts": {
             "bell": {"stiffness": hertz_k},
-            "damper": {"stiffness": ref.damper_stiffness_n_per_m * clapper_mass
-                       / ref.clapper_kg}},
+            "damper": {"stiffness": ref.damper_stiffness_n_per_m * clapper_mass / ref.clapper_kg},
+        },
     }
     if row.t60_s:
         entry["sound"] = {"t60_s": row.t60_s}
     return entry
 
 
-def generate(bell_list: str | Path | list[ListedBell], *, id: str, name: str, place: str,
-             transposition_semitones: int, reference_bell: int | None = None,
-             notes: list[str] | None = None, targets: dict[str, Any] | None = None,
-             ref: Reference = REFERENCE) -> Instrument:
+def generate(
+    bell_list: str | Path | list[ListedBell],
+    *,
+    id: str,
+    name: str,
+    place: str,
+    transposition_semitones: int,
+    reference_bell: int | None = None,
+    notes: list[str] | None = None,
+    targets: dict[str, Any] | None = None,
+    ref: Reference = REFERENCE,
+) -> Instrument:
     """An uncalibrated instrument from a bell list (a CSV path or rows). ``targets`` adds
     dynamic calibration targets (``sweep``, ``free_motion``: schema ``Calibration``); without
     them the instrument inherits the laws fitted to Canberra."""
@@ -286,20 +417,27 @@ def generate(bell_list: str | Path | list[ListedBell], *, id: str, name: str, pl
     defaults = _defaults(ref)
     bells = [_bell_entry(r, len(rows), i, ref) for i, r in enumerate(rows)]
     doc = {
-        "schema_version": SCHEMA_VERSION, "id": id, "name": name, "place": place,
+        "schema_version": SCHEMA_VERSION,
+        "id": id,
+        "name": name,
+        "place": place,
         "keyboard": {"transposition_semitones": transposition_semitones},
-        "notes": list(notes or []) + [
+        "notes": list(notes or [])
+        + [
             "Generated by scaling Canberra bell 4 (MODEL.md §3); clapper geometry, masses "
             "where not listed, contact stiffness and damping are estimates.",
             "Resting clapper: decay rates multiplied by acoustics.resting_damping_factor (10, "
             "chosen within SOUND.md's 5–20; no measured figure exists).",
         ],
-        "calibration": {"break_force_anchors": BREAK_FORCE_ANCHORS,
-                        "reference_bell": reference_bell,
-                        "forward_spring_ratio": FORWARD_SPRING_RATIO,
-                        "forward_spring_exponent": FORWARD_SPRING_EXPONENT,
-                        "friction_pivot_n_per_n": FRICTION_PIVOT_N_PER_N,
-                        "cable_damping_ratio": ref.cable_damping_ratio, **(targets or {})},
+        "calibration": {
+            "break_force_anchors": BREAK_FORCE_ANCHORS,
+            "reference_bell": reference_bell,
+            "forward_spring_ratio": FORWARD_SPRING_RATIO,
+            "forward_spring_exponent": FORWARD_SPRING_EXPONENT,
+            "friction_pivot_n_per_n": FRICTION_PIVOT_N_PER_N,
+            "cable_damping_ratio": ref.cable_damping_ratio,
+            **(targets or {}),
+        },
         "acoustics": {"partials": PARTIALS, "resting_damping_factor": 10.0, **ACOUSTICS},
         "defaults": defaults,
         "bells": bells,
@@ -313,6 +451,13 @@ def keyboard(inst: Instrument) -> list[dict[str, Any]]:
     out = []
     for b in inst.bells:
         key = b.midi - inst.keyboard.transposition_semitones
-        out.append({"bell": b.bell, "note": b.note, "key": name_of(key), "key_midi": key,
-                    "sharp": "#" in name_of(key)})
+        out.append(
+            {
+                "bell": b.bell,
+                "note": b.note,
+                "key": name_of(key),
+                "key_midi": key,
+                "sharp": "#" in name_of(key),
+            }
+        )
     return out

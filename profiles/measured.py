@@ -74,8 +74,11 @@ def read_measured(path: str | Path, inst: Instrument) -> Measured:
         text = path.read_text(encoding="utf-8")
     except UnicodeDecodeError as e:
         raise ValueError(f"{path}: not UTF-8 text: {e}") from None
-    rows = [(n, row) for n, row in enumerate(csv.reader(text.splitlines()), start=1)
-            if row and not row[0].lstrip().startswith("#") and any(c.strip() for c in row)]
+    rows = [
+        (n, row)
+        for n, row in enumerate(csv.reader(text.splitlines()), start=1)
+        if row and not row[0].lstrip().startswith("#") and any(c.strip() for c in row)
+    ]
     if not rows:
         raise ValueError(f"{path}: no header and no measurements")
     header_line, header = rows[0]
@@ -83,10 +86,15 @@ def read_measured(path: str | Path, inst: Instrument) -> Measured:
     if names != HEADER:
         for k, (got, want) in enumerate(zip(names + ("",) * 4, HEADER, strict=False)):
             if got != want:
-                raise where.error(header_line, k + 1, want,
-                                  f"the header must be {','.join(HEADER)}; got {got!r}")
-        raise where.error(header_line, len(HEADER) + 1, "header",
-                          f"the header must be {','.join(HEADER)} and nothing more")
+                raise where.error(
+                    header_line, k + 1, want, f"the header must be {','.join(HEADER)}; got {got!r}"
+                )
+        raise where.error(
+            header_line,
+            len(HEADER) + 1,
+            "header",
+            f"the header must be {','.join(HEADER)} and nothing more",
+        )
     bells = {b.bell for b in inst.bells}
     out = Measured()
     if len(rows) == 1:
@@ -94,9 +102,12 @@ def read_measured(path: str | Path, inst: Instrument) -> Measured:
     for n, row in rows[1:]:
         cells = [c.strip() for c in row]
         if len(cells) != len(HEADER):
-            raise where.error(n, min(len(cells), len(HEADER)) + 1 if len(cells) < len(HEADER)
-                              else len(HEADER) + 1, "row",
-                              f"{len(cells)} fields, the header names {len(HEADER)}")
+            raise where.error(
+                n,
+                min(len(cells), len(HEADER)) + 1 if len(cells) < len(HEADER) else len(HEADER) + 1,
+                "row",
+                f"{len(cells)} fields, the header names {len(HEADER)}",
+            )
         bell_text, measure, x_text, value_text = cells
         try:
             bell = int(bell_text)
@@ -105,8 +116,7 @@ def read_measured(path: str | Path, inst: Instrument) -> Measured:
         if bell not in bells:
             raise where.error(n, 1, "bell", f"{inst.id} has no bell {bell}")
         if measure not in MEASURES:
-            raise where.error(n, 2, "measure",
-                              f"{measure!r} is none of {', '.join(MEASURES)}")
+            raise where.error(n, 2, "measure", f"{measure!r} is none of {', '.join(MEASURES)}")
         value = _number(value_text, where, n, 4)
         if measure == "break_force":
             if x_text:
@@ -118,35 +128,49 @@ def read_measured(path: str | Path, inst: Instrument) -> Measured:
             out.break_force_n[bell] = value
             continue
         if not x_text:
-            raise where.error(n, 3, "x", f"{measure} needs x "
-                              + ("(tip position, m)" if measure != "free_motion"
-                                 else "(time, s)"))
+            raise where.error(
+                n,
+                3,
+                "x",
+                f"{measure} needs x "
+                + ("(tip position, m)" if measure != "free_motion" else "(time, s)"),
+            )
         x = _number(x_text, where, n, 3)
         if measure in ("sweep_down", "sweep_up"):
             if out.sweep_bell is None:
                 out.sweep_bell = bell
             elif bell != out.sweep_bell:
-                raise where.error(n, 1, "bell", f"one sweep per file: bell {out.sweep_bell} "
-                                  f"is already swept")
+                raise where.error(
+                    n, 1, "bell", f"one sweep per file: bell {out.sweep_bell} is already swept"
+                )
             if not -0.02 <= x <= 0.2:
                 raise where.error(n, 3, "x", f"a tip position in metres, got {x:g}")
             (out.sweep_down if measure == "sweep_down" else out.sweep_up).append((x, value))
         else:
             trace = out.free_motion.setdefault(bell, [])
             if x < 0.0 or (trace and x <= trace[-1][0]):
-                raise where.error(n, 3, "x", "free_motion times must rise from 0, got "
-                                  f"{x:g} s" + (f" after {trace[-1][0]:g} s" if trace else ""))
+                raise where.error(
+                    n,
+                    3,
+                    "x",
+                    "free_motion times must rise from 0, got "
+                    f"{x:g} s" + (f" after {trace[-1][0]:g} s" if trace else ""),
+                )
             if abs(value) > 0.2:
                 raise where.error(n, 4, "value", f"a tip position in metres, got {value:g}")
             trace.append((x, value))
     if out.sweep_bell is not None and (len(out.sweep_down) < 3 or len(out.sweep_up) < 3):
-        raise ValueError(f"{path}: bell {out.sweep_bell}'s sweep needs at least 3 sweep_down "
-                         f"and 3 sweep_up rows (got {len(out.sweep_down)} and "
-                         f"{len(out.sweep_up)})")
+        raise ValueError(
+            f"{path}: bell {out.sweep_bell}'s sweep needs at least 3 sweep_down "
+            f"and 3 sweep_up rows (got {len(out.sweep_down)} and "
+            f"{len(out.sweep_up)})"
+        )
     for bell, trace in out.free_motion.items():
         if len(trace) < 10:
-            raise ValueError(f"{path}: bell {bell}'s free_motion trace needs at least 10 "
-                             f"samples (got {len(trace)})")
+            raise ValueError(
+                f"{path}: bell {bell}'s free_motion trace needs at least 10 "
+                f"samples (got {len(trace)})"
+            )
     return out
 
 
@@ -173,24 +197,30 @@ def with_targets(inst: Instrument, measured: Measured) -> Instrument:
         kept = [tuple(a) for a in cal["break_force_anchors"] if not lo <= a[0] <= hi]
         anchors = sorted(points + kept, reverse=True)
         if len(anchors) < 2:
-            raise ValueError("one breakaway force and no anchor beyond it: measure a second "
-                             "bell, or keep the profile's anchors")
+            raise ValueError(
+                "one breakaway force and no anchor beyond it: measure a second "
+                "bell, or keep the profile's anchors"
+            )
         cal["break_force_anchors"] = [list(a) for a in anchors]
     line = sweep_of(measured)
     if line is not None:
         old = cal.get("sweep") or {}
-        cal["sweep"] = dict(bell=measured.sweep_bell,
-                            speed_m_s=old.get("speed_m_s", DEFAULT_SWEEP_SPEED_M_S),
-                            slope_n_per_m=round(max(line[0], 0.0), 6),
-                            offset_n=round(max(line[1], 0.0), 6))
+        cal["sweep"] = dict(
+            bell=measured.sweep_bell,
+            speed_m_s=old.get("speed_m_s", DEFAULT_SWEEP_SPEED_M_S),
+            slope_n_per_m=round(max(line[0], 0.0), 6),
+            offset_n=round(max(line[1], 0.0), 6),
+        )
     if measured.free_motion:
         cal["free_motion"] = []
         for bell, trace in sorted(measured.free_motion.items()):
             t, tip = np.array(trace).T
             moving = moving_time_s(t, tip)
             if not math.isfinite(moving):
-                raise ValueError(f"bell {bell}'s free_motion trace is still past ±1 mm at its "
-                                 "end: record until the baton rests")
+                raise ValueError(
+                    f"bell {bell}'s free_motion trace is still past ±1 mm at its "
+                    "end: record until the baton rests"
+                )
             cal["free_motion"].append(dict(bell=bell, moving_s=round(max(moving, 0.01), 6)))
     doc["calibration"] = cal
     return resolve(doc, source=inst.id)

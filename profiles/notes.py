@@ -1,4 +1,4 @@
-"""Note names at the edge: ``"F#3"`` ↔ MIDI number ↔ frequency (equal temperament, A4 = 440 Hz)."""
+"""Note names at the edge: ``"F#3"`` ↔ MIDI number."""
 
 from __future__ import annotations
 
@@ -22,13 +22,3 @@ def midi_of(note: str) -> int:
 def name_of(midi: int) -> str:
     """Note name (sharps) of a MIDI number."""
     return f"{_SHARP_NAMES[midi % 12]}{midi // 12 - 1}"
-
-
-def frequency_hz(midi: int, a4_hz: float = 440.0) -> float:
-    """Equal-tempered frequency (Hz)."""
-    return float(a4_hz * 2.0 ** ((midi - 69) / 12.0))
-
-
-def is_sharp(midi: int) -> bool:
-    """Whether the key sits on the sharps' row of the clavier."""
-    return "#" in _SHARP_NAMES[midi % 12]

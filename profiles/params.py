@@ -26,8 +26,9 @@ SOURCE = {
 }
 
 
-def clapper_inertia(ball_kg: float, rod_kg: float, flight_kg: float, ball_arm_m: float,
-                    cable_arm_m: float) -> tuple[float, float]:
+def clapper_inertia(
+    ball_kg: float, rod_kg: float, flight_kg: float, ball_arm_m: float, cable_arm_m: float
+) -> tuple[float, float]:
     """Moment of inertia (kg·m²) and first moment (kg·m) of a clapper about its pivot: the ball
     a point mass, the rod (pivot to ball) and the flight (ball to cable) uniform."""
     r = ball_arm_m
@@ -55,7 +56,8 @@ def column(bell: Bell) -> np.ndarray:
     p[L.P_CLAPPER_CABLE_ARM] = c.cable_arm_m
     p[L.P_CLAPPER_BALL_ARM] = c.ball_arm_m
     p[L.P_CLAPPER_INERTIA], p[L.P_CLAPPER_MOMENT] = clapper_inertia(
-        c.ball_kg, c.rod_kg, c.flight_kg, c.ball_arm_m, c.cable_arm_m)
+        c.ball_kg, c.rod_kg, c.flight_kg, c.ball_arm_m, c.cable_arm_m
+    )
     p[L.P_CLAPPER_REST] = c.rest_rad
     p[L.P_CLAPPER_BELL] = c.bell_rad
     p[L.P_CLAPPER_DAMPER] = c.damper_rad
@@ -67,9 +69,12 @@ def column(bell: Bell) -> np.ndarray:
     p[L.P_VISCOUS] = bell.friction.viscous_n_s_per_m
     p[L.P_CABLE_STIFFNESS] = bell.cable.stiffness_n_per_m
     p[L.P_CABLE_DAMPING] = bell.cable.damping_n_s_per_m
-    for name, contact in (("UPPER_FELT", bell.contacts.upper_felt),
-                          ("LOWER_FELT", bell.contacts.lower_felt),
-                          ("BELL", bell.contacts.bell), ("DAMPER", bell.contacts.damper)):
+    for name, contact in (
+        ("UPPER_FELT", bell.contacts.upper_felt),
+        ("LOWER_FELT", bell.contacts.lower_felt),
+        ("BELL", bell.contacts.bell),
+        ("DAMPER", bell.contacts.damper),
+    ):
         p[getattr(L, f"P_{name}_K")] = contact.stiffness
         p[getattr(L, f"P_{name}_N")] = contact.exponent
         p[getattr(L, f"P_{name}_A")] = contact.damping_s_per_m

@@ -83,8 +83,9 @@ class Baton(_Model):
     inertia_kg_m2: float = span(1e-5, 5.0, "baton and cable rod about the pivot")
     moment_kg_m: float = span(-5.0, 5.0, "first mass moment; its weight helps the player")
     tilt_rad: Angle = Field(description="centre of mass above horizontal at détente")
-    full_stroke_rad: float = Field(gt=0.0, le=0.6, allow_inf_nan=False,
-                                   description="baton angle at the lower felt beam")
+    full_stroke_rad: float = Field(
+        gt=0.0, le=0.6, allow_inf_nan=False, description="baton angle at the lower felt beam"
+    )
 
 
 class Crank(_Model):
@@ -106,8 +107,9 @@ class Clapper(_Model):
     ball_arm_m: float = span(0.02, 5.0, "pivot to the ball's striking point")
     cable_arm_m: float = span(0.02, 6.0, "pivot to the clapper cable (end of the flight)")
     rest_rad: Angle = Field(description="from vertical at détente, toward the bell +")
-    bell_rad: float = Field(gt=0.0, le=0.2, allow_inf_nan=False,
-                            description="clapper travel from détente to the bell")
+    bell_rad: float = Field(
+        gt=0.0, le=0.2, allow_inf_nan=False, description="clapper travel from détente to the bell"
+    )
     damper_rad: float = span(-0.2, 0.0, "clapper angle where the rubber damper engages")
 
 
@@ -139,13 +141,19 @@ class Sound(_Model):
     """Per-bell departures of the sound from the instrument's partial table."""
 
     t60_s: dict[PartialName, T60] = Field(
-        default_factory=dict, max_length=64,
-        description="decay time (s) by partial name, overriding T0·f^-b")
-    cents: float = span(-100.0, 100.0, "tuning of the strike note against equal temperament",
-                        default=0.0)
+        default_factory=dict,
+        max_length=64,
+        description="decay time (s) by partial name, overriding T0·f^-b",
+    )
+    cents: float = span(
+        -100.0, 100.0, "tuning of the strike note against equal temperament", default=0.0
+    )
     seed: int | None = Field(
-        None, ge=0, le=2**32 - 1,
-        description="seed of the bell's own doublets and clang (default 1000 · MIDI note + bell)")
+        None,
+        ge=0,
+        le=2**32 - 1,
+        description="seed of the bell's own doublets and clang (default 1000 · MIDI note + bell)",
+    )
 
 
 class Bell(_Model):
@@ -164,7 +172,8 @@ class Bell(_Model):
     cable: Cable
     contacts: Contacts
     resting_after_s: float = span(
-        0.001, 2.0, "unbroken bell contact after which the clapper counts as resting (damping)")
+        0.001, 2.0, "unbroken bell contact after which the clapper counts as resting (damping)"
+    )
     sound: Sound = Field(default_factory=Sound)
 
     @field_validator("note")
@@ -189,13 +198,19 @@ class Partial(_Model):
     t0_s: float = span(0.01, 1_000.0, "T60 = t0 · (f_s / 200 Hz)^-b")
     b: float = span(0.0, 4.0)
     ratio_cents_per_octave: float = span(
-        -100.0, 100.0, "drift of the ratio, cents per octave of the strike note above 440 Hz "
-                       "(not in the top octave)", 0.0)
+        -100.0,
+        100.0,
+        "drift of the ratio, cents per octave of the strike note above 440 Hz "
+        "(not in the top octave)",
+        0.0,
+    )
     t60_min_s: float = span(0.0, 600.0, "T60 never shorter than this (s)", 0.0)
     beat_hz: tuple[BeatHz, BeatHz] | None = Field(
-        None, description="a doublet: range (lo, hi) of each bell's beat, Hz, drawn from its seed")
+        None, description="a doublet: range (lo, hi) of each bell's beat, Hz, drawn from its seed"
+    )
     doublet_db: tuple[DoubletDb, DoubletDb] | None = Field(
-        None, description="range (lo, hi) of how far a doublet's twin sits under it, dB")
+        None, description="range (lo, hi) of how far a doublet's twin sits under it, dB"
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -221,14 +236,17 @@ class Partial(_Model):
 class Acoustics(_Model):
     partials: list[Partial] = Field(min_length=1, max_length=64)
     resting_damping_factor: float = span(
-        1.0, 1_000.0, "decay-rate factor while the clapper rests on the bell (no measured "
-                      "figure exists; SOUND.md suggests 5–20)")
+        1.0,
+        1_000.0,
+        "decay-rate factor while the clapper rests on the bell (no measured "
+        "figure exists; SOUND.md suggests 5–20)",
+    )
     splash_db: float = span(-120.0, 20.0, "strike transient level against the nominal", -20.0)
-    splash_s: float = span(0.001, 1.0, "strike transient length at the reference contact (s)",
-                           0.03)
+    splash_s: float = span(0.001, 1.0, "strike transient length at the reference contact (s)", 0.03)
     t60_max_s: float = span(1.0, 600.0, default=120.0)
-    clang_db: float = span(-120.0, 0.0, "the clang's level against the nominal, all its modes",
-                           -120.0)
+    clang_db: float = span(
+        -120.0, 0.0, "the clang's level against the nominal, all its modes", -120.0
+    )
     clang_modes: int = Field(0, ge=0, le=32, description="modes of the clang (0: none)")
     clang_t60_s: float = span(0.05, 30.0, "the clang's T60 at a 200 Hz strike note (s)", 2.0)
 
@@ -253,35 +271,57 @@ class Calibration(_Model):
     """What ``carillon profile calibrate`` fits to (MODEL.md §4, §5), and the instrument-wide
     laws it fits (``dynamics.calibrate.Laws``)."""
 
-    break_force_anchors: list[tuple[Weight, Annotated[float, Field(
-        ge=0.01, le=200.0, allow_inf_nan=False)]]] = Field(
-        min_length=2, max_length=64,
-        description="(bell weight kg, breakaway force N), log–log in between")
+    break_force_anchors: list[
+        tuple[Weight, Annotated[float, Field(ge=0.01, le=200.0, allow_inf_nan=False)]]
+    ] = Field(
+        min_length=2,
+        max_length=64,
+        description="(bell weight kg, breakaway force N), log–log in between",
+    )
     reference_bell: int | None = Field(
-        None, ge=1, le=MAX_BELLS,
-        description="forward-sprung bell whose spring is fitted to forward_spring_share")
+        None,
+        ge=1,
+        le=MAX_BELLS,
+        description="forward-sprung bell whose spring is fitted to forward_spring_share",
+    )
     forward_spring_share: float = Field(0.5, gt=0.0, lt=1.0, allow_inf_nan=False)
     forward_spring_ratio: float = span(
-        0.0, 10.0, "spring force change détente→bell / preload, without a reference bell", 0.4)
+        0.0, 10.0, "spring force change détente→bell / preload, without a reference bell", 0.4
+    )
     return_spring_ratio: float = span(0.0, 10.0, default=0.5)
     forward_spring_exponent: float = span(
-        0.0, 20.0, "forward springs of bells lighter than the reference fall by ratio × "
-        "(weight / reference weight)^exponent: flatter toward the treble", 0.0)
+        0.0,
+        20.0,
+        "forward springs of bells lighter than the reference fall by ratio × "
+        "(weight / reference weight)^exponent: flatter toward the treble",
+        0.0,
+    )
     friction_pivot_n_per_n: float = span(
-        0.0, 0.01, "felt friction grows by this many N at the tip per N of the clapper's "
-        "weight at its cable (pivot friction, lumped at the guide rod)", 0.0)
+        0.0,
+        0.01,
+        "felt friction grows by this many N at the tip per N of the clapper's "
+        "weight at its cable (pivot friction, lumped at the guide rod)",
+        0.0,
+    )
     cable_damping_ratio: float = span(
-        0.0, 1.0, "the baton cable's damping, fraction of critical against the crank and "
-        "clapper: how much motion survives each return onto the détente felt", 0.25)
+        0.0,
+        1.0,
+        "the baton cable's damping, fraction of critical against the crank and "
+        "clapper: how much motion survives each return onto the détente felt",
+        0.25,
+    )
     sweep: SweepTarget | None = Field(None, description="a slow sweep's slope and offset")
     free_motion: list[FreeMotionTarget] = Field(
-        default_factory=list, max_length=MAX_BELLS,
-        description="how long released batons keep moving")
+        default_factory=list,
+        max_length=MAX_BELLS,
+        description="how long released batons keep moving",
+    )
 
 
 class Keyboard(_Model):
     transposition_semitones: int = Field(
-        ge=-24, le=24, description="sounding minus written pitch: -1 sounds a semitone lower")
+        ge=-24, le=24, description="sounding minus written pitch: -1 sounds a semitone lower"
+    )
 
 
 @cache
@@ -296,7 +336,8 @@ def partial_model(model: type[BaseModel]) -> type[BaseModel]:
             ann = Annotated[(ann, *info.metadata)]  # type: ignore[assignment]
         fields[name] = (Optional[ann], Field(None, description=info.description))  # noqa: UP045
     partial: type[BaseModel] = create_model(
-        f"{model.__name__}Partial", __config__=ConfigDict(extra="forbid"), **fields)
+        f"{model.__name__}Partial", __config__=ConfigDict(extra="forbid"), **fields
+    )
     return partial
 
 
@@ -307,18 +348,21 @@ class ProfileFile(_Model):
     """The file: an instrument, its defaults and its bells' differences from them."""
 
     schema_version: Literal[1] = SCHEMA_VERSION
-    id: str = Field(pattern=r"^[a-z0-9][a-z0-9_-]*$", max_length=64,
-                    description="short name, e.g. 'canberra'")
+    id: str = Field(
+        pattern=r"^[a-z0-9][a-z0-9_-]*$", max_length=64, description="short name, e.g. 'canberra'"
+    )
     name: str = Field(min_length=1, max_length=MAX_TEXT)
     place: str = Field(max_length=MAX_TEXT)
     keyboard: Keyboard
     notes: list[Annotated[str, Field(max_length=MAX_NOTE_TEXT)]] = Field(
-        default_factory=list, max_length=100, description="sources and estimates")
+        default_factory=list, max_length=100, description="sources and estimates"
+    )
     calibration: Calibration
     acoustics: Acoustics
     defaults: BellPartial  # type: ignore[valid-type]
     bells: list[BellPartial] = Field(  # type: ignore[valid-type]
-        min_length=1, max_length=MAX_BELLS)
+        min_length=1, max_length=MAX_BELLS
+    )
 
     def defaults_dict(self) -> dict[str, Any]:
         return self.defaults.model_dump(exclude_none=True)  # type: ignore[no-any-return,attr-defined]

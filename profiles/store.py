@@ -56,8 +56,10 @@ class Instrument(BaseModel):
         for i, b in enumerate(self.bells):
             if b.bell == number:
                 return i
-        raise ProfileError(f"{self.id}: there is no bell {number} "
-                           f"(bells {self.bells[0].bell}..{self.bells[-1].bell})")
+        raise ProfileError(
+            f"{self.id}: there is no bell {number} "
+            f"(bells {self.bells[0].bell}..{self.bells[-1].bell})"
+        )
 
     def params(self) -> np.ndarray:
         """The dynamics parameter array ``(N_PARAMS, n_bells)``."""
@@ -129,20 +131,33 @@ def resolve(raw: Any, source: str = "profile") -> Instrument:
         try:
             bells.append(Bell.model_validate(merge(defaults, over)))
         except ValidationError as e:
-            raise ProfileError("; ".join(
-                f"{source}: bell {number}: {'.'.join(str(x) for x in err['loc'])}: "
-                f"{err['msg']}" for err in e.errors())) from None
+            raise ProfileError(
+                "; ".join(
+                    f"{source}: bell {number}: {'.'.join(str(x) for x in err['loc'])}: {err['msg']}"
+                    for err in e.errors()
+                )
+            ) from None
     if [b.bell for b in bells] != sorted(b.bell for b in bells):
         raise ProfileError(f"{source}: bells: list the bells in order, bourdon (1) first")
     partials = {p.name for p in doc.acoustics.partials}
     for b in bells:
         unknown = sorted(set(b.sound.t60_s) - partials)
         if unknown:
-            raise ProfileError(f"{source}: bell {b.bell}: sound.t60_s: no partial named "
-                               f"{', '.join(unknown)} (partials: {', '.join(sorted(partials))})")
-    inst = Instrument(id=doc.id, name=doc.name, place=doc.place, keyboard=doc.keyboard,
-                      notes=doc.notes, calibration=doc.calibration, acoustics=doc.acoustics,
-                      defaults=defaults, bells=bells)
+            raise ProfileError(
+                f"{source}: bell {b.bell}: sound.t60_s: no partial named "
+                f"{', '.join(unknown)} (partials: {', '.join(sorted(partials))})"
+            )
+    inst = Instrument(
+        id=doc.id,
+        name=doc.name,
+        place=doc.place,
+        keyboard=doc.keyboard,
+        notes=doc.notes,
+        calibration=doc.calibration,
+        acoustics=doc.acoustics,
+        defaults=defaults,
+        bells=bells,
+    )
     _check_integrable(inst, source)
     return inst
 
@@ -157,7 +172,8 @@ def _check_integrable(inst: Instrument, source: str) -> None:
         raise ProfileError(
             f"{source}: bell {bell.bell}: {field}: too stiff for the fixed "
             f"{REALTIME_STEP_S * 1e6:.0f} µs step (omega·dt = {worst.omega_dt:.2f} at a "
-            f"{stability.MAX_STRIKE_M_S} m/s impact; at most {stability.OMEGA_DT_LIMIT})")
+            f"{stability.MAX_STRIKE_M_S} m/s impact; at most {stability.OMEGA_DT_LIMIT})"
+        )
 
 
 def to_document(inst: Instrument) -> dict[str, Any]:
@@ -166,11 +182,20 @@ def to_document(inst: Instrument) -> dict[str, Any]:
     for b, d in zip(inst.bells, bells, strict=True):
         d["bell"] = b.bell  # identity first and always present
     bells = [{"bell": d.pop("bell"), **d} for d in bells]
-    doc = ProfileFile.model_validate({
-        "schema_version": SCHEMA_VERSION, "id": inst.id, "name": inst.name,
-        "place": inst.place, "keyboard": inst.keyboard.model_dump(), "notes": inst.notes,
-        "calibration": inst.calibration.model_dump(), "acoustics": inst.acoustics.model_dump(),
-        "defaults": inst.defaults, "bells": bells})
+    doc = ProfileFile.model_validate(
+        {
+            "schema_version": SCHEMA_VERSION,
+            "id": inst.id,
+            "name": inst.name,
+            "place": inst.place,
+            "keyboard": inst.keyboard.model_dump(),
+            "notes": inst.notes,
+            "calibration": inst.calibration.model_dump(),
+            "acoustics": inst.acoustics.model_dump(),
+            "defaults": inst.defaults,
+            "bells": bells,
+        }
+    )
     return doc.model_dump(exclude_none=True)
 
 
@@ -248,4 +273,3 @@ def json_schema() -> dict[str, Any]:
     schema = ProfileFile.model_json_schema()
     schema["$id"] = "https://haptic-carillon.invalid/profile.schema.json"
     return schema
-

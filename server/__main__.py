@@ -1,5 +1,5 @@
 """``python -m server``: the ``carillon`` command."""
 
-from .cli import main
+from server.cli.command import main
 
 raise SystemExit(main())

@@ -1,11 +1,31 @@
-"""Fixtures shared across the suite: the shipped Canberra instrument and its parameters."""
+"""Fixtures shared across the suite: the shipped instruments and their parameters, and one real
+``carillon serve`` per module that asks for ``served``."""
 
 from __future__ import annotations
+
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
 import profiles
+from server.tools.serve_process import ServeProcess
+from tests.server.serving import serving
+
+
+@pytest.fixture(scope="module")
+def served(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[ServeProcess]:
+    """A real ``carillon serve`` for the module's tests, in a data folder of its own, with its
+    engine child and without SCHED_FIFO. A module marked ``pytest.mark.serve(viser=True)``
+    gets the 3D view too; ``clean_stderr=False`` for modules whose tests provoke tracebacks.
+    At the end its stderr must hold no traceback."""
+    marker = request.node.get_closest_marker("serve")
+    options = dict(marker.kwargs) if marker is not None else {}
+    name = request.module.__name__.rpartition(".")[2].removeprefix("test_")
+    with serving(tmp_path_factory.mktemp(name), **options) as s:
+        yield s
 
 
 @pytest.fixture(scope="session")

@@ -14,9 +14,9 @@ from typing import Any
 import pytest
 from playwright.sync_api import Browser, BrowserContext, ConsoleMessage, Page, sync_playwright
 
-from server.screenshots import CHROMIUM, CHROMIUM_ARGS
-from server.serve_process import ServeProcess
-from tests.server.test_serve import peer
+from server.tools.screenshots import CHROMIUM, CHROMIUM_ARGS
+from server.tools.serve_process import ServeProcess
+from tests.server.serving import peer, serving
 from tests.server.wsclient import Peer
 
 SECRET = "test-secret-of-the-browser-suite-0123"
@@ -24,10 +24,11 @@ SECRET = "test-secret-of-the-browser-suite-0123"
 
 def launch(playwright: Any) -> Browser:
     if not CHROMIUM.exists():
-        pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium package "
-                    "(apt-get install chromium)")
-    browser: Browser = playwright.chromium.launch(executable_path=str(CHROMIUM),
-                                                  args=CHROMIUM_ARGS)
+        pytest.fail(
+            f"{CHROMIUM} is missing: `make test` installs Debian's chromium package "
+            "(apt-get install chromium)"
+        )
+    browser: Browser = playwright.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
     return browser
 
 
@@ -48,7 +49,11 @@ def chromium() -> Iterator[Browser]:
 
 @pytest.fixture(scope="package")
 def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
-    with ServeProcess(tmp_path_factory.mktemp("browser"), "--no-realtime", secret=SECRET) as s:
+    """One server for every page test (``tests/conftest.py``'s ``served`` is per module), with
+    the 3D view."""
+    with serving(
+        tmp_path_factory.mktemp("browser"), viser=True, secret=SECRET, clean_stderr=False
+    ) as s:
         yield s
 
 
@@ -81,8 +86,13 @@ def open_page(chromium: Browser, served: ServeProcess) -> Iterator[OpenPage]:
     contexts = []
     errors = PageErrors()
 
-    def open_(role: str, path: str | None = None, room: str = "main",
-              viewport: tuple[int, int] = (1280, 800), token: str | None = None) -> Page:
+    def open_(
+        role: str,
+        path: str | None = None,
+        room: str = "main",
+        viewport: tuple[int, int] = (1280, 800),
+        token: str | None = None,
+    ) -> Page:
         """A role's page: its invite link, or ``path`` (``/teach/main``) with the role's token
         (``token``: another room's invite token, say)."""
         context = new_context(chromium, *viewport)

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 import pytest
 from playwright.sync_api import Browser, BrowserContext, Page, expect
 
-from server.serve_process import ServeProcess
+from server.tools.serve_process import ServeProcess
 
 from .conftest import PageErrors
 
@@ -36,8 +36,9 @@ def strict(chromium: Browser) -> Iterator[tuple[BrowserContext, PageErrors]]:
     assert not errors, "\n".join(errors)
 
 
-def opened(strict: tuple[BrowserContext, PageErrors], served: ServeProcess, path: str,
-           role: str) -> Page:
+def opened(
+    strict: tuple[BrowserContext, PageErrors], served: ServeProcess, path: str, role: str
+) -> Page:
     context, errors = strict
     page = context.new_page()
     errors.watch(page)
@@ -49,15 +50,20 @@ def opened(strict: tuple[BrowserContext, PageErrors], served: ServeProcess, path
 
 
 @pytest.mark.parametrize(("path", "role", "drawn"), PAGES, ids=[p for p, _, _ in PAGES])
-def test_the_page_works_under_its_policy(strict: tuple[BrowserContext, PageErrors],
-                                         served: ServeProcess, path: str, role: str,
-                                         drawn: str) -> None:
+def test_the_page_works_under_its_policy(
+    strict: tuple[BrowserContext, PageErrors],
+    served: ServeProcess,
+    path: str,
+    role: str,
+    drawn: str,
+) -> None:
     page = opened(strict, served, path, role)
     page.locator(drawn).wait_for(state="attached", timeout=60_000)
 
 
-def test_the_listeners_sound_starts_under_the_policy(strict: tuple[BrowserContext, PageErrors],
-                                                     served: ServeProcess) -> None:
+def test_the_listeners_sound_starts_under_the_policy(
+    strict: tuple[BrowserContext, PageErrors], served: ServeProcess
+) -> None:
     page = opened(strict, served, "/listen/main", "listener")
     page.locator("#listen:enabled").click()
     # the button says so once the AudioWorklet module (script-src 'self') has loaded
@@ -65,8 +71,9 @@ def test_the_listeners_sound_starts_under_the_policy(strict: tuple[BrowserContex
     assert page.evaluate("() => carillon.listening") is True
 
 
-def test_an_injected_inline_script_is_refused(strict: tuple[BrowserContext, PageErrors],
-                                              served: ServeProcess) -> None:
+def test_an_injected_inline_script_is_refused(
+    strict: tuple[BrowserContext, PageErrors], served: ServeProcess
+) -> None:
     context, errors = strict
     page = opened(strict, served, "/play/main", "performer")
     page.locator("g.baton >> nth=54").wait_for(state="attached", timeout=60_000)
@@ -80,9 +87,11 @@ def test_an_injected_inline_script_is_refused(strict: tuple[BrowserContext, Page
 
 
 def test_the_players_embedded_view_works_under_both_policies(
-        strict: tuple[BrowserContext, PageErrors], served: ServeProcess) -> None:
+    strict: tuple[BrowserContext, PageErrors], served: ServeProcess
+) -> None:
     page = opened(strict, served, "/play/main", "performer")
     page.locator("g.baton >> nth=54").wait_for(state="attached", timeout=60_000)
     page.evaluate("() => carillon.showView()")  # the page's frame-src, the view's ancestors
     page.frame_locator("iframe.view3d").locator("canvas[width]:not([width='0'])").wait_for(
-        state="attached", timeout=60_000)
+        state="attached", timeout=60_000
+    )

@@ -15,7 +15,7 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, Page, WebSocketRoute, expect
 
-from server.serve_process import ServeProcess
+from server.tools.serve_process import ServeProcess
 
 from .conftest import OpenPage, PageErrors, new_context
 
@@ -23,15 +23,17 @@ BELL = 40  # a small bell: its simulations are among the quicker ones
 GOOD = {"friction": {"growth_n_per_rad": 20}}  # a good value of a field the bell inherits
 # Chromium logs every refused request as a console error: those the test provokes on purpose
 # (a fork onto a taken name, a value the server refuses) are expected, nothing else is.
-EXPECTED_REFUSAL = re.compile(r"console\.error: Failed to load resource: the server responded "
-                              r"with a status of (409|422) .*'url': 'http://[^/']+/api/profiles/")
+EXPECTED_REFUSAL = re.compile(
+    r"console\.error: Failed to load resource: the server responded "
+    r"with a status of (409|422) .*'url': 'http://[^/']+/api/profiles/"
+)
 
 
-def rest(served: ServeProcess, method: str, path: str, token: str | None = None,
-         body: Any = None) -> httpx.Response:
+def rest(
+    served: ServeProcess, method: str, path: str, token: str | None = None, body: Any = None
+) -> httpx.Response:
     headers = {"Authorization": f"Bearer {token or served.token('editor')}"}
-    return httpx.request(method, f"{served.base_url}{path}", headers=headers, json=body,
-                         timeout=60)
+    return httpx.request(method, f"{served.base_url}{path}", headers=headers, json=body, timeout=60)
 
 
 def field(page: Page, key: str) -> Any:
@@ -83,13 +85,15 @@ def editor_page(chromium: Browser, room: dict[str, Any]) -> Iterator[EditorPage]
     assert not unexpected, "\n".join(unexpected)
 
 
-def test_schema_form_validates_as_the_schema_says(open_page: OpenPage,
-                                                  served: ServeProcess) -> None:
+def test_schema_form_validates_as_the_schema_says(
+    open_page: OpenPage, served: ServeProcess
+) -> None:
     page = open_page("editor")  # and the page loads without a console error
     page.wait_for_function("window.carillon && window.carillon.ready")
     schema = rest(served, "GET", "/api/profiles/schema").json()
     canberra = rest(served, "GET", "/api/profiles/canberra").json()
-    result = page.evaluate("""async ([schema, doc]) => {
+    result = page.evaluate(
+        """async ([schema, doc]) => {
       const f = await import("/static/js/schema_form.js");
       const s = {
         type: "object", required: ["n", "kind"], additionalProperties: false,
@@ -146,13 +150,20 @@ def test_schema_form_validates_as_the_schema_says(open_page: OpenPage,
                   + "name: String should have at least 1 character; bell 8: note: missing; "
                   + "p: bell 9: contacts.bell.stiffness: too stiff (omega·dt = 5; at most 0.5)"}),
       };
-    }""", [schema, canberra])
+    }""",
+        [schema, canberra],
+    )
     assert result["ok"] == []
     assert set(result["errors"]) == {
-        "n: must be at least 1", "x: must be less than 1",
-        'kind: must be one of "forward", "return"', "id: must match the pattern ^[a-z][a-z0-9-]*$",
-        "pair.1: must be at least 0", "ref: must be at least 0", "map.a: must be greater than 0",
-        'extra: "extra" is not a field here'}
+        "n: must be at least 1",
+        "x: must be less than 1",
+        'kind: must be one of "forward", "return"',
+        "id: must match the pattern ^[a-z][a-z0-9-]*$",
+        "pair.1: must be at least 0",
+        "ref: must be at least 0",
+        "map.a: must be greater than 0",
+        'extra: "extra" is not a field here',
+    }
     assert set(result["missing"]) == {"n: a value is required", "kind: a value is required"}
     assert result["integer"] == ["n: must be a whole number"]
     assert result["nulls"] == []
@@ -161,50 +172,74 @@ def test_schema_form_validates_as_the_schema_says(open_page: OpenPage,
     assert set(result["badProfile"]) == {
         "bells.3.clapper.ball_kg: must be at least 0.01",
         'defaults.spring.kind: must be one of "forward", "return", "none"',
-        "acoustics.partials.0.ratio: must be a number", "name: a value is required"}
+        "acoustics.partials.0.ratio: must be a number",
+        "name: a value is required",
+    }
     assert result["parsed"] == [
-        {"error": '"abc" is not a number'}, {"error": "must be greater than 0"}, {"value": 1000},
-        {"value": "unset"}, {"error": "a value is required"}, {"error": "must be a whole number"},
-        {"value": "F#3"}, {"error": '"Infinity" is not a number'}, {"error": "1e999 is too large"}]
+        {"error": '"abc" is not a number'},
+        {"error": "must be greater than 0"},
+        {"value": 1000},
+        {"value": "unset"},
+        {"error": "a value is required"},
+        {"error": "must be a whole number"},
+        {"value": "F#3"},
+        {"error": '"Infinity" is not a number'},
+        {"error": "1e999 is too large"},
+    ]
     assert result["units"] == ["N/m", "kg·m²", "rad", "N", "s", "N·s/m", "", "semitones"]
     assert result["labels"] == ["Stiffness", "T60 max", "Ball"]
     assert result["server"] == [
-        {"key": "bells.4.spring.preload_n",
-         "message": "Input should be greater than or equal to 0"},
+        {
+            "key": "bells.4.spring.preload_n",
+            "message": "Input should be greater than or equal to 0",
+        },
         {"key": "acoustics.partials.0.ratio", "message": "Input should be greater than 0"},
-        {"key": "as", "message": "'as' is the new profile's name, a string"}]
+        {"key": "as", "message": "'as' is the new profile's name, a string"},
+    ]
     assert result["detailOnly"] == [
         {"key": "bells.7.clapper.ball_kg", "message": "Input should be greater than 0"},
         {"key": "name", "message": "String should have at least 1 character"},
         {"key": "bells.8.note", "message": "missing"},
-        {"key": "bells.9.contacts.bell.stiffness",
-         "message": "too stiff (omega·dt = 5; at most 0.5)"}]
+        {
+            "key": "bells.9.contacts.bell.stiffness",
+            "message": "too stiff (omega·dt = 5; at most 0.5)",
+        },
+    ]
 
 
 def wait_curves(page: Page, after: int) -> None:
-    page.wait_for_function(f"window.carillon.curveVersion > {after} && window.carillon.curves"
-                           f" && window.carillon.curves.bell === {BELL}")
+    page.wait_for_function(
+        f"window.carillon.curveVersion > {after} && window.carillon.curves"
+        f" && window.carillon.curves.bell === {BELL}"
+    )
 
 
-def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
-                                                       served: ServeProcess,
-                                                       room: dict[str, Any]) -> None:
+def test_editor_forks_refuses_saves_redraws_and_applies(
+    editor_page: EditorPage, served: ServeProcess, room: dict[str, Any]
+) -> None:
     name = f"ed-{uuid.uuid4().hex[:10]}"
     room_id = room["id"]
     page = editor_page.page
     page.wait_for_function("window.carillon && window.carillon.ready")
     simulated: list[tuple[str, dict[str, Any]]] = []  # (kind, body) of each simulation asked
-    page.on("request", lambda r: simulated.append((r.url.rsplit("/", 1)[1],
-                                                   json.loads(r.post_data or "{}")))
-            if "/simulate/" in r.url else None)
+    page.on(
+        "request",
+        lambda r: (
+            simulated.append((r.url.rsplit("/", 1)[1], json.loads(r.post_data or "{}")))
+            if "/simulate/" in r.url
+            else None
+        ),
+    )
     expect(page.locator("#status")).to_contain_text(f"room {room_id}")
     assert page.evaluate("[carillon.profile, carillon.shipped]") == ["canberra", True]
     expect(page.locator("#save")).to_be_disabled()  # shipped: fork first
 
     # fork: names the server refuses are shown beside the name field
-    for taken, message in (("canberra", "already a shipped profile"),
-                           ("con", "not one of"),
-                           ("Bad Name", "lowercase letters, digits")):
+    for taken, message in (
+        ("canberra", "already a shipped profile"),
+        ("con", "not one of"),
+        ("Bad Name", "lowercase letters, digits"),
+    ):
         page.fill("#fork-as", taken)
         page.click("#fork")
         expect(page.locator("#fork-error")).to_contain_text(message)
@@ -224,23 +259,28 @@ def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
     expect(mass.locator("label")).to_have_text("Ball")  # the schema's title, less its unit
     expect(mass.locator(".unit")).to_have_text("kg")
     expect(field(page, f"bells.{BELL}.clapper.rod_kg").locator(".help")).to_have_text(
-        "upper rod, uniform from the pivot to the ball")  # the schema's description
+        "upper rod, uniform from the pivot to the ball"
+    )  # the schema's description
     for text, message in (("-2", "must be at least 0.01"), ("abc", '"abc" is not a number')):
         mass.locator("input").fill(text)
         expect(mass.locator(".error-text")).to_have_text(message)
-    assert page.evaluate(f"carillon.errors['bells.{BELL}.clapper.ball_kg']") == \
-        '"abc" is not a number'
+    assert (
+        page.evaluate(f"carillon.errors['bells.{BELL}.clapper.ball_kg']") == '"abc" is not a number'
+    )
     page.click("#save")
     expect(page.locator("#save-status")).to_contain_text("not saved: fix the 1 error first")
     assert rest(served, "GET", f"/api/profiles/{name}/versions").json() == []
     original_mass = rest(served, "GET", f"/api/profiles/{name}").json()["bells"][BELL - 1][
-        "clapper"]["ball_kg"]
+        "clapper"
+    ]["ball_kg"]
     mass.locator("input").fill(str(original_mass))
     expect(mass.locator(".error-text")).to_have_text("")
 
     # values past their physical range (issue 18 item 1): refused where they are typed
-    past = {"spring.stiffness_n_per_m": ("1e30", "must be at most 1000000"),
-            "weight_kg": ("999999999999", "must be at most 40000")}
+    past = {
+        "spring.stiffness_n_per_m": ("1e30", "must be at most 1000000"),
+        "weight_kg": ("999999999999", "must be at most 40000"),
+    }
     typed_before = {}
     for key, (text, message) in past.items():
         box = field(page, f"bells.{BELL}.{key}")
@@ -282,8 +322,7 @@ def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
     assert [k for k, body in simulated if body["changes"] == GOOD] == ["static", "free"]
     growth.locator("input").press("Tab")  # committed: now the strike simulation runs
     page.wait_for_function(f"carillon.strikeVersion > {strikes}")
-    assert [k for k, body in simulated if body["changes"] == GOOD] == [
-        "static", "free", "strike"]
+    assert [k for k, body in simulated if body["changes"] == GOOD] == ["static", "free", "strike"]
     expect(growth).not_to_have_class("field inherited")
     differs = page.evaluate("""() => {
       const {edited, original} = carillon.curves.static;
@@ -296,8 +335,11 @@ def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
     assert differs[2] > 0, differs
     sent = [body["changes"] for _, body in simulated if body.get("bell") == BELL]
     assert sent and sent[-1] == GOOD
-    assert not any(bad in json.dumps(c) for c in sent  # never sent
-                   for bad in ("-2", "abc", "1e+30", "999999999999"))
+    assert not any(
+        bad in json.dumps(c)
+        for c in sent  # never sent
+        for bad in ("-2", "abc", "1e+30", "999999999999")
+    )
 
     # save: the document before becomes version 1; the stored document has the value
     page.click("#save")
@@ -316,14 +358,19 @@ def test_editor_forks_refuses_saves_redraws_and_applies(editor_page: EditorPage,
     page.wait_for_function(f"carillon.applied && carillon.applied.profile === {json.dumps(name)}")
     expect(page.locator("#apply-status")).to_contain_text(f"room {room_id} now plays {name}")
     expect(page.locator("#apply-status")).to_contain_text("live")
-    assert rest(served, "GET", f"/api/rooms/{room_id}",
-                token=_token(room["invites"]["editor"])).json()["profile"] == name
+    assert (
+        rest(
+            served, "GET", f"/api/rooms/{room_id}", token=_token(room["invites"]["editor"])
+        ).json()["profile"]
+        == name
+    )
 
     # a bell clicked in the 3D view: the server's select message opens it
     version = page.evaluate("carillon.curveVersion")
     editor_page.to_page({"type": "select", "bell": 12, "t": None})
-    page.wait_for_function(f"carillon.bell === 12 && carillon.curveVersion > {version}"
-                           " && carillon.curves.bell === 12")
+    page.wait_for_function(
+        f"carillon.bell === 12 && carillon.curveVersion > {version} && carillon.curves.bell === 12"
+    )
     expect(page.locator("#bell-select")).to_have_value("12")
     expect(page.locator("#bell-note")).to_have_text("bell 12 selected in the 3D view")
     editor_page.to_page({"type": "select", "bell": 99, "t": None})

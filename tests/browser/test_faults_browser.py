@@ -10,29 +10,32 @@ import time
 
 from playwright.sync_api import Page
 
-from server.serve_process import ServeProcess
+from server.tools.serve_process import ServeProcess
 from tests.browser.conftest import OpenPage
+from tests.server.serving import play
 from tests.server.test_faults import ENGINE_RESTART_S, room_state, wait_engine_back
-from tests.server.test_serve import play
 from tests.server.wsclient import Peer
 
 
 def keep_changes(page: Page, selector: str) -> None:
     """Keep in ``window.__lightSeen`` each state the light at ``selector`` takes from now on:
     ``{text, level}``, recorded by a MutationObserver as the page changes it."""
-    page.evaluate("""(selector) => {
+    page.evaluate(
+        """(selector) => {
         const el = document.querySelector(selector);
         window.__lightSeen = [];
         const keep = () => window.__lightSeen.push(
             {text: el.textContent, level: el.dataset.level || el.className});
         new MutationObserver(keep).observe(el, {attributes: true, childList: true,
                                                 characterData: true, subtree: true});
-    }""", selector)
+    }""",
+        selector,
+    )
 
 
-def test_pages_survive_a_killed_engine_without_a_reload(open_page: OpenPage,
-                                                        served: ServeProcess,
-                                                        performer: Peer) -> None:
+def test_pages_survive_a_killed_engine_without_a_reload(
+    open_page: OpenPage, served: ServeProcess, performer: Peer
+) -> None:
     listener = open_page("listener")
     player = open_page("performer")
     for page in (listener, player):
@@ -47,17 +50,19 @@ def test_pages_survive_a_killed_engine_without_a_reload(open_page: OpenPage,
     seen = len(performer.of("engine"))
     try:
         os.kill(pid, signal.SIGKILL)
-        listener.wait_for_function("window.__lightSeen.some(s => s.text.includes('offline'))",
-                                   timeout=5000)
-        player.wait_for_function("window.__lightSeen.some(s => s.level === 'bad')",
-                                 timeout=5000)
+        listener.wait_for_function(
+            "window.__lightSeen.some(s => s.text.includes('offline'))", timeout=5000
+        )
+        player.wait_for_function("window.__lightSeen.some(s => s.level === 'bad')", timeout=5000)
         # the server restarts the engine; the open pages are told on the same socket
-        listener.wait_for_function("carillon.engine.connected === true",
-                                   timeout=ENGINE_RESTART_S * 1000)
+        listener.wait_for_function(
+            "carillon.engine.connected === true", timeout=ENGINE_RESTART_S * 1000
+        )
         player.wait_for_function("carillon.health.engine.level === 'ok'", timeout=10000)
     finally:  # the package's server must be playing again for the tests that follow
-        performer.wait(lambda: any(m["connected"] for m in performer.of("engine")[seen:]),
-                       ENGINE_RESTART_S)
+        performer.wait(
+            lambda: any(m["connected"] for m in performer.of("engine")[seen:]), ENGINE_RESTART_S
+        )
     assert room_state(served)["engine"]["pid"] != pid
     # a strike played after the restart reaches both pages, which never reloaded
     before = time.monotonic()

@@ -11,7 +11,7 @@ import pytest
 from playwright.sync_api import Page, WebSocketRoute
 
 from tests.browser.conftest import OpenPage
-from tests.server.test_serve import play
+from tests.server.serving import play
 from tests.server.wsclient import Peer
 
 
@@ -42,17 +42,22 @@ def test_opens_and_shows_the_instrument(open_page: OpenPage) -> None:
     assert "55 bells" in (page.text_content("#place") or "")
     assert page.text_content("#status") == "connected to room main"
     # the engine is connected: the instrument is ready (or being played)
-    page.wait_for_function("document.getElementById('engine-light').classList.contains('ok') || "
-                           "document.getElementById('engine-light').classList.contains('warn')")
+    page.wait_for_function(
+        "document.getElementById('engine-light').classList.contains('ok') || "
+        "document.getElementById('engine-light').classList.contains('warn')"
+    )
     assert page.is_enabled("#listen") and page.text_content("#listen") == "Listen"
-    state = page.evaluate("({l: carillon.listening, p: carillon.peak, s: carillon.scheduled,"
-                          " b: carillon.bufferMs, rows: carillon.roll.rows.length})")
+    state = page.evaluate(
+        "({l: carillon.listening, p: carillon.peak, s: carillon.scheduled,"
+        " b: carillon.bufferMs, rows: carillon.roll.rows.length})"
+    )
     assert state == {"l": False, "p": 0, "s": 0, "b": 120, "rows": 55}
     assert page.is_hidden("#recording-light")
 
 
-def test_a_performers_strikes_are_scheduled_drawn_and_heard(open_page: OpenPage,
-                                                            performer: Peer) -> None:
+def test_a_performers_strikes_are_scheduled_drawn_and_heard(
+    open_page: OpenPage, performer: Peer
+) -> None:
     page = open_page("listener")
     page.wait_for_function("window.carillon && window.carillon.connected")
     # before the Listen click a strike is drawn (hollow) but not played
@@ -86,9 +91,18 @@ def test_a_performers_strikes_are_scheduled_drawn_and_heard(open_page: OpenPage,
         log = page.evaluate(f"carillon.log.filter(e => {seqs}.includes(e.seq))")
         assert all(e["played"] and e["when"] > 0 and not e["backlog"] for e in log)
         log.sort(key=lambda e: e["t"])
-        kept = [(a, b) for a, b in zip(log, log[1:], strict=False)
-                if not (b["late"] or b["reanchored"] or b["restamped"] or b["atOnce"]
-                        or a["late"] or a["atOnce"])]
+        kept = [
+            (a, b)
+            for a, b in zip(log, log[1:], strict=False)
+            if not (
+                b["late"]
+                or b["reanchored"]
+                or b["restamped"]
+                or b["atOnce"]
+                or a["late"]
+                or a["atOnce"]
+            )
+        ]
         for a, b in kept:
             assert abs((b["when"] - a["when"]) - (b["t"] - a["t"])) < 1e-3, (a, b)
         if kept:
@@ -98,7 +112,8 @@ def test_a_performers_strikes_are_scheduled_drawn_and_heard(open_page: OpenPage,
 
     # drawn in the piano roll, each in its bell's row, in its velocity's colour
     page.wait_for_function(f"{seqs}.every(s => carillon.drawn.some(d => d.seq === s && d.played))")
-    pixels = page.evaluate("""(seqs) => {
+    pixels = page.evaluate(
+        """(seqs) => {
         const c = document.getElementById('roll'), g = c.getContext('2d');
         const dpr = window.devicePixelRatio || 1;
         return seqs.map((s) => {
@@ -108,7 +123,9 @@ def test_a_performers_strikes_are_scheduled_drawn_and_heard(open_page: OpenPage,
           return {px: [px[0], px[1], px[2]], want: carillon.roll.colour(strike.velocity_m_s),
                   row: carillon.roll.rowOf.get(d.bell), y: d.y};
         });
-    }""", seqs)
+    }""",
+        seqs,
+    )
     for p in pixels:
         want = [int(x) for x in re.findall(r"\d+", p["want"])]
         assert all(abs(a - b) <= 6 for a, b in zip(p["px"], want, strict=True)), p
@@ -176,8 +193,11 @@ def test_jitter_buffer_keeps_the_engine_intervals(open_page: OpenPage) -> None:
     ev = r["events"]
     assert len(ev) == 20 * 24
     # 1. the intervals: consecutive strikes on the same mapping keep the engine's to < 1 ms
-    same = [(a, b) for a, b in zip(ev, ev[1:], strict=False)
-            if a["phrase"] == b["phrase"] and not (b["reanchored"] or a["late"])]
+    same = [
+        (a, b)
+        for a, b in zip(ev, ev[1:], strict=False)
+        if a["phrase"] == b["phrase"] and not (b["reanchored"] or a["late"])
+    ]
     assert len(same) > 0.9 * len(ev) - 20  # almost all of them: lates and phrase starts aside
     worst = max(abs((b["atS"] - a["atS"]) - (b["t"] - a["t"])) for a, b in same)
     assert worst < 1e-3, worst
@@ -194,6 +214,7 @@ def test_jitter_buffer_keeps_the_engine_intervals(open_page: OpenPage) -> None:
         assert 0.04 <= b["delayS"] <= 0.4
         if not (b["phraseStart"] or b["late"]):
             assert b["delayS"] == a["delayS"]
+
     # 5. it follows the jitter: shrinking gradually in the calm (by a quarter of its excess
     #    over the 40 ms floor at most, or 10 ms), near the floor at the end of it; rising at
     #    once in the rough
@@ -267,7 +288,7 @@ def test_reconnects_and_resyncs_each_strike_once(open_page: OpenPage, performer:
     after = strike_of(performer, 40, max(missed))["seq"]
     page.wait_for_function(f"carillon.seqs.includes({after})")
     seqs = page.evaluate("carillon.seqs")
-    tail = seqs[seqs.index(first):]
+    tail = seqs[seqs.index(first) :]
     assert sorted(tail) == list(range(first, after + 1)), tail  # every seq, each exactly once
     assert len(set(seqs)) == len(seqs)
     backlog = page.evaluate(f"carillon.log.filter(e => {missed}.includes(e.seq))")
@@ -275,7 +296,8 @@ def test_reconnects_and_resyncs_each_strike_once(open_page: OpenPage, performer:
     # after an outage of a second or more they are past their time: drawn hollow, not played
     assert not any(e["played"] for e in backlog)
     page.wait_for_function(
-        f"{missed}.every(s => carillon.drawn.some(d => d.seq === s && !d.played))")
+        f"{missed}.every(s => carillon.drawn.some(d => d.seq === s && !d.played))"
+    )
     assert page.evaluate("carillon.resynced") >= 3 and page.evaluate("carillon.lost") == 0
     live = page.evaluate(f"carillon.log.find(e => e.seq === {after})")
     assert live["played"] and not live["backlog"]
@@ -322,8 +344,14 @@ SQUARE_SCRIPT = """async (cases) => {
 
 def test_hear_it_from_the_square(open_page: OpenPage, performer: Peer) -> None:
     page = listening(open_page)
-    cases = [[False, 171.5, 500], [True, 171.5, 500], [True, 60, 500], [True, 300, 500],
-             [False, 300, 9000], [True, 300, 9000]]
+    cases = [
+        [False, 171.5, 500],
+        [True, 171.5, 500],
+        [True, 60, 500],
+        [True, 300, 500],
+        [False, 300, 9000],
+        [True, 300, 9000],
+    ]
     r = page.evaluate(SQUARE_SCRIPT, cases)
     off, far, near, farthest, off_hi, far_hi = r
     assert off["onset"] == pytest.approx(0, abs=2e-4) and off["late"] == 0  # a dry wire

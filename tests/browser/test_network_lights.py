@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 from playwright.sync_api import Browser, Page
 
-from server.serve_process import ServeProcess
+from server.tools.serve_process import ServeProcess
 from tests.browser.conftest import OpenPage, PageErrors, new_context
 
 # Holds the page's WebSocket traffic back, in order, like a slow network: every message by
@@ -64,12 +64,20 @@ WAIT_MS = 120_000  # a busy machine: the page may take a while to load and count
 
 
 @contextmanager
-def slow_page(chromium: Browser, served: ServeProcess, role: str, each_way_ms: float = 0.0,
-              pong_extra_ms: str = "(k) => 0") -> Iterator[Page]:
+def slow_page(
+    chromium: Browser,
+    served: ServeProcess,
+    role: str,
+    each_way_ms: float = 0.0,
+    pong_extra_ms: str = "(k) => 0",
+) -> Iterator[Page]:
     """A role's page behind the simulated network; fails on any console error."""
     context = new_context(chromium, 1280, 800)
-    context.add_init_script(SLOW_SOCKET.replace("EACH_WAY_MS", json.dumps(each_way_ms))
-                            .replace("PONG_EXTRA_MS", pong_extra_ms))
+    context.add_init_script(
+        SLOW_SOCKET.replace("EACH_WAY_MS", json.dumps(each_way_ms)).replace(
+            "PONG_EXTRA_MS", pong_extra_ms
+        )
+    )
     errors = PageErrors()
     try:
         page = context.new_page()
@@ -81,8 +89,9 @@ def slow_page(chromium: Browser, served: ServeProcess, role: str, each_way_ms: f
     assert not errors, "\n".join(errors)
 
 
-def counted(page: Page, figures: str = "carillon.connection.clock.path.figures()",
-            n: int = COUNTED) -> None:
+def counted(
+    page: Page, figures: str = "carillon.connection.clock.path.figures()", n: int = COUNTED
+) -> None:
     page.wait_for_function(f"window.carillon && ({figures}).counted >= {n}", timeout=WAIT_MS)
 
 
@@ -93,8 +102,7 @@ def lights_of(page: Page) -> dict[str, Any]:
     return lights
 
 
-def test_the_figures_leave_out_the_page_loading_and_its_own_stalls(
-        open_page: OpenPage) -> None:
+def test_the_figures_leave_out_the_page_loading_and_its_own_stalls(open_page: OpenPage) -> None:
     page = open_page("performer")
     got = page.evaluate("""async () => {
       const { NetworkPath } = await import('/static/js/network.js');
@@ -128,8 +136,7 @@ def test_the_figures_leave_out_the_page_loading_and_its_own_stalls(
       seen.push(watched.figures());
       return seen;
     }""")
-    assert got[0] == {"rttMs": None, "jitterMs": None, "counted": 3, "exchanges": 4,
-                      "busy": False}
+    assert got[0] == {"rttMs": None, "jitterMs": None, "counted": 3, "exchanges": 4, "busy": False}
     # round trips 20, 20, 20, 24 ms: their median; the down legs 10, 10, 10, 14 ms lie
     # within 0 ms of their median, half of them
     assert got[1]["counted"] == 4 and got[1]["exchanges"] == 6
@@ -140,19 +147,19 @@ def test_the_figures_leave_out_the_page_loading_and_its_own_stalls(
     assert got[2]["counted"] == 9
     assert got[2]["rttMs"] == pytest.approx(30.0)
     assert got[2]["jitterMs"] == pytest.approx(10.0)
-    assert got[3] == {"rttMs": None, "jitterMs": None, "counted": 0, "exchanges": 0,
-                      "busy": False}
+    assert got[3] == {"rttMs": None, "jitterMs": None, "counted": 0, "exchanges": 0, "busy": False}
     # four pongs that each waited for the page: none counts, and the page says it is busy
-    assert got[4] == {"rttMs": None, "jitterMs": None, "counted": 0, "exchanges": 4,
-                      "busy": True}
+    assert got[4] == {"rttMs": None, "jitterMs": None, "counted": 0, "exchanges": 4, "busy": True}
     assert got[5]["counted"] == 4 and got[5]["rttMs"] == pytest.approx(5.0)
 
 
 def test_on_a_quiet_loopback_the_network_lights_are_not_red_after_notes(
-        open_page: OpenPage) -> None:
+    open_page: OpenPage,
+) -> None:
     page = open_page("performer")
-    page.wait_for_function("window.carillon && carillon.connected && carillon.keys > 0",
-                           timeout=WAIT_MS)
+    page.wait_for_function(
+        "window.carillon && carillon.connected && carillon.keys > 0", timeout=WAIT_MS
+    )
     page.click("#sound-on")  # the sound's start is one of the page's own stalls
     page.wait_for_function("carillon.soundOn || carillon.error !== null")
     assert page.evaluate("carillon.error") is None
@@ -174,7 +181,8 @@ def test_on_a_quiet_loopback_the_network_lights_are_not_red_after_notes(
 
 
 def test_a_slow_network_turns_the_network_light_red_on_both_pages(
-        chromium: Browser, served: ServeProcess) -> None:
+    chromium: Browser, served: ServeProcess
+) -> None:
     with slow_page(chromium, served, "performer", each_way_ms=100.0) as page:
         counted(page)
         page.wait_for_function("carillon.health.network.level === 'bad'", timeout=WAIT_MS)
@@ -183,8 +191,9 @@ def test_a_slow_network_turns_the_network_light_red_on_both_pages(
         assert re.fullmatch(r"\d+\.\d ms", lights["network"]["text"]), lights
     with slow_page(chromium, served, "teacher", each_way_ms=100.0) as page:
         counted(page, "carillon.network")
-        page.wait_for_function("document.getElementById('light-net').classList.contains('bad')",
-                               timeout=WAIT_MS)
+        page.wait_for_function(
+            "document.getElementById('light-net').classList.contains('bad')", timeout=WAIT_MS
+        )
         text = page.text_content("#light-net") or ""
         shown = re.fullmatch(r"network (\d+) ± (\d+) ms", text)
         assert shown and int(shown[1]) >= 200, text
@@ -195,7 +204,8 @@ SPREAD = "(k) => 150 * ((k * 0.6180339887) % 1)"
 
 
 def test_a_jittery_network_turns_the_jitter_light_red(
-        chromium: Browser, served: ServeProcess) -> None:
+    chromium: Browser, served: ServeProcess
+) -> None:
     with slow_page(chromium, served, "performer", pong_extra_ms=SPREAD) as page:
         counted(page)
         page.wait_for_function("carillon.health.jitter.level === 'bad'", timeout=WAIT_MS)

@@ -15,10 +15,10 @@ import pytest
 from playwright.sync_api import Browser, Page, WebSocketRoute
 
 import profiles
-from server import rooms
-from server.serve_process import ServeProcess
+from server.app import rooms
+from server.tools.serve_process import ServeProcess
 from tests.browser.conftest import OpenPage, PageErrors, new_context
-from tests.server.test_serve import peer
+from tests.server.serving import peer
 from tests.server.wsclient import Peer
 
 # the computer keys of the lower row, from the octave's C (docs/player.md)
@@ -36,8 +36,9 @@ def listener(served: ServeProcess) -> Iterator[Peer]:
 def performing(open_page: OpenPage) -> Page:
     """The performer's page, connected, its clavier drawn and its forces read from the profile."""
     page = open_page("performer")
-    page.wait_for_function("window.carillon && carillon.connected && carillon.keys > 0 && "
-                           "carillon.forcesReady")
+    page.wait_for_function(
+        "window.carillon && carillon.connected && carillon.keys > 0 && carillon.forcesReady"
+    )
     assert page.evaluate("carillon.error") is None
     return page
 
@@ -48,20 +49,23 @@ def bells_of(page: Page) -> list[dict[str, Any]]:
 
 
 def last_seq(page: Page) -> int:
-    seq: int = page.evaluate("Math.max(carillon.connection.lastSeq, "
-                             "...carillon.strikes.map(s => s.seq), 0)")
+    seq: int = page.evaluate(
+        "Math.max(carillon.connection.lastSeq, ...carillon.strikes.map(s => s.seq), 0)"
+    )
     return seq
 
 
 def wait_strike(page: Page, bell: int, after: int) -> dict[str, Any]:
     page.wait_for_function(f"carillon.strikes.some(s => s.bell === {bell} && s.seq > {after})")
     strike: dict[str, Any] = page.evaluate(
-        f"carillon.strikes.find(s => s.bell === {bell} && s.seq > {after})")
+        f"carillon.strikes.find(s => s.bell === {bell} && s.seq > {after})"
+    )
     return strike
 
 
 def test_the_clavier_is_drawn_from_the_profile_with_health_lights(
-        open_page: OpenPage, served: ServeProcess) -> None:
+    open_page: OpenPage, served: ServeProcess
+) -> None:
     p = peer(served, "performer")
     try:
         instrument = p.wait_for("welcome")["instrument"]
@@ -81,8 +85,11 @@ def test_the_clavier_is_drawn_from_the_profile_with_health_lights(
     by_bell = {d["bell"]: d for d in drawn}
     for b in bells:
         d = by_bell[b["bell"]]
-        assert (d["key"], d["sharp"], d["label"]) == (b["key_midi"], b["sharp"],
-                                                      b["key"].replace("#", "♯"))
+        assert (d["key"], d["sharp"], d["label"]) == (
+            b["key_midi"],
+            b["sharp"],
+            b["key"].replace("#", "♯"),
+        )
     naturals = sorted((d for d in drawn if not d["sharp"]), key=lambda d: d["key"])
     sharps = [d for d in drawn if d["sharp"]]
     # two rows: the sharps above (behind) the naturals, each between its two neighbours
@@ -112,22 +119,27 @@ def test_the_clavier_is_drawn_from_the_profile_with_health_lights(
     assert "µs" in lights["loop"]["text"] and " ms" in lights["network"]["text"]
     assert page.text_content("#health-device") == "device none"
     # MIDI: headless Chromium has none, or refuses it; a status, never a console error
-    assert page.evaluate("carillon.midi") in ("off", "not available in this browser",
-                                              "refused by the browser's settings")
+    assert page.evaluate("carillon.midi") in (
+        "off",
+        "not available in this browser",
+        "refused by the browser's settings",
+    )
     if page.is_visible("#midi-on"):
         page.click("#midi-on")
         page.wait_for_function("carillon.midi !== 'asking…'")
     assert (page.text_content("#midi-status") or "").startswith("MIDI: ")
     # the 3D view is embedded once its panel is scrolled into view
     page.locator("#view3d").scroll_into_view_if_needed()
-    page.wait_for_function("carillon.view && "
-                           "carillon.view.contentDocument?.readyState === 'complete'")
+    page.wait_for_function(
+        "carillon.view && carillon.view.contentDocument?.readyState === 'complete'"
+    )
     src = page.get_attribute("#view3d iframe.view3d", "src") or ""
     assert src.startswith("/view/main/?token=")
 
 
 def test_a_computer_key_strikes_its_bell_and_the_player_hears_it(
-        open_page: OpenPage, listener: Peer) -> None:
+    open_page: OpenPage, listener: Peer
+) -> None:
     page = performing(open_page)
     page.click("#sound-on")
     page.wait_for_function("carillon.soundOn || carillon.error !== null")
@@ -147,8 +159,10 @@ def test_a_computer_key_strikes_its_bell_and_the_player_hears_it(
     heard = listener.wait_for("strike", lambda m: m["seq"] == strike["seq"])
     assert heard["bell"] == bell and heard["velocity_m_s"] > 0
     notes = [m for m in page.evaluate("carillon.sent") if m["type"] == "note"]
-    assert notes[-2:] == [{"type": "note", "key": key, "velocity": 80},
-                          {"type": "note", "key": key, "velocity": 0}]
+    assert notes[-2:] == [
+        {"type": "note", "key": key, "velocity": 80},
+        {"type": "note", "key": key, "velocity": 0},
+    ]
     assert sum(1 for m in notes if m["velocity"] > 0) == 1
     latency = page.evaluate("carillon.lastLatencyMs")
     assert 0 < latency < 3000
@@ -193,14 +207,19 @@ def test_a_pointer_press_strikes_and_the_baton_moves(open_page: OpenPage) -> Non
     slid = page.evaluate("carillon.sent.filter(m => m.action === 'drag')[1]")
     assert slid["force_n"] == pytest.approx(scale * (2.2 + 2.8 * 0.2), rel=0.02)
     page.mouse.up()
-    assert page.evaluate("carillon.sent.at(-1)") == {"type": "force", "bell": bell,
-                                                     "action": "release", "force_n": 0}
+    assert page.evaluate("carillon.sent.at(-1)") == {
+        "type": "force",
+        "bell": bell,
+        "action": "release",
+        "force_n": 0,
+    }
     page.wait_for_function(f"{travel} < 0.1")
     assert page.evaluate("carillon.frames") > 5 and page.evaluate("carillon.state") > 0
 
 
 def test_a_recording_started_and_stopped_from_the_page_is_kept(
-        open_page: OpenPage, served: ServeProcess) -> None:
+    open_page: OpenPage, served: ServeProcess
+) -> None:
     page = performing(open_page)
     assert page.text_content("#rec-button") == "Start recording"
     title = f"player test {uuid.uuid4().hex[:8]}"
@@ -209,14 +228,17 @@ def test_a_recording_started_and_stopped_from_the_page_is_kept(
     page.wait_for_function("carillon.recording && carillon.recording.state === 'recording'")
     rec = page.evaluate("carillon.recording")
     assert rec["title"] == title and rec["by"] == "performer"
-    assert page.text_content("#rec-state") == (f"recording no. {rec['id']} “{title}”, "
-                                                "started by the performer")
+    assert page.text_content("#rec-state") == (
+        f"recording no. {rec['id']} “{title}”, started by the performer"
+    )
     assert page.text_content("#rec-button") == "Stop recording"
     page.click("#rec-button")
     page.wait_for_function("carillon.recording.state === 'stopped'")
     assert page.text_content("#rec-button") == "Start recording"
-    r = httpx.get(f"{served.base_url}/api/recordings",
-                  headers={"Authorization": f"Bearer {served.token('performer')}"})
+    r = httpx.get(
+        f"{served.base_url}/api/recordings",
+        headers={"Authorization": f"Bearer {served.token('performer')}"},
+    )
     assert r.status_code == 200
     kept = [x for x in r.json() if x["id"] == rec["id"]]
     assert kept and kept[0]["title"] == title and kept[0]["status"] == "stopped"
@@ -228,7 +250,8 @@ def test_pen_pressure_sets_the_force_where_a_touch_reports_none(open_page: OpenP
     bell = next(b["bell"] for b in bells_of(page) if b["sharp"] and b["key_midi"] >= 72)
     scale = page.evaluate(f"carillon.forceScaleN[{bell}]")
     # synthetic Pointer Events, as a pen (pressure 0.8) and a finger (0.5: "not reported") send
-    sent = page.evaluate("""([bell]) => {
+    sent = page.evaluate(
+        """([bell]) => {
         const hit = document.querySelector(`g.baton[data-bell="${bell}"] .hit`);
         const r = hit.getBoundingClientRect();
         const at = (type, pointerType, pressure, id) => hit.dispatchEvent(new PointerEvent(type,
@@ -238,7 +261,9 @@ def test_pen_pressure_sets_the_force_where_a_touch_reports_none(open_page: OpenP
         at("pointerdown", "pen", 0.8, 41); at("pointerup", "pen", 0, 41);
         at("pointerdown", "touch", 0.5, 42); at("pointercancel", "touch", 0, 42);
         return carillon.sent.slice(n);
-    }""", [bell])
+    }""",
+        [bell],
+    )
     assert [(m["action"], m["bell"]) for m in sent] == [("press", bell), ("release", bell)] * 2
     assert sent[0]["force_n"] == pytest.approx(scale * (2.2 + 2.8 * 0.8), rel=0.01)
     depth = 0.25 * (80 + 10) / 80  # the hit area is the baton at rest and its travel below
@@ -271,8 +296,10 @@ def test_web_midi_notes_play_the_clavier(open_page: OpenPage) -> None:
     }}""")
     wait_strike(page, bell, before)
     notes = [m for m in page.evaluate("carillon.sent") if m["type"] == "note"]
-    assert notes == [{"type": "note", "key": key, "velocity": 100},
-                     {"type": "note", "key": key, "velocity": 0}]
+    assert notes == [
+        {"type": "note", "key": key, "velocity": 100},
+        {"type": "note", "key": key, "velocity": 0},
+    ]
     assert page.evaluate("carillon.midi") == "key 20 is not on this clavier"
 
 
@@ -304,7 +331,8 @@ def relayed(chromium: Browser, served: ServeProcess) -> Iterator[tuple[Page, lis
 
 
 def test_profile_applied_select_and_faults_reach_the_page(
-        relayed: tuple[Page, list[WebSocketRoute]]) -> None:
+    relayed: tuple[Page, list[WebSocketRoute]],
+) -> None:
     page, sockets = relayed
     page.wait_for_function("window.carillon && carillon.connected && carillon.forcesReady")
     to_page = sockets[-1].send
@@ -314,16 +342,37 @@ def test_profile_applied_select_and_faults_reach_the_page(
     assert "selected" in (page.get_attribute('g.baton[data-bell="12"]', "class") or "")
     # a device fault: the device light turns red, and back when it is cleared
     device = {"url": "udp://x", "connected": True, "stale": False, "name": "bench", "faults": []}
-    to_page(json.dumps({"type": "fault", "t": 1.0, "raised": ["OVER_FORCE"], "cleared": [],
-                        "device": {**device, "faults": ["OVER_FORCE"]}}))
+    to_page(
+        json.dumps(
+            {
+                "type": "fault",
+                "t": 1.0,
+                "raised": ["OVER_FORCE"],
+                "cleared": [],
+                "device": {**device, "faults": ["OVER_FORCE"]},
+            }
+        )
+    )
     page.wait_for_function("carillon.health.device.level === 'bad'")
     assert page.text_content("#health-device") == "device OVER_FORCE"
-    to_page(json.dumps({"type": "fault", "t": 1.5, "raised": [], "cleared": ["OVER_FORCE"],
-                        "device": device}))
+    to_page(
+        json.dumps(
+            {"type": "fault", "t": 1.5, "raised": [], "cleared": ["OVER_FORCE"], "device": device}
+        )
+    )
     page.wait_for_function("carillon.health.device.level === 'ok'")
     # another instrument: the clavier is redrawn from it, its forces read from its profile
-    to_page(json.dumps({"type": "profile_applied", "t": 2.0, "profile": "loughborough",
-                        "how": "restarted", "instrument": describe("loughborough")}))
+    to_page(
+        json.dumps(
+            {
+                "type": "profile_applied",
+                "t": 2.0,
+                "profile": "loughborough",
+                "how": "restarted",
+                "instrument": describe("loughborough"),
+            }
+        )
+    )
     page.wait_for_function("carillon.keys === 47 && carillon.forcesReady")
     assert page.locator("g.baton").count() == 47
     assert page.locator("rect.absent").count() == 2  # sounding A3 and B3: written C#4, D#4

@@ -10,7 +10,7 @@ from PIL import Image
 from playwright.sync_api import Browser
 
 from server.cli import main
-from server.screenshots import take
+from server.tools.screenshots import take
 
 
 def test_a_page_is_shot_from_a_real_run(tmp_path: Path, chromium: Browser) -> None:

@@ -1,8 +1,8 @@
-"""The bells' sound in headless Chromium against ``server.sound``: one model, realised twice.
+"""The bells' sound in headless Chromium against ``server.sound.model``: one model, realised twice.
 
 The sound lab page (``/static/sound_lab.html``) renders strikes through ``web/js/bell_sound.js``
 and ``bell_worklet.js`` in an OfflineAudioContext; Python renders the same strikes with
-``server.sound.render``. Compared: the modes themselves (``bell_model.js`` against
+``server.sound.model.render``. Compared: the modes themselves (``bell_model.js`` against
 ``modes_for``, every bell), the splash, and from the audio the partial frequencies (peak
 picking on a long FFT), their levels, their decay rates (log-linear fits over windows), a
 doublet's beating, a resting clapper's damping, and the sample-level waveforms. The two differ
@@ -22,8 +22,8 @@ import pytest
 from playwright.sync_api import Page
 
 import profiles
-from server import sound
-from server.sound_survey import envelope  # (at this file's SR, 48 kHz)
+from server.sound import model as sound
+from server.sound.survey import envelope  # (at this file's SR, 48 kHz)
 from tests.browser.conftest import OpenPage
 
 SR = 48000
@@ -42,22 +42,34 @@ def lab(open_page: OpenPage) -> Page:
     return page
 
 
-def strike(bell: int, when: float, v: float, contact: float = 0.0, resting: bool = False,
-           seq: int = 1) -> dict[str, Any]:
-    return {"strike": {"bell": bell, "seq": seq, "velocity_m_s": v, "contact_s": contact,
-                       "resting": resting}, "when": when}
+def strike(
+    bell: int, when: float, v: float, contact: float = 0.0, resting: bool = False, seq: int = 1
+) -> dict[str, Any]:
+    return {
+        "strike": {
+            "bell": bell,
+            "seq": seq,
+            "velocity_m_s": v,
+            "contact_s": contact,
+            "resting": resting,
+        },
+        "when": when,
+    }
 
 
 def render_js(page: Page, schedule: list[dict[str, Any]], seconds: float) -> np.ndarray:
-    r = page.evaluate("(a) => window.carillon.renderOffline(a)",
-                      {"schedule": schedule, "seconds": seconds, "sampleRate": SR})
+    r = page.evaluate(
+        "(a) => window.carillon.renderOffline(a)",
+        {"schedule": schedule, "seconds": seconds, "sampleRate": SR},
+    )
     y = np.frombuffer(base64.b64decode(r["samples"]), dtype="<f4").astype(np.float64)
     assert y.size == math.ceil(seconds * SR)
     return y
 
 
-def render_py(inst: profiles.Instrument, schedule: list[dict[str, Any]],
-              seconds: float) -> np.ndarray:
+def render_py(
+    inst: profiles.Instrument, schedule: list[dict[str, Any]], seconds: float
+) -> np.ndarray:
     strikes = [{**s["strike"], "t": s["when"]} for s in schedule]
     return sound.render(strikes, inst, SR, duration_s=seconds, t0=0.0).astype(np.float64)
 
@@ -69,8 +81,7 @@ def first_cull_s(inst: profiles.Instrument, schedule: list[dict[str, Any]]) -> f
     first = math.inf
     for item in schedule:
         s = item["strike"]
-        m = sound.modes_for(inst, s["bell"], s["velocity_m_s"], s["contact_s"], SR,
-                            s["resting"])
+        m = sound.modes_for(inst, s["bell"], s["velocity_m_s"], s["contact_s"], SR, s["resting"])
         fastest = m.decay_per_s.max() * (factor if s["resting"] else 1.0)
         first = min(first, item["when"] + math.log(1.0 / CULL_SHARE) / fastest)
     return first
@@ -94,8 +105,7 @@ def spectrum(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.fft.rfftfreq(n, 1.0 / SR), 20.0 * np.log10(mag + 1e-30)
 
 
-def peak_near(freq: np.ndarray, db: np.ndarray, f_hz: float, half_hz: float
-              ) -> tuple[float, float]:
+def peak_near(freq: np.ndarray, db: np.ndarray, f_hz: float, half_hz: float) -> tuple[float, float]:
     """The highest bin within ``half_hz`` of ``f_hz``, refined by a parabola: (Hz, dB)."""
     near = np.flatnonzero(np.abs(freq - f_hz) <= half_hz)
     k = near[np.argmax(db[near])]
@@ -115,31 +125,45 @@ def decay_rate(env: np.ndarray, t_from: float, t_to: float) -> float:
 SPLASHES = [(1, 1, 1.0, 48000), (30, 77, 0.3, 48000), (55, 123456, 2.0, 44100)]
 
 
-def test_bell_model_recomputes_modes_for_every_bell(open_page: OpenPage,
-                                                    inst: profiles.Instrument) -> None:
+def test_bell_model_recomputes_modes_for_every_bell(
+    open_page: OpenPage, inst: profiles.Instrument
+) -> None:
     page = lab(open_page)
     cases = []
     for b in inst.bells:
         tau = sound.reference_contact_s(inst, b.bell)
-        cases += [(b.bell, 0.05, 0.0, False), (b.bell, 1.0, tau, False),
-                  (b.bell, 2.5, 0.7 * tau, False), (b.bell, 0.4, 0.35, True)]
-    got = page.evaluate("""([cases, rates]) => rates.map((rate) => cases.map(
-        ([b, v, c, r]) => window.carillon.modes(b, v, c, r, rate)))""", [cases, [48000, 44100]])
+        cases += [
+            (b.bell, 0.05, 0.0, False),
+            (b.bell, 1.0, tau, False),
+            (b.bell, 2.5, 0.7 * tau, False),
+            (b.bell, 0.4, 0.35, True),
+        ]
+    got = page.evaluate(
+        """([cases, rates]) => rates.map((rate) => cases.map(
+        ([b, v, c, r]) => window.carillon.modes(b, v, c, r, rate)))""",
+        [cases, [48000, 44100]],
+    )
     for rate, results in zip((48000, 44100), got, strict=True):
         for (bell, v, c, r), m in zip(cases, results, strict=True):
             ref_modes = sound.modes_for(inst, bell, v, c, rate, r)
             assert tuple(m["names"]) == ref_modes.names, (bell, v, c, r, rate)
-            for key, want in (("freq", ref_modes.freq_hz), ("amp", ref_modes.amp),
-                              ("decay", ref_modes.decay_per_s)):
+            for key, want in (
+                ("freq", ref_modes.freq_hz),
+                ("amp", ref_modes.amp),
+                ("decay", ref_modes.decay_per_s),
+            ):
                 np.testing.assert_allclose(m[key], want, rtol=1e-12, err_msg=f"{key} {bell}")
     # the splash: the same hash noise, filter and level, sample for sample
-    splashes = page.evaluate("""(cases) => import('/static/js/bell_model.js').then((M) =>
+    splashes = page.evaluate(
+        """(cases) => import('/static/js/bell_model.js').then((M) =>
         cases.map(([bell, seq, v, rate]) => {
           const v_ = window.carillon.voices;
           const t = M.bellTable(v_, bell, rate);
           const { nominalAmp, contact } = M.strikeAmps(t, v, 0, false, v_.model);
           return [...M.splash(v_, bell, seq, nominalAmp, contact, rate)];
-        }))""", SPLASHES)
+        }))""",
+        SPLASHES,
+    )
     for (bell, seq, v, rate), got_splash in zip(SPLASHES, splashes, strict=True):
         table = sound._bell_table(inst, bell, float(rate))
         _, a_nom, tau = sound._strike_amps(table, v, 0.0, False)
@@ -155,8 +179,9 @@ def test_bell_model_recomputes_modes_for_every_bell(open_page: OpenPage,
 STRIKES = [(1, 0.5), (12, 2.0), (28, 0.25), (28, 1.0), (28, 2.0), (40, 1.2), (55, 0.8)]
 
 
-def test_partial_frequencies_levels_and_decays_agree(open_page: OpenPage,
-                                                     inst: profiles.Instrument) -> None:
+def test_partial_frequencies_levels_and_decays_agree(
+    open_page: OpenPage, inst: profiles.Instrument
+) -> None:
     page = lab(open_page)
     seconds = 3.0
     checked = {"freq": 0, "decay": 0, "model_decay": 0}
@@ -232,10 +257,12 @@ def test_a_doublet_beats_alike(open_page: OpenPage, inst: profiles.Instrument) -
 def test_a_resting_clapper_damps_alike(open_page: OpenPage, inst: profiles.Instrument) -> None:
     page = lab(open_page)
     seconds = 3.0
-    schedule = [strike(12, 0.05, 0.8, seq=1),
-                strike(40, 0.2, 0.6, contact=0.3, resting=True, seq=2),  # damps from 0.5 s
-                strike(55, 1.0, 1.5, seq=3),
-                strike(40, 1.6, 0.9, seq=4)]  # the clapper left: rings freely again
+    schedule = [
+        strike(12, 0.05, 0.8, seq=1),
+        strike(40, 0.2, 0.6, contact=0.3, resting=True, seq=2),  # damps from 0.5 s
+        strike(55, 1.0, 1.5, seq=3),
+        strike(40, 1.6, 0.9, seq=4),
+    ]  # the clapper left: rings freely again
     js, py = render_js(page, schedule, seconds), render_py(inst, schedule, seconds)
     assert_same_waveform(js, py, first_cull_s(inst, schedule))
     modes = sound.modes_for(inst, 40, 0.6, 0.3, SR, resting=True)
@@ -254,8 +281,9 @@ def test_a_resting_clapper_damps_alike(open_page: OpenPage, inst: profiles.Instr
         assert env[int(0.85 * SR)] < 1e-3 * env[int(0.45 * SR)]
 
 
-def test_the_lab_plays_counts_and_refuses_bad_strikes(open_page: OpenPage,
-                                                     inst: profiles.Instrument) -> None:
+def test_the_lab_plays_counts_and_refuses_bad_strikes(
+    open_page: OpenPage, inst: profiles.Instrument
+) -> None:
     page = lab(open_page)
     page.select_option("#bell", "28")
     page.click("#strike")
@@ -274,11 +302,13 @@ def test_the_lab_plays_counts_and_refuses_bad_strikes(open_page: OpenPage,
         {bell: "3", velocity_m_s: 1}, {bell: 3, velocity_m_s: 1, contact_s: "soon"}]
       .map((m) => { try { window.carillon.sound.strike(m); return null; }
                     catch (e) { return e.message; } })""")
-    assert errors == ["bell 99: canberra has no such bell",
-                      "strike of bell 3: velocity_m_s -1 is negative",
-                      "strike of bell 3: velocity_m_s must be a finite number, not undefined",
-                      'strike: bell must be an integer, not "3"',
-                      'strike of bell 3: contact_s must be a finite number, not "soon"']
+    assert errors == [
+        "bell 99: canberra has no such bell",
+        "strike of bell 3: velocity_m_s -1 is negative",
+        "strike of bell 3: velocity_m_s must be a finite number, not undefined",
+        'strike: bell must be an integer, not "3"',
+        'strike of bell 3: contact_s must be a finite number, not "soon"',
+    ]
     voices = page.evaluate("window.carillon.sound.reload().then((v) => v.bells.length)")
     assert voices == 55
     page.click("#silence")

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 from playwright.sync_api import Page, expect
 
-from server.serve_process import ServeProcess
+from server.tools.serve_process import ServeProcess
 from tests.browser.conftest import OpenPage
 from tests.server.wsclient import Peer
 
@@ -21,8 +21,9 @@ def teacher(open_page: OpenPage) -> Page:
     return page
 
 
-def stroke(performer: Peer, bell: int, peak_n: float = 40.0,
-           press_s: float = 0.15) -> dict[str, Any]:
+def stroke(
+    performer: Peer, bell: int, peak_n: float = 40.0, press_s: float = 0.15
+) -> dict[str, Any]:
     """A stroke of a bell by the performer; the first strike it makes (not a rebound)."""
     after = max([m["seq"] for m in performer.of("strike")], default=0)
     performer.send({"type": "stroke", "bell": bell, "peak_n": peak_n, "press_s": press_s})
@@ -38,7 +39,8 @@ def wait_stroke_drawn(page: Page, bell: int, count: int) -> dict[str, Any]:
     page.wait_for_function(
         "([bell, count]) => { const l = window.carillon.loops; return l.bell === bell && "
         "l.drawn >= 1 && l.strokes[0].number === count && l.strokes[0].strikes >= 1; }",
-        arg=[bell, count])
+        arg=[bell, count],
+    )
     return page.evaluate("window.carillon.loops")  # type: ignore[no-any-return]
 
 
@@ -53,8 +55,9 @@ def assert_goes_down_and_back(loop: dict[str, Any], min_depth_m: float, min_forc
     assert max(f for f in down["force_n"] if f is not None) > min_force_n
 
 
-def test_the_page_loads_with_every_bell_and_its_lights(open_page: OpenPage,
-                                                        served: ServeProcess) -> None:
+def test_the_page_loads_with_every_bell_and_its_lights(
+    open_page: OpenPage, served: ServeProcess
+) -> None:
     page = teacher(open_page)
     expect(page.locator("#status")).to_contain_text("teacher in room main")
     bells = page.evaluate("window.carillon.strokes")
@@ -68,11 +71,11 @@ def test_the_page_loads_with_every_bell_and_its_lights(open_page: OpenPage,
     expect(page.locator("#view3d iframe")).to_have_count(0)
     page.click("#view-panel summary")
     expect(page.locator("#view3d iframe.view3d")).to_have_attribute(
-        "src", f"/view/main/?token={served.token('teacher')}")
+        "src", f"/view/main/?token={served.token('teacher')}"
+    )
 
 
-def test_a_stroke_draws_its_traces_loop_and_velocity(open_page: OpenPage,
-                                                      performer: Peer) -> None:
+def test_a_stroke_draws_its_traces_loop_and_velocity(open_page: OpenPage, performer: Peer) -> None:
     page = teacher(open_page)
     bell = 40
     before = strokes_of(page, bell)
@@ -97,7 +100,8 @@ def test_a_stroke_draws_its_traces_loop_and_velocity(open_page: OpenPage,
     assert max(series["tip_m"]) > 0.03 and min(series["tip_m"][-5:]) < 0.002
     # velocity per note and the list of strikes
     assert page.evaluate(f"window.carillon.velocities[{bell}]") == pytest.approx(
-        strike["velocity_m_s"], rel=1e-9)
+        strike["velocity_m_s"], rel=1e-9
+    )
     row = page.locator(f"#strikes-table tr[data-seq='{strike['seq']}'] td")
     expect(row.nth(1)).to_have_text(str(bell))
     expect(row.nth(2)).to_have_text("A#6")
@@ -109,8 +113,7 @@ def test_a_stroke_draws_its_traces_loop_and_velocity(open_page: OpenPage,
     expect(page.locator("#follow")).not_to_be_checked()
 
 
-def test_the_metronome_from_the_page_times_a_strike(open_page: OpenPage,
-                                                    performer: Peer) -> None:
+def test_the_metronome_from_the_page_times_a_strike(open_page: OpenPage, performer: Peer) -> None:
     page = teacher(open_page)
     page.locator("#strip .bell[data-bell='35']").click()
     page.fill("#bpm", "240")
@@ -119,8 +122,9 @@ def test_the_metronome_from_the_page_times_a_strike(open_page: OpenPage,
     page.wait_for_function("window.carillon.beats >= 2")
     try:
         strike = stroke(performer, 35, peak_n=60.0)
-        page.wait_for_function("(seq) => window.carillon.timing.offsets.some((o) => o.seq === seq)",
-                               arg=strike["seq"])
+        page.wait_for_function(
+            "(seq) => window.carillon.timing.offsets.some((o) => o.seq === seq)", arg=strike["seq"]
+        )
         # the beats the performer was sent, one past the strike: the nearest beat, by hand
         performer.wait(lambda: any(m["t"] > strike["t"] for m in beats(performer)))
     finally:
@@ -141,8 +145,9 @@ def beats(p: Peer) -> list[dict[str, Any]]:
     return [m for m in p.of("cue") if not m.get("announce")]
 
 
-def test_a_recording_is_listed_and_reviewed_with_the_same_views(open_page: OpenPage,
-                                                                performer: Peer) -> None:
+def test_a_recording_is_listed_and_reviewed_with_the_same_views(
+    open_page: OpenPage, performer: Peer
+) -> None:
     page = teacher(open_page)
     bell = 45
     title = f"teacher test {uuid.uuid4().hex[:8]}"
@@ -157,8 +162,9 @@ def test_a_recording_is_listed_and_reviewed_with_the_same_views(open_page: OpenP
     expect(row.locator("td").nth(3)).to_have_text("stopped")
     rec_id = int(row.get_attribute("data-id") or 0)
     row.locator("button.load").click()
-    page.wait_for_function("(id) => window.carillon.review && window.carillon.review.id === id",
-                           arg=rec_id)
+    page.wait_for_function(
+        "(id) => window.carillon.review && window.carillon.review.id === id", arg=rec_id
+    )
     assert page.evaluate("window.carillon.mode") == "review"
     expect(page.locator("#mode")).to_have_text(f"review #{rec_id}")
     loops = wait_stroke_drawn(page, bell, 1)  # the recording's own first stroke of the bell
@@ -170,14 +176,16 @@ def test_a_recording_is_listed_and_reviewed_with_the_same_views(open_page: OpenP
     assert_goes_down_and_back(stroke_seen, min_depth_m=0.03, min_force_n=3.0)  # frames ~60 Hz
     assert stroke_seen["velocity_m_s"] == pytest.approx(strike["velocity_m_s"], rel=1e-9)
     assert page.evaluate(f"window.carillon.velocities[{bell}]") == pytest.approx(
-        strike["velocity_m_s"], rel=1e-9)
+        strike["velocity_m_s"], rel=1e-9
+    )
     trace = page.evaluate("window.carillon.trace")
     assert trace["series"][0]["bell"] == bell and max(trace["series"][0]["tip_m"]) > 0.03
     expect(page.locator(f"#strikes-table tr[data-seq='{strike['seq']}']")).to_have_count(1)
     # the time slider: at the start of the recording, no stroke is over yet
     page.locator("#review-time").fill("0")
-    page.wait_for_function("window.carillon.loops.drawn === 0 && "
-                           "window.carillon.strikes.length === 0")
+    page.wait_for_function(
+        "window.carillon.loops.drawn === 0 && window.carillon.strikes.length === 0"
+    )
     page.click("#review-live")
     page.wait_for_function("window.carillon.mode === 'live'")
 
@@ -286,5 +294,7 @@ def test_strokes_js_cuts_synthetic_frames_into_strokes(open_page: OpenPage) -> N
     assert f[2][0] == pytest.approx(2.5, abs=1e-5) and f[3][0] == pytest.approx(5)
     assert f[4] == [0, 0] and f[5] == [0, "NaN"] and f[6] == [0, 0]
     assert r["rebound"] == [True, False, False]
-    assert r["frames"] == [{"t": 0, "baton": [0, pytest.approx(0.1)], "force": [0, 0]},
-                           {"t": 0.02, "baton": [0, pytest.approx(0.2)], "force": [0, 0]}]
+    assert r["frames"] == [
+        {"t": 0, "baton": [0, pytest.approx(0.1)], "force": [0, 0]},
+        {"t": 0.02, "baton": [0, pytest.approx(0.2)], "force": [0, 0]},
+    ]

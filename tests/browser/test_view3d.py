@@ -15,8 +15,8 @@ import pytest
 from PIL import Image
 from playwright.sync_api import Browser, Page
 
-from server.serve_process import ServeProcess
-from tests.server.test_serve import peer
+from server.tools.serve_process import ServeProcess
+from tests.server.serving import peer
 from tests.server.wsclient import Peer
 
 from .conftest import PageErrors, new_context
@@ -59,8 +59,14 @@ def view(chromium: Browser, served: ServeProcess) -> Iterator[View]:
         page.set_default_timeout(60_000)
         errors.watch(page)
         view = View(page)
-        page.on("console", lambda m: view.sockets.append(m.text) if m.text.startswith(
-            ("Connected!", "Disconnected!")) else None)
+        page.on(
+            "console",
+            lambda m: (
+                view.sockets.append(m.text)
+                if m.text.startswith(("Connected!", "Disconnected!"))
+                else None
+            ),
+        )
         # fixedDpr: viser's own setting (read from the page's query) that pins the canvas's
         # pixel ratio. Left adaptive, viser lowers it to 0.875 once frames come at under 38 a
         # second for 2.5 s running, as while every bell is struck, and the view back at rest
@@ -93,8 +99,14 @@ def settled(page: Page) -> np.ndarray:
 def press_every_baton(performer: Peer, bells: list[dict[str, Any]], factor: float) -> None:
     """Every baton pressed and held at ``factor`` × the force that holds it at full stroke."""
     for b in bells:
-        performer.send({"type": "force", "bell": b["bell"], "action": "press",
-                        "force_n": factor * b["hold_force_n"]})
+        performer.send(
+            {
+                "type": "force",
+                "bell": b["bell"],
+                "action": "press",
+                "force_n": factor * b["hold_force_n"],
+            }
+        )
     performer.round_trip()
 
 
@@ -134,7 +146,7 @@ def where_it_differs(page: Page, still: np.ndarray) -> str:
     if now.shape != still.shape:
         return f"the canvas was {still.shape[1]}x{still.shape[0]}, is {now.shape[1]}x{now.shape[0]}"
     rows, cols = np.nonzero(np.abs(now - still).sum(axis=2) > 12)
-    box = (f"x {cols.min()}-{cols.max()}, y {rows.min()}-{rows.max()}" if rows.size else "none")
+    box = f"x {cols.min()}-{cols.max()}, y {rows.min()}-{rows.max()}" if rows.size else "none"
     text = " ".join((page.inner_text("body") or "").split())[:300]
     return f"{now.shape[1]}x{now.shape[0]} canvas, differing within {box}; page text: {text!r}"
 
@@ -142,8 +154,9 @@ def where_it_differs(page: Page, still: np.ndarray) -> str:
 def assert_at_rest(page: Page, still: np.ndarray, when: str) -> None:
     back = until_at_rest(page, still)
     print(f"{when} {back:.1e} of the 3D view differs from rest")
-    assert back < 1e-4, (f"{when} {back:.1e} of the 3D view still differs from rest: "
-                         f"{where_it_differs(page, still)}")
+    assert back < 1e-4, (
+        f"{when} {back:.1e} of the 3D view still differs from rest: {where_it_differs(page, still)}"
+    )
 
 
 def test_the_view_is_opaque_as_soon_as_its_scene_arrives(view: View) -> None:
@@ -153,17 +166,18 @@ def test_the_view_is_opaque_as_soon_as_its_scene_arrives(view: View) -> None:
     page = view.page
     page.wait_for_function(SCENE_ARRIVED, polling="raf", timeout=60_000)
     frames = page.evaluate(FRAMES_TO_OPAQUE)
-    opacity = page.evaluate(f"getComputedStyle(document.querySelector(\"{SCENE_CANVAS}\"))"
-                            ".opacity")
+    opacity = page.evaluate(f'getComputedStyle(document.querySelector("{SCENE_CANVAS}")).opacity')
     assert 0 <= frames <= 3, f"the canvas's opacity is {opacity} after its scene arrived"
     assert [t.split()[0] for t in view.sockets] == ["Connected!"], view.sockets
 
 
 def test_the_view_draws_the_bells_and_held_batons_and_strikes_move_it(
-        view: View, served: ServeProcess) -> None:
+    view: View, served: ServeProcess
+) -> None:
     page = view.page
-    page.wait_for_function("() => [...document.querySelectorAll('canvas')]"
-                           ".some((c) => c.width > 100)", timeout=30_000)
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('canvas')].some((c) => c.width > 100)", timeout=30_000
+    )
     # the "software WebGL" notice of a GPU-less browser lies over the canvas: closed, as a
     # person would (a click on the element itself: at a frame a second its slide-in animation
     # keeps it from ever looking still to Playwright's pointer)
@@ -191,7 +205,8 @@ def test_the_view_draws_the_bells_and_held_batons_and_strikes_move_it(
         # then at 1.5: every bell struck, its baton held at full stroke, its clapper on it
         press_every_baton(performer, bells, 1.5)
         assert performer.wait(
-            lambda: len({m["bell"] for m in performer.of("strike")}) == len(bells), 30.0)
+            lambda: len({m["bell"] for m in performer.of("strike")}) == len(bells), 30.0
+        )
         struck = until_changed(page, still)
         print(f"batons struck and held changed {struck:.1e} of the 3D view")
         assert struck > moved, (struck, moved)

@@ -11,12 +11,17 @@ from dynamics import layout as L
 
 
 def _one(params: np.ndarray, bell: int) -> np.ndarray:
-    return np.ascontiguousarray(params[:, bell - 1:bell])
+    return np.ascontiguousarray(params[:, bell - 1 : bell])
 
 
-def _stroke(params: np.ndarray, peak_n: float, press_s: float, dt_s: float,
-            duration_s: float = 0.6, trace: bool = False
-            ) -> tuple[list[Strike], list[np.ndarray]]:
+def _stroke(
+    params: np.ndarray,
+    peak_n: float,
+    press_s: float,
+    dt_s: float,
+    duration_s: float = 0.6,
+    trace: bool = False,
+) -> tuple[list[Strike], list[np.ndarray]]:
     """A half-sine press on a one-bell action from rest, force updated each 1 ms tick."""
     action = A.at_rest(params, dt_s=dt_s)
     strikes: list[Strike] = []
@@ -30,10 +35,12 @@ def _stroke(params: np.ndarray, peak_n: float, press_s: float, dt_s: float,
     return strikes, frames
 
 
-@pytest.mark.parametrize("bell, peak_n, press_s", [(4, 90.0, 0.25), (28, 12.0, 0.1),
-                                                   (55, 10.0, 0.08)])
-def test_strike_matches_a_fine_step_reference(canberra_params: np.ndarray, bell: int,
-                                              peak_n: float, press_s: float) -> None:
+@pytest.mark.parametrize(
+    "bell, peak_n, press_s", [(4, 90.0, 0.25), (28, 12.0, 0.1), (55, 10.0, 0.08)]
+)
+def test_strike_matches_a_fine_step_reference(
+    canberra_params: np.ndarray, bell: int, peak_n: float, press_s: float
+) -> None:
     p = _one(canberra_params, bell)
     coarse, _ = _stroke(p, peak_n, press_s, REALTIME_STEP_S)
     fine, _ = _stroke(p, peak_n, press_s, 1e-6)
@@ -65,11 +72,11 @@ def test_slack_at_let_off_and_re_tension(canberra_params: np.ndarray) -> None:
     assert strikes
     hit = int(strikes[0].time_s / A.TICK_S)
     # the baton has met the lower felt, the crank and clapper fly on: the cable goes slack
-    assert lower[:hit + 1].max() > 0.0
-    slack = np.flatnonzero(tension[:hit + 2] == 0.0)
+    assert lower[: hit + 1].max() > 0.0
+    slack = np.flatnonzero(tension[: hit + 2] == 0.0)
     assert slack.size and slack[0] > 10
     # ... and snaps taut again, harder than the static pull of the press
-    after = tension[slack[-1]:]
+    after = tension[slack[-1] :]
     static = A.equilibrium(p, 0, float(p[L.P_BATON_FULL_STROKE, 0])).tension_n
     assert after.max() > 1.2 * static
 
@@ -84,8 +91,9 @@ def test_a_slow_press_does_not_sound_the_bell(canberra_params: np.ndarray) -> No
 def test_threshold_separates_silence_from_sound(canberra_params: np.ndarray) -> None:
     p = _one(canberra_params, 28)
     threshold = A.sounding_thresholds(p, 0, np.array([0.1]))[0]
-    below, above = A.first_impacts(p, 0, np.array([0.97 * threshold, 1.03 * threshold]),
-                                   np.array([0.1, 0.1]))
+    below, above = A.first_impacts(
+        p, 0, np.array([0.97 * threshold, 1.03 * threshold]), np.array([0.1, 0.1])
+    )
     assert below == 0.0 < above
 
 
@@ -97,12 +105,17 @@ def test_second_press_before_settling_is_flagged(canberra_params: np.ndarray) ->
     starts = (0.0, 0.12, 1.0)
     for k in range(1300):
         t = (k + 0.5) * A.TICK_S
-        f = sum(float(A.press_pulse(np.array([20.0]), np.array([0.08]), t - t0)[0])
-                for t0 in starts if t >= t0)
+        f = sum(
+            float(A.press_pulse(np.array([20.0]), np.array([0.08]), t - t0)[0])
+            for t0 in starts
+            if t >= t0
+        )
         action.press(f)
         strikes += action.advance(A.TICK_S)
-    by_press = [[s for s in strikes if t0 <= s.time_s < t1]
-                for t0, t1 in zip(starts, starts[1:] + (2.0,), strict=False)]
+    by_press = [
+        [s for s in strikes if t0 <= s.time_s < t1]
+        for t0, t1 in zip(starts, starts[1:] + (2.0,), strict=False)
+    ]
     assert all(by_press), strikes
     assert not by_press[0][0].still_moving
     assert by_press[1][0].still_moving
@@ -131,9 +144,10 @@ def test_a_low_bell_keeps_moving_long_after_release(canberra_params: np.ndarray)
     treble = A.free_motion(canberra_params, 54, duration_s=6.0)
     assert np.isfinite(bass.settle_s) and np.isfinite(treble.settle_s)
     assert bass.settle_s > 3.0 * treble.settle_s
-    assert bass.tip_m[0] == pytest.approx(float(canberra_params[L.P_BATON_FULL_STROKE, 0]
-                                                 * canberra_params[L.P_BATON_TIP_ARM, 0]),
-                                          abs=2e-3)
+    assert bass.tip_m[0] == pytest.approx(
+        float(canberra_params[L.P_BATON_FULL_STROKE, 0] * canberra_params[L.P_BATON_TIP_ARM, 0]),
+        abs=2e-3,
+    )
     assert abs(bass.tip_m[-1]) < L.SETTLE_BAND_M
 
 

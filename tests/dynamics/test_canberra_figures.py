@@ -14,8 +14,7 @@ from dynamics.calibrate import break_force_n
 
 @pytest.fixture(scope="module")
 def curves(canberra_params: np.ndarray) -> list[A.StaticCurve]:
-    return [A.static_curve(canberra_params, b, n_points=5)
-            for b in range(canberra_params.shape[1])]
+    return [A.static_curve(canberra_params, b, n_points=5) for b in range(canberra_params.shape[1])]
 
 
 def test_breakaway_forces_meet_the_measured_table(curves: list[A.StaticCurve]) -> None:
@@ -28,7 +27,8 @@ def test_breakaway_forces_meet_the_measured_table(curves: list[A.StaticCurve]) -
 
 
 def test_bell_4_clapper_hold_with_and_without_its_forward_spring(
-        canberra_params: np.ndarray) -> None:
+    canberra_params: np.ndarray,
+) -> None:
     without = A.clapper_hold_force_n(canberra_params, 3, with_spring=False)
     with_spring = A.clapper_hold_force_n(canberra_params, 3, with_spring=True)
     assert without == pytest.approx(155.0, abs=3.0)
@@ -44,8 +44,9 @@ def test_travel_at_full_stroke(curves: list[A.StaticCurve]) -> None:
         assert c.tip_m[-1] == pytest.approx(0.065, abs=0.006), b + 1  # 6-7 cm at the tip
 
 
-def test_heavy_bells_need_more_force_than_light_ones(curves: list[A.StaticCurve],
-                                                     canberra: profiles.Instrument) -> None:
+def test_heavy_bells_need_more_force_than_light_ones(
+    curves: list[A.StaticCurve], canberra: profiles.Instrument
+) -> None:
     breaks = np.array([c.break_force_n for c in curves])
     holds = np.array([c.hold_force_n for c in curves])
     weights = np.array([b.weight_kg for b in canberra.bells])
@@ -56,8 +57,9 @@ def test_heavy_bells_need_more_force_than_light_ones(curves: list[A.StaticCurve]
     assert np.corrcoef(np.log(weights), np.log(breaks))[0, 1] > 0.9
 
 
-def test_force_varies_continuously_but_not_linearly(curves: list[A.StaticCurve],
-                                                    canberra: profiles.Instrument) -> None:
+def test_force_varies_continuously_but_not_linearly(
+    curves: list[A.StaticCurve], canberra: profiles.Instrument
+) -> None:
     breaks = np.array([c.break_force_n for c in curves])
     ratios = breaks[:-1] / breaks[1:]
     assert ratios.max() < 1.7  # no jump between neighbours

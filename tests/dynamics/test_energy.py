@@ -14,8 +14,16 @@ from dynamics import layout as L
 from dynamics.model import REALTIME_STEP_S, Action
 
 G = L.GRAVITY_M_S2
-LOSSES = (L.P_FRICTION_BREAKAWAY, L.P_FRICTION_GROWTH, L.P_VISCOUS, L.P_CABLE_DAMPING,
-          L.P_UPPER_FELT_A, L.P_LOWER_FELT_A, L.P_BELL_A, L.P_DAMPER_A)
+LOSSES = (
+    L.P_FRICTION_BREAKAWAY,
+    L.P_FRICTION_GROWTH,
+    L.P_VISCOUS,
+    L.P_CABLE_DAMPING,
+    L.P_UPPER_FELT_A,
+    L.P_LOWER_FELT_A,
+    L.P_BELL_A,
+    L.P_DAMPER_A,
+)
 CONTACTS = (L.P_UPPER_FELT_K, L.P_LOWER_FELT_K, L.P_BELL_K, L.P_DAMPER_K)
 SAMPLE_STEPS = 50  # 1 ms at the real-time step
 
@@ -34,12 +42,12 @@ def _spring_energy(p: np.ndarray, x: np.ndarray) -> np.ndarray:
     x0 = np.where(rate != 0.0, preload / np.where(rate != 0.0, rate, 1.0), never)
 
     def clipped(u: np.ndarray) -> np.ndarray:
-        return np.where(sense > 0.0, np.minimum(u, x0), np.maximum(u, x0))
+        return np.asarray(np.where(sense > 0.0, np.minimum(u, x0), np.maximum(u, x0)))
 
     def work(u: np.ndarray) -> np.ndarray:  # antiderivative of the unclipped force magnitude
-        return preload * u - sense * k * u * u / 2.0
+        return np.asarray(preload * u - sense * k * u * u / 2.0)
 
-    return -sense * (work(clipped(x)) - work(clipped(np.zeros_like(x))))
+    return np.asarray(-sense * (work(clipped(x)) - work(clipped(np.zeros_like(x)))))
 
 
 def mechanical_energy(p: np.ndarray, state: np.ndarray) -> np.ndarray:
@@ -51,13 +59,15 @@ def mechanical_energy(p: np.ndarray, state: np.ndarray) -> np.ndarray:
     inertia = p[L.P_CRANK_INERTIA] + rho * rho * p[L.P_CLAPPER_INERTIA]
     kinetic = 0.5 * inertia * w2**2 + 0.5 * p[L.P_BATON_INERTIA] * w3**2
     # gravity: clapper and crank torques are -M g sin(rest + th), the baton's +M g cos(tilt - th)
-    gravity = (p[L.P_CLAPPER_MOMENT] * G * (1.0 - np.cos(p[L.P_CLAPPER_REST] + th1))
-               + p[L.P_CRANK_MOMENT] * G * (1.0 - np.cos(p[L.P_CRANK_REST] + th2))
-               + p[L.P_BATON_MOMENT] * G * np.sin(p[L.P_BATON_TILT] - th3))
+    gravity = (
+        p[L.P_CLAPPER_MOMENT] * G * (1.0 - np.cos(p[L.P_CLAPPER_REST] + th1))
+        + p[L.P_CRANK_MOMENT] * G * (1.0 - np.cos(p[L.P_CRANK_REST] + th2))
+        + p[L.P_BATON_MOMENT] * G * np.sin(p[L.P_BATON_TILT] - th3)
+    )
     stretch = p[L.P_BATON_CABLE_ARM] * th3 - p[L.P_CRANK_BATON_ARM] * th2
     cable = 0.5 * p[L.P_CABLE_STIFFNESS] * np.maximum(stretch, 0.0) ** 2
     spring = _spring_energy(p, p[L.P_CLAPPER_CABLE_ARM] * th1)
-    return kinetic + gravity + cable + spring
+    return np.asarray(kinetic + gravity + cable + spring)
 
 
 def _lossless(params: np.ndarray) -> np.ndarray:
@@ -66,8 +76,7 @@ def _lossless(params: np.ndarray) -> np.ndarray:
     return p
 
 
-def _free_swing(p: np.ndarray, seconds: float = 2.0) -> tuple[np.ndarray, np.ndarray,
-                                                                 np.ndarray]:
+def _free_swing(p: np.ndarray, seconds: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Release every bell from full stroke, the crank where the baton cable is just taut, no
     player force; sample every millisecond. Returns ``(E0, energy, stretch)``, per sample and
     bell (J, J, m)."""
@@ -85,8 +94,10 @@ def _free_swing(p: np.ndarray, seconds: float = 2.0) -> tuple[np.ndarray, np.nda
         action.step_into(SAMPLE_STEPS)
         s = action.state
         energy[k] = mechanical_energy(p, s)
-        stretch[k] = p[L.P_BATON_CABLE_ARM] * s[L.S_BATON_ANGLE] - p[L.P_CRANK_BATON_ARM] * s[
-            L.S_CRANK_ANGLE]
+        stretch[k] = (
+            p[L.P_BATON_CABLE_ARM] * s[L.S_BATON_ANGLE]
+            - p[L.P_CRANK_BATON_ARM] * s[L.S_CRANK_ANGLE]
+        )
     return e0, energy, stretch
 
 
@@ -128,7 +139,8 @@ def test_first_order_convergence(canberra_params: np.ndarray) -> None:
     strike): each halving of the step halves the error against a 1 µs run."""
     p = np.ascontiguousarray(canberra_params[:, [0, 3, 27, 54]])
     reference = _pressed_state(p, 1e-6, 0.02)
-    errors = np.array([np.abs(_pressed_state(p, dt, 0.02) - reference).max(axis=1)
-                       for dt in (4e-5, 2e-5, 1e-5)])  # (step, quantity)
+    errors = np.array(
+        [np.abs(_pressed_state(p, dt, 0.02) - reference).max(axis=1) for dt in (4e-5, 2e-5, 1e-5)]
+    )  # (step, quantity)
     ratios = errors[:-1] / errors[1:]
     assert ((ratios > 1.7) & (ratios < 2.5)).all(), ratios

@@ -17,7 +17,7 @@ FREE_BELLS = (1, 4, 7, 9, 28, 41, 48, 55)
 
 
 def _one(params: np.ndarray, bell: int) -> np.ndarray:
-    return np.ascontiguousarray(params[:, bell - 1:bell])
+    return np.ascontiguousarray(params[:, bell - 1 : bell])
 
 
 @pytest.fixture(scope="module")
@@ -47,8 +47,7 @@ def test_bell_9_sweep_at_0_35_cm_per_s(canberra_params: np.ndarray) -> None:
 
 
 @pytest.mark.parametrize("bell", [4, 7])
-def test_low_batons_stay_in_periodic_motion(motions: dict[int, A.FreeMotion],
-                                            bell: int) -> None:
+def test_low_batons_stay_in_periodic_motion(motions: dict[int, A.FreeMotion], bell: int) -> None:
     """Released from full stroke, the tip keeps coming back past ±1 mm for 2–4 s."""
     m = motions[bell]
     assert 2.0 <= moving_time_s(m.t_s, m.tip_m) <= 4.0
@@ -74,11 +73,15 @@ def test_neighbouring_bells_feel_alike(canberra_params: np.ndarray) -> None:
     """The slope along the stroke changes smoothly from bell to bell: no neighbour feels twice
     as stiff (or differs by more than 0.1 N/cm where both are nearly flat), and among the
     forward-sprung bells it falls steadily toward the treble."""
-    slopes = np.array([quasi_static_line(canberra_params, b, n_points=9).slope_n_per_m
-                       for b in range(canberra_params.shape[1])])
+    slopes = np.array(
+        [
+            quasi_static_line(canberra_params, b, n_points=9).slope_n_per_m
+            for b in range(canberra_params.shape[1])
+        ]
+    )
     assert (slopes > 0.0).all()
     for b in range(slopes.size - 1):
-        pair = slopes[b:b + 2]
+        pair = slopes[b : b + 2]
         assert pair.max() < 2.0 * pair.min() or np.ptp(pair) < 10.0, (b + 1, pair)
     forward = canberra_params[L.P_SPRING_SENSE] > 0.0
     assert (np.diff(slopes[forward]) < 0.0).all()
@@ -94,17 +97,29 @@ def test_a_repeated_note_needs_less_force(canberra_params: np.ndarray) -> None:
 
 
 def test_a_repeated_note_after_the_action_has_settled_is_a_stroke_from_rest(
-        canberra_params: np.ndarray) -> None:
+    canberra_params: np.ndarray,
+) -> None:
     note = A.repeated_note(_one(canberra_params, 55), 0, np.array([0.1]), after_s=1.5)
     assert note.repeated_n[0] == pytest.approx(note.from_rest_n[0], rel=0.02)
 
 
-def test_simulate_strike_after_shows_the_repeated_note(
-        capsys: pytest.CaptureFixture[str]) -> None:
+def test_simulate_strike_after_shows_the_repeated_note(capsys: pytest.CaptureFixture[str]) -> None:
     from server.cli import main
 
-    argv = ["simulate", "strike", "--profile", "canberra", "--bell", "4", "--press", "0.1",
-            "--forces", "50", "--after", "0.4"]
+    argv = [
+        "simulate",
+        "strike",
+        "--profile",
+        "canberra",
+        "--bell",
+        "4",
+        "--press",
+        "0.1",
+        "--forces",
+        "50",
+        "--after",
+        "0.4",
+    ]
     assert main([*argv, "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert set(doc) == {"threshold_force_n", "points", "repeated"}
@@ -118,12 +133,28 @@ def test_simulate_strike_after_shows_the_repeated_note(
 
 
 def test_simulate_sweep_plots_points_and_regression_lines(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     from server.cli import main
 
     png = tmp_path / "sweep.png"
-    assert main(["simulate", "sweep", "--profile", "canberra", "--bell", "9", "--speed", "0.05",
-                 "--plot", str(png)]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "sweep",
+                "--profile",
+                "canberra",
+                "--bell",
+                "9",
+                "--speed",
+                "0.05",
+                "--plot",
+                str(png),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "regression: down F = " in out and f"plot: {png.resolve()}" in out
     assert png.read_bytes().startswith(b"\x89PNG\r\n\x1a\n")

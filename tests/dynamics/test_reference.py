@@ -23,11 +23,21 @@ FORCES = (L.S_PLAYER_FORCE, L.S_FRICTION_FORCE)
 
 def _assert_same_state(kernel: np.ndarray, reference: np.ndarray, where: str) -> None:
     for row in MECHANICAL:
-        np.testing.assert_allclose(kernel[row], reference[row], rtol=RTOL, atol=ATOL,
-                                   err_msg=f"{L.STATE_NAMES[row]} {where}")
+        np.testing.assert_allclose(
+            kernel[row],
+            reference[row],
+            rtol=RTOL,
+            atol=ATOL,
+            err_msg=f"{L.STATE_NAMES[row]} {where}",
+        )
     for row in FORCES:
-        np.testing.assert_allclose(kernel[row], reference[row], rtol=RTOL, atol=ATOL_FORCE_N,
-                                   err_msg=f"{L.STATE_NAMES[row]} {where}")
+        np.testing.assert_allclose(
+            kernel[row],
+            reference[row],
+            rtol=RTOL,
+            atol=ATOL_FORCE_N,
+            err_msg=f"{L.STATE_NAMES[row]} {where}",
+        )
 
 
 def _compare(action: Action, n_steps: int, chunk: int) -> np.ndarray:
@@ -67,8 +77,9 @@ def test_press_from_detente_slice(canberra_slice: np.ndarray) -> None:
     _press_from_detente(canberra_slice, 400)
 
 
-def _random_start(params: np.ndarray, forces: np.ndarray, stroke: np.ndarray,
-                  let_off: np.ndarray, n_steps: int) -> None:
+def _random_start(
+    params: np.ndarray, forces: np.ndarray, stroke: np.ndarray, let_off: np.ndarray, n_steps: int
+) -> None:
     """Baton at ``stroke`` × full stroke, crank where the baton cable is just taut plus
     ``let_off`` rad ahead (cable slack), at rest; constant ``forces`` N."""
     action = Action(params)
@@ -83,9 +94,11 @@ def _random_start(params: np.ndarray, forces: np.ndarray, stroke: np.ndarray,
 
 def _bells(n: int) -> st.SearchStrategy[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     unit = st.floats(0.0, 1.0, allow_nan=False)
-    return st.tuples(arrays(np.float64, n, elements=st.floats(0.0, 100.0, allow_nan=False)),
-                     arrays(np.float64, n, elements=unit),
-                     arrays(np.float64, n, elements=unit))
+    return st.tuples(
+        arrays(np.float64, n, elements=st.floats(0.0, 100.0, allow_nan=False)),
+        arrays(np.float64, n, elements=unit),
+        arrays(np.float64, n, elements=unit),
+    )
 
 
 @settings(max_examples=60, deadline=None)
@@ -103,8 +116,7 @@ def test_random_start_slice(canberra_slice: np.ndarray, data: st.DataObject) -> 
     _random_start(canberra_slice, forces, stroke, 0.03 * let_off, 200)
 
 
-def _finger_phase(action: Action, state: np.ndarray, n_steps: int) -> tuple[np.ndarray,
-                                                                            np.ndarray]:
+def _finger_phase(action: Action, state: np.ndarray, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
     """One kernel call of ``n_steps`` against the reference; returns the reference's state and
     its player force (N) at every step."""
     force = np.empty((n_steps, action.n_bells))
@@ -184,21 +196,25 @@ def test_rhs_matches_the_step_without_friction(canberra_slice: np.ndarray) -> No
     n = p.shape[1]
     y = state[[L.S_CRANK_ANGLE, L.S_CRANK_RATE, L.S_BATON_ANGLE, L.S_BATON_RATE]].ravel()
     dy = rhs(0.0, y, p, inputs)
-    np.testing.assert_allclose(dy[n:2 * n], (new[L.S_CRANK_RATE] - state[L.S_CRANK_RATE]) / dt,
-                               rtol=1e-8)
-    np.testing.assert_allclose(dy[3 * n:], (new[L.S_BATON_RATE] - state[L.S_BATON_RATE]) / dt,
-                               rtol=1e-8)
+    np.testing.assert_allclose(
+        dy[n : 2 * n], (new[L.S_CRANK_RATE] - state[L.S_CRANK_RATE]) / dt, rtol=1e-8
+    )
+    np.testing.assert_allclose(
+        dy[3 * n :], (new[L.S_BATON_RATE] - state[L.S_BATON_RATE]) / dt, rtol=1e-8
+    )
     np.testing.assert_allclose(dy[:n], state[L.S_CRANK_RATE])
-    np.testing.assert_allclose(new[L.S_CRANK_ANGLE], state[L.S_CRANK_ANGLE] + new[
-        L.S_CRANK_RATE] * dt)
+    np.testing.assert_allclose(
+        new[L.S_CRANK_ANGLE], state[L.S_CRANK_ANGLE] + new[L.S_CRANK_RATE] * dt
+    )
     np.testing.assert_array_equal(new[L.S_FRICTION_FORCE], 0.0)
 
 
 @pytest.mark.nojit_ok
 @settings(max_examples=30, deadline=None)
 @given(data=st.data())
-def test_observe_and_static_kernels_match_the_reference(canberra_slice: np.ndarray,
-                                                        data: st.DataObject) -> None:
+def test_observe_and_static_kernels_match_the_reference(
+    canberra_slice: np.ndarray, data: st.DataObject
+) -> None:
     """``observe``, ``static_torques``, ``clapper_torque`` and ``friction_limit`` against the
     reference's forces, over states that reach every contact (felt, bell, damper)."""
     from dynamics import _kernels as K
@@ -211,8 +227,13 @@ def test_observe_and_static_kernels_match_the_reference(canberra_slice: np.ndarr
     th3 = frac * full
     # keep off the cable's exact natural length: there its damped pull jumps (a re-tension
     # impact), and one rounding decides the side
-    crank_gap = np.array(data.draw(st.lists(
-        st.one_of(st.floats(-0.02, -1e-6), st.floats(1e-6, 0.05)), min_size=n, max_size=n)))
+    crank_gap = np.array(
+        data.draw(
+            st.lists(
+                st.one_of(st.floats(-0.02, -1e-6), st.floats(1e-6, 0.05)), min_size=n, max_size=n
+            )
+        )
+    )
     th2 = th3 * p[L.P_BATON_CABLE_ARM] / p[L.P_CRANK_BATON_ARM] + crank_gap
     w2 = np.array(data.draw(st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n)))
     w3 = np.array(data.draw(st.lists(st.floats(-3.0, 3.0), min_size=n, max_size=n)))
@@ -223,10 +244,14 @@ def test_observe_and_static_kernels_match_the_reference(canberra_slice: np.ndarr
     action.state[L.S_BATON_RATE] = w3
     o = action.observe()
     ref = forces(p, th2, w2, th3, w3, np.zeros(n))
-    for row, name in ((L.O_BATON_CABLE_TENSION, "tension"),
-                      (L.O_CLAPPER_CABLE_TENSION, "clapper_tension"),
-                      (L.O_BELL_FORCE, "f_bell"), (L.O_DAMPER_FORCE, "f_damper"),
-                      (L.O_UPPER_FELT_FORCE, "f_upper"), (L.O_LOWER_FELT_FORCE, "f_lower")):
+    for row, name in (
+        (L.O_BATON_CABLE_TENSION, "tension"),
+        (L.O_CLAPPER_CABLE_TENSION, "clapper_tension"),
+        (L.O_BELL_FORCE, "f_bell"),
+        (L.O_DAMPER_FORCE, "f_damper"),
+        (L.O_UPPER_FELT_FORCE, "f_upper"),
+        (L.O_LOWER_FELT_FORCE, "f_lower"),
+    ):
         np.testing.assert_allclose(o[row], ref[name], rtol=1e-9, atol=1e-9, err_msg=name)
     rest = forces(p, th2, 0 * w2, th3, 0 * w3, np.zeros(n))
     rho = p[L.P_CRANK_CLAPPER_ARM] / p[L.P_CLAPPER_CABLE_ARM]
@@ -234,12 +259,15 @@ def test_observe_and_static_kernels_match_the_reference(canberra_slice: np.ndarr
     for b in range(n):
         net, tip_force, tension = K.static_torques(p, b, th2[b], th3[b])
         assert net == pytest.approx(rest["acc2"][b] * inertia[b], rel=1e-9, abs=1e-9)
-        assert tip_force == pytest.approx(-rest["torque3"][b] / p[L.P_BATON_TIP_ARM, b],
-                                          rel=1e-9, abs=1e-9)
+        assert tip_force == pytest.approx(
+            -rest["torque3"][b] / p[L.P_BATON_TIP_ARM, b], rel=1e-9, abs=1e-9
+        )
         assert tension == pytest.approx(rest["tension"][b], rel=1e-9, abs=1e-9)
         assert K.friction_limit(p, b, th3[b]) == pytest.approx(
-            rest["friction_limit"][b] / p[L.P_BATON_TIP_ARM, b], rel=1e-12)
-        no_contact = (p[L.P_CLAPPER_DAMPER, b] < rho[b] * th2[b] < p[L.P_CLAPPER_BELL, b])
+            rest["friction_limit"][b] / p[L.P_BATON_TIP_ARM, b], rel=1e-12
+        )
+        no_contact = p[L.P_CLAPPER_DAMPER, b] < rho[b] * th2[b] < p[L.P_CLAPPER_BELL, b]
         if no_contact:
             assert K.clapper_torque(p, b, rho[b] * th2[b], True) == pytest.approx(
-                rest["tau1"][b], rel=1e-9, abs=1e-9)
+                rest["tau1"][b], rel=1e-9, abs=1e-9
+            )

@@ -17,8 +17,7 @@ def test_default_gains_make_a_critically_damped_60_hz_loop() -> None:
     spec = ActuatorSpec()
     omega = math.sqrt(spec.position_gain_n_per_m / spec.mass_kg)
     assert omega / (2 * math.pi) == pytest.approx(60.0)
-    zeta = spec.velocity_gain_n_s_per_m / (2 * math.sqrt(spec.mass_kg
-                                                         * spec.position_gain_n_per_m))
+    zeta = spec.velocity_gain_n_s_per_m / (2 * math.sqrt(spec.mass_kg * spec.position_gain_n_per_m))
     assert zeta == pytest.approx(1.0)
     assert spec.max_force_n == pytest.approx(120.0)
     assert spec.max_velocity_m_s == pytest.approx(4.0)

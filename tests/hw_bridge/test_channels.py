@@ -136,7 +136,7 @@ class BackToBack:
         batch = len(frames) if buffer is None else max(1, min(len(frames), buffer // 1024))
         got = []
         for start in range(0, len(frames), batch):
-            chunk = frames[start:start + batch]
+            chunk = frames[start : start + batch]
             with sending(host, chunk):
                 got += receive(device, len(chunk))
         assert len(got) == len(frames)

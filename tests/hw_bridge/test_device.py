@@ -33,8 +33,8 @@ from hw_bridge.messages import (
     Status,
 )
 from hw_bridge.protocol import Decoder, encode
-from server import cli_device
-from server.cli import CommandError
+from server.cli import device as cli_device
+from server.tools.report import CommandError
 
 _names = itertools.count()
 TICK = 1e-3
@@ -50,8 +50,9 @@ def ends() -> Iterator[tuple[Channel, Channel]]:
     device.close()
 
 
-def limits(index: int, force: float = 60.0, velocity: float = 1.0, lo: float = 0.0,
-           hi: float = 0.065) -> BatonLimits:
+def limits(
+    index: int, force: float = 60.0, velocity: float = 1.0, lo: float = 0.0, hi: float = 0.065
+) -> BatonLimits:
     return BatonLimits(index, force, velocity, lo, hi)
 
 
@@ -220,8 +221,7 @@ def test_over_velocity_goes_limp_until_re_enabled(ends: tuple[Channel, Channel])
     assert b.device.counters.over_velocity == 1
 
 
-def test_watchdog_goes_limp_and_stays_so_until_re_enabled(
-        ends: tuple[Channel, Channel]) -> None:
+def test_watchdog_goes_limp_and_stays_so_until_re_enabled(ends: tuple[Channel, Channel]) -> None:
     b = bench(ends, n_batons=2)
     b.hello(watchdog_ms=5)
     b.tick(20, command=True)
@@ -229,12 +229,10 @@ def test_watchdog_goes_limp_and_stays_so_until_re_enabled(
     trip = next(k for k, s in enumerate(quiet) if s.batons[0].faults & Fault.COMMUNICATION)
     assert trip == 4  # the first tick more than 5 ms after the last Command (2 ms + 4)
     for s in quiet[trip:]:
-        assert all(bs.status & Status.LIMP and bs.faults == Fault.COMMUNICATION
-                   for bs in s.batons)
+        assert all(bs.status & Status.LIMP and bs.faults == Fault.COMMUNICATION for bs in s.batons)
     assert not any(bs.status & Status.LIMP for bs in quiet[trip - 1].batons)
     (state,) = b.tick(1, command=True)  # commands again: the fault is latched, still limp
-    assert all(bs.status & Status.LIMP and bs.faults == Fault.COMMUNICATION
-               for bs in state.batons)
+    assert all(bs.status & Status.LIMP and bs.faults == Fault.COMMUNICATION for bs in state.batons)
     b.hold(enable=False)  # the host re-arms each baton: enable 0, then 1
     (state,) = b.tick(1, command=True)
     assert all(bs.status & Status.ENABLED and not bs.faults for bs in state.batons)
@@ -314,8 +312,7 @@ class Host:
         for _ in range(count):
             state = self.next_state()
             if command:
-                self.send(Command, (BatonCommand(0, enable, 0.02),
-                                    BatonCommand(1, enable, 0.03)))
+                self.send(Command, (BatonCommand(0, enable, 0.02), BatonCommand(1, enable, 0.03)))
             yield state
 
     def re_arm(self) -> None:
@@ -334,7 +331,8 @@ def running(ends: tuple[Channel, Channel]) -> Iterator[tuple[SimulatedDevice, Ho
 
 
 def test_realtime_states_every_tick_watchdog_and_resume(
-        running: tuple[SimulatedDevice, Host]) -> None:
+    running: tuple[SimulatedDevice, Host],
+) -> None:
     device, host = running
     watchdog_ms = 20
     host.send(Hello, watchdog_ms)
@@ -373,12 +371,15 @@ def test_realtime_states_every_tick_watchdog_and_resume(
 
     # resume: the fault stays latched until the host re-arms the batons
     latched = list(host.states(5, command=True))
-    assert all(bs.status & Status.LIMP and bs.faults & Fault.COMMUNICATION
-               for bs in latched[-1].batons)
+    assert all(
+        bs.status & Status.LIMP and bs.faults & Fault.COMMUNICATION for bs in latched[-1].batons
+    )
     host.re_arm()
     resumed = list(host.states(10, command=True))
-    assert all(bs.status & Status.ENABLED and not bs.faults & Fault.COMMUNICATION
-               for bs in resumed[-1].batons)
+    assert all(
+        bs.status & Status.ENABLED and not bs.faults & Fault.COMMUNICATION
+        for bs in resumed[-1].batons
+    )
     counters = device.counters
     assert counters.watchdog_trips >= 1 and counters.hellos == 1
     assert counters.states_sent >= len(first) + len(quiet)
@@ -399,8 +400,14 @@ def test_realtime_over_a_cut_cable(ends: tuple[Channel, Channel]) -> None:
         # the device ticked on, unheard; its watchdog tripped. A state read before the cut may
         # still be pending, and a device starved through the cut trips only now (no command
         # has come since): either way, with no command sent, the fault must show.
-        tripped = next((s for s in host.states(200, command=False)
-                        if all(bs.faults & Fault.COMMUNICATION for bs in s.batons)), None)
+        tripped = next(
+            (
+                s
+                for s in host.states(200, command=False)
+                if all(bs.faults & Fault.COMMUNICATION for bs in s.batons)
+            ),
+            None,
+        )
         assert tripped, "no state showed the watchdog's COMMUNICATION fault after the cut"
         host.re_arm()
         resumed = list(host.states(10, command=True))
@@ -448,7 +455,8 @@ def test_in_lockstep_the_device_ticks_once_per_command(ends: tuple[Channel, Chan
 
 
 def test_a_loop_woken_late_skips_the_missed_ticks_and_counts_them(
-        ends: tuple[Channel, Channel]) -> None:
+    ends: tuple[Channel, Channel],
+) -> None:
     # the device's clock: 0.4 ms a look, and once, at the 60th, 5.5 ms gone at a stroke (the
     # thread unscheduled); after 200 looks the loop is stopped
     stop = threading.Event()
@@ -465,6 +473,7 @@ def test_a_loop_woken_late_skips_the_missed_ticks_and_counts_them(
     c = device.counters
     # one overrun: its tick ran once, late, and the 4 or 5 it had missed were not run in a burst
     assert c.overruns == 1 and c.skipped_ticks in (4, 5), c
+
 
 def test_start_twice_is_refused_and_stop_ends_the_thread(ends: tuple[Channel, Channel]) -> None:
     device = SimulatedDevice(ends[0])
@@ -490,7 +499,7 @@ def test_run_returns_when_its_channel_closes(ends: tuple[Channel, Channel]) -> N
     assert not alive
 
 
-# --- the command line (run in-process: ``carillon device-sim`` is wired by server.cli) --------
+# --- the command line (run in-process: ``carillon device-sim`` is wired by server.cli.command) ---
 
 
 class Lines(io.StringIO):
@@ -530,16 +539,18 @@ def handshake(host: Channel) -> list[State]:
 
 
 def test_device_sim_over_udp() -> None:
-    args = device_sim_args("--udp", "0", "--seconds", "1", "--batons", "2", "--drop", "0.05")
+    # --seconds: long enough for the handshake on a busy machine; the device may print its
+    # "stopped" line before the header is read, so the header is matched from the start only.
+    args = device_sim_args("--udp", "0", "--seconds", "3", "--batons", "2", "--drop", "0.05")
     thread, out, status = serve_in_thread(args)
     try:
-        match = re.fullmatch(r"udp: 127\.0\.0\.1:(\d+)\norigin: [0-9.]+\nready\n", out.getvalue())
+        match = re.match(r"udp: 127\.0\.0\.1:(\d+)\norigin: [0-9.]+\nready\n", out.getvalue())
         assert match, out.getvalue()
         with open_channel(f"udp://127.0.0.1:{match[1]}", role="host") as host:
             states = handshake(host)
         assert all(bs.status & Status.ENABLED for bs in states[-1].batons)
     finally:
-        thread.join(5.0)
+        thread.join(10.0)
     assert status == [0]
     assert re.search(r"^stopped: \d+ states sent, \d+ commands received", out.getvalue(), re.M)
 
@@ -548,8 +559,11 @@ def test_device_sim_in_lockstep() -> None:
     args = device_sim_args("--udp", "0", "--seconds", "1", "--batons", "2", "--lockstep")
     thread, out, status = serve_in_thread(args)
     try:
-        match = re.fullmatch(r"udp: 127\.0\.0\.1:(\d+)\nlockstep: one tick per command\n"
-                             r"origin: 0\.000000\nready\n", out.getvalue())
+        match = re.fullmatch(
+            r"udp: 127\.0\.0\.1:(\d+)\nlockstep: one tick per command\n"
+            r"origin: 0\.000000\nready\n",
+            out.getvalue(),
+        )
         assert match, out.getvalue()
         with open_channel(f"udp://127.0.0.1:{match[1]}", role="host") as host:
             states = handshake(host)
@@ -564,8 +578,9 @@ def test_device_sim_in_lockstep() -> None:
 def test_device_sim_on_a_new_pty(tmp_path: Path) -> None:
     script = tmp_path / "press.json"
     script.write_text(json.dumps([{"baton": 1, "start_s": 0.0, "peak_n": 5, "press_s": 2}]))
-    args = device_sim_args("--serial", "new", "--seconds", "1", "--batons", "2",
-                           "--script", str(script))
+    args = device_sim_args(
+        "--serial", "new", "--seconds", "1", "--batons", "2", "--script", str(script)
+    )
     thread, out, status = serve_in_thread(args)
     try:
         match = re.fullmatch(r"serial: (/\S+)\norigin: [0-9.]+\nready\n", out.getvalue())
@@ -581,9 +596,12 @@ def test_device_sim_on_a_new_pty(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("argv", "match"),
-    [(["--cut-at", "1"], "go together"), (["--script", "{missing}"], "No such file"),
-     (["--script", "{bad}"], "stroke 0: missing key 'press_s'"),
-     (["--script", "{far}", "--batons", "2"], "plays baton 3")],
+    [
+        (["--cut-at", "1"], "go together"),
+        (["--script", "{missing}"], "No such file"),
+        (["--script", "{bad}"], "stroke 0: missing key 'press_s'"),
+        (["--script", "{far}", "--batons", "2"], "plays baton 3"),
+    ],
 )
 def test_device_sim_refuses_bad_requests(tmp_path: Path, argv: list[str], match: str) -> None:
     (tmp_path / "bad.json").write_text('[{"baton": 0, "start_s": 0, "peak_n": 1}]')

@@ -61,7 +61,8 @@ def test_drop_rate_is_roughly_as_set(ends: tuple[Channel, Channel]) -> None:
 
 
 def test_corrupt_rate_is_roughly_as_set_and_the_crc_catches_it(
-        ends: tuple[Channel, Channel]) -> None:
+    ends: tuple[Channel, Channel],
+) -> None:
     device, host = ends
     faulty = FaultyChannel(device, corrupt=0.1, seed=2)
     for seq in range(N_FRAMES):
@@ -74,8 +75,9 @@ def test_corrupt_rate_is_roughly_as_set_and_the_crc_catches_it(
     lost = N_FRAMES - len(messages)
     assert counters.corrupted <= lost <= 2 * counters.corrupted
     assert decoder.stats.dropped >= counters.corrupted // 2
-    assert all(m == State(m.seq, m.seq * 1000, 0, (BatonState(0, 1.5, 0.01, 0.0),))
-               for m in messages)  # nothing damaged got through
+    assert all(
+        m == State(m.seq, m.seq * 1000, 0, (BatonState(0, 1.5, 0.01, 0.0),)) for m in messages
+    )  # nothing damaged got through
     faulty.close()
 
 
@@ -84,8 +86,7 @@ def test_the_same_seed_repeats_the_same_faults() -> None:
     for _ in range(2):
         name = f"sim://faults-test-{next(_names)}"
         with open_channel(name, role="host") as host:
-            faulty = FaultyChannel(open_channel(name, role="device"), drop=0.3, corrupt=0.1,
-                                   seed=7)
+            faulty = FaultyChannel(open_channel(name, role="device"), drop=0.3, corrupt=0.1, seed=7)
             with faulty:
                 for seq in range(200):
                     faulty.send(frame(seq))
@@ -165,10 +166,15 @@ def test_a_udp_inner_channel_is_a_datagram_channel() -> None:
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"drop": 1.5}, "drop"), ({"corrupt": -0.1}, "corrupt"), ({"latency_s": -1.0}, "latency"),
-     ({"jitter_s": float("nan")}, "jitter")],
+    [
+        ({"drop": 1.5}, "drop"),
+        ({"corrupt": -0.1}, "corrupt"),
+        ({"latency_s": -1.0}, "latency"),
+        ({"jitter_s": float("nan")}, "jitter"),
+    ],
 )
-def test_bad_settings_are_refused(ends: tuple[Channel, Channel], kwargs: dict[str, Any],
-                                  match: str) -> None:
+def test_bad_settings_are_refused(
+    ends: tuple[Channel, Channel], kwargs: dict[str, Any], match: str
+) -> None:
     with pytest.raises(ValueError, match=match):
         FaultyChannel(ends[0], **kwargs)

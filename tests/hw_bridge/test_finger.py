@@ -59,8 +59,10 @@ def test_repeated_strokes_and_overlap_takes_the_larger() -> None:
 
 
 def test_script_round_trip() -> None:
-    text = ('[{"baton": 0, "start_s": 0.5, "peak_n": 20, "press_s": 0.1},'
-            ' {"baton": 3, "start_s": 1, "peak_n": 8.5, "press_s": 0.2, "hold_s": 0.3}]')
+    text = (
+        '[{"baton": 0, "start_s": 0.5, "peak_n": 20, "press_s": 0.1},'
+        ' {"baton": 3, "start_s": 1, "peak_n": 8.5, "press_s": 0.2, "hold_s": 0.3}]'
+    )
     strokes = load_script(text)
     assert strokes == [Stroke(0, 0.5, 20.0, 0.1), Stroke(3, 1.0, 8.5, 0.2, 0.3)]
     assert load_script(dump_script(strokes)) == strokes
@@ -72,16 +74,20 @@ def test_script_round_trip() -> None:
     [
         ({"start_s": 0, "peak_n": 1, "press_s": 0.1}, "stroke 1: missing key 'baton'"),
         ({"baton": 0, "start_s": 0, "peak_n": 1}, "stroke 1: missing key 'press_s'"),
-        ({"baton": 0, "start_s": 0, "peak_n": 1, "press_s": 0.1, "speed": 2},
-         "stroke 1: unknown key 'speed'"),
+        (
+            {"baton": 0, "start_s": 0, "peak_n": 1, "press_s": 0.1, "speed": 2},
+            "stroke 1: unknown key 'speed'",
+        ),
         ({"baton": -1, "start_s": 0, "peak_n": 1, "press_s": 0.1}, "stroke 1: 'baton'"),
         ({"baton": 1.5, "start_s": 0, "peak_n": 1, "press_s": 0.1}, "stroke 1: 'baton'"),
         ({"baton": True, "start_s": 0, "peak_n": 1, "press_s": 0.1}, "stroke 1: 'baton'"),
         ({"baton": 0, "start_s": "soon", "peak_n": 1, "press_s": 0.1}, "stroke 1: 'start_s'"),
         ({"baton": 0, "start_s": 0, "peak_n": -3, "press_s": 0.1}, "stroke 1: 'peak_n'"),
         ({"baton": 0, "start_s": 0, "peak_n": 1, "press_s": 0}, "stroke 1: 'press_s'"),
-        ({"baton": 0, "start_s": 0, "peak_n": 1, "press_s": 0.1, "hold_s": -1},
-         "stroke 1: 'hold_s'"),
+        (
+            {"baton": 0, "start_s": 0, "peak_n": 1, "press_s": 0.1, "hold_s": -1},
+            "stroke 1: 'hold_s'",
+        ),
         ([0, 0, 1, 0.1], "stroke 1: must be an object"),
     ],
 )

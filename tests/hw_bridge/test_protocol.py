@@ -58,19 +58,32 @@ def baton_lists(item: st.SearchStrategy[object]) -> st.SearchStrategy[tuple[obje
 
 hellos = st.builds(Hello, seqs, times, st.integers(0, 2**16 - 1))
 commands = st.builds(
-    Command, seqs, times, baton_lists(st.builds(BatonCommand, indices, st.booleans(), positions,
-                                                velocities))
+    Command,
+    seqs,
+    times,
+    baton_lists(st.builds(BatonCommand, indices, st.booleans(), positions, velocities)),
 )
 limits = st.builds(
-    Limits, seqs, times,
+    Limits,
+    seqs,
+    times,
     baton_lists(st.builds(BatonLimits, indices, max_forces, max_velocities, positions, positions)),
 )
 capabilities = st.builds(
-    Capabilities, seqs, times, st.integers(0, 255), max_forces, max_velocities, max_velocities,
+    Capabilities,
+    seqs,
+    times,
+    st.integers(0, 255),
+    max_forces,
+    max_velocities,
+    max_velocities,
     names,
 )
 states = st.builds(
-    State, seqs, times, seqs,
+    State,
+    seqs,
+    times,
+    seqs,
     baton_lists(st.builds(BatonState, indices, forces, positions, velocities, statuses, faults)),
 )
 messages = st.one_of(hellos, commands, limits, capabilities, states)
@@ -88,22 +101,47 @@ def quantised(msg: Message) -> Message:
     """``msg`` as the wire carries it: positions and velocities to 1 µm(/s), forces to 1 mN."""
     r = dataclasses.replace
     if isinstance(msg, Command):
-        return r(msg, batons=tuple(
-            r(b, position_m=_um(b.position_m), velocity_m_s=_um(b.velocity_m_s))
-            for b in msg.batons))
+        return r(
+            msg,
+            batons=tuple(
+                r(b, position_m=_um(b.position_m), velocity_m_s=_um(b.velocity_m_s))
+                for b in msg.batons
+            ),
+        )
     if isinstance(msg, Limits):
-        return r(msg, batons=tuple(
-            r(b, max_force_n=_mn(b.max_force_n), max_velocity_m_s=_um(b.max_velocity_m_s),
-              min_position_m=_um(b.min_position_m), max_position_m=_um(b.max_position_m))
-            for b in msg.batons))
+        return r(
+            msg,
+            batons=tuple(
+                r(
+                    b,
+                    max_force_n=_mn(b.max_force_n),
+                    max_velocity_m_s=_um(b.max_velocity_m_s),
+                    min_position_m=_um(b.min_position_m),
+                    max_position_m=_um(b.max_position_m),
+                )
+                for b in msg.batons
+            ),
+        )
     if isinstance(msg, Capabilities):
-        return r(msg, max_force_n=_mn(msg.max_force_n),
-                 max_velocity_m_s=_um(msg.max_velocity_m_s), travel_m=_um(msg.travel_m))
+        return r(
+            msg,
+            max_force_n=_mn(msg.max_force_n),
+            max_velocity_m_s=_um(msg.max_velocity_m_s),
+            travel_m=_um(msg.travel_m),
+        )
     if isinstance(msg, State):
-        return r(msg, batons=tuple(
-            r(b, force_n=_mn(b.force_n), position_m=_um(b.position_m),
-              velocity_m_s=_um(b.velocity_m_s))
-            for b in msg.batons))
+        return r(
+            msg,
+            batons=tuple(
+                r(
+                    b,
+                    force_n=_mn(b.force_n),
+                    position_m=_um(b.position_m),
+                    velocity_m_s=_um(b.velocity_m_s),
+                )
+                for b in msg.batons
+            ),
+        )
     return msg
 
 
@@ -125,7 +163,9 @@ def header(type_code: int, version: int = PROTOCOL_VERSION, seq: int = 1, t: int
 
 def sample_state(n: int = 2) -> State:
     return State(
-        seq=40000, time_us=123456789, echo_seq=39999,
+        seq=40000,
+        time_us=123456789,
+        echo_seq=39999,
         batons=tuple(
             BatonState(i, 1.5 + i, 0.0125 * i, -0.2, Status.ENABLED | Status.HAND, Fault(0))
             for i in range(n)
@@ -181,12 +221,18 @@ def test_seq_and_time_wrap_flags_keep_eight_bits_and_values_clamp() -> None:
     [
         (Command(0, 0, (BatonCommand(256, True, 0.0),)), r"batons\[0\]\.index"),
         (Command(0, 0, (BatonCommand(-1, True, 0.0),)), r"batons\[0\]\.index"),
-        (Limits(0, 0, tuple(BatonLimits(i, 1, 1, 0, 1) for i in range(MAX_BATONS + 1))),
-         r"len\(batons\)"),
-        (State(0, 0, 0, tuple(BatonState(i, 0, 0, 0) for i in range(MAX_BATONS + 1))),
-         r"len\(batons\)"),
-        (Command(0, 0, (BatonCommand(0, True, 0.0), BatonCommand(1, True, float("nan")))),
-         r"batons\[1\]\.position_m"),
+        (
+            Limits(0, 0, tuple(BatonLimits(i, 1, 1, 0, 1) for i in range(MAX_BATONS + 1))),
+            r"len\(batons\)",
+        ),
+        (
+            State(0, 0, 0, tuple(BatonState(i, 0, 0, 0) for i in range(MAX_BATONS + 1))),
+            r"len\(batons\)",
+        ),
+        (
+            Command(0, 0, (BatonCommand(0, True, 0.0), BatonCommand(1, True, float("nan")))),
+            r"batons\[1\]\.position_m",
+        ),
         (Capabilities(0, 0, 1, 1.0, 1.0, 0.05, "é" * 128), "name"),
         (Capabilities(0, 0, 256, 1.0, 1.0, 0.05, "x"), "n_batons"),
         (Hello(0, 0, 50, version=256), "version"),
@@ -207,8 +253,9 @@ def test_encode_refuses_a_non_message() -> None:
 
 @settings(max_examples=100)
 @given(st.lists(messages, max_size=12), st.data())
-def test_any_chunking_gives_the_same_messages_in_order(msgs: list[Message], data: st.DataObject
-                                                       ) -> None:
+def test_any_chunking_gives_the_same_messages_in_order(
+    msgs: list[Message], data: st.DataObject
+) -> None:
     stream = b"".join(encode(m) for m in msgs)
     cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=40)))
     decoder = Decoder()
@@ -226,8 +273,10 @@ def test_garbage_around_frames_never_raises_and_is_counted_once(
     msgs: list[Message], data: st.DataObject
 ) -> None:
     frames = [encode(m) for m in msgs]
-    junk = st.one_of(st.binary(max_size=40), st.lists(st.sampled_from([0, 0, 1, 2, 0xFF]),
-                                                      max_size=20).map(bytes))
+    junk = st.one_of(
+        st.binary(max_size=40),
+        st.lists(st.sampled_from([0, 0, 1, 2, 0xFF]), max_size=20).map(bytes),
+    )
     garbage = data.draw(st.lists(junk, min_size=len(frames) + 1, max_size=len(frames) + 1))
     stream = garbage[0] + b"".join(f + g for f, g in zip(frames, garbage[1:], strict=True))
     # A frame is intact when the garbage just before it is empty or ends with a delimiter.
@@ -403,8 +452,9 @@ def test_host_messages_from_the_device_are_unexpected() -> None:
 
 # --- COBS and CRC ---------------------------------------------------------------------------
 
-zero_heavy = st.lists(st.sampled_from([0, 0, 0, 1, 0xFF]) | st.integers(0, 255),
-                      max_size=1200).map(bytes)
+zero_heavy = st.lists(st.sampled_from([0, 0, 0, 1, 0xFF]) | st.integers(0, 255), max_size=1200).map(
+    bytes
+)
 
 
 @settings(max_examples=300)

@@ -27,8 +27,9 @@ def _write(tmp_path: Path, text: str, name: str = "bells.csv") -> Path:
 
 
 def _generate(path: Path) -> profiles.Instrument:
-    return profiles.generate(path, id="tiny", name="Tiny Carillon", place="Nowhere",
-                             transposition_semitones=0)
+    return profiles.generate(
+        path, id="tiny", name="Tiny Carillon", place="Nowhere", transposition_semitones=0
+    )
 
 
 def test_spring_by_weight_thresholds() -> None:
@@ -66,18 +67,22 @@ def test_generated_instrument_survives_save_and_load(tmp_path: Path) -> None:
     assert profiles.dump_json(profiles.load(str(path))) == profiles.dump_json(inst)
 
 
-@pytest.mark.parametrize("text, line, words", [
-    ("bell,note,weight_kg\n1,C4,400\n2,D4,heavy\n", 3, ["heavy"]),
-    ("# comment\n# another\nbell,note,weight_kg\n1,C4,400\n2,D4,heavy\n", 5, ["heavy"]),
-    ("bell,weight_kg\n1,400\n", 2, ["note"]),
-    ("bell,note,weight_kg\n1,H3,400\n", 2, ["H3"]),
-    ("bell,note,weight_kg\n1,C4,-5\n", 2, ["weight_kg"]),
-    ("bell,note,weight_kg\n1,C4,400\n2,D4\n", 3, []),
-    ("bell,note,weight_kg\n1,C4,400,7\n", 2, []),
-    ("bell,note,weight_kg\none,C4,400\n", 2, ["one"]),
-])
-def test_malformed_rows_name_the_line(tmp_path: Path, text: str, line: int,
-                                      words: list[str]) -> None:
+@pytest.mark.parametrize(
+    "text, line, words",
+    [
+        ("bell,note,weight_kg\n1,C4,400\n2,D4,heavy\n", 3, ["heavy"]),
+        ("# comment\n# another\nbell,note,weight_kg\n1,C4,400\n2,D4,heavy\n", 5, ["heavy"]),
+        ("bell,weight_kg\n1,400\n", 2, ["note"]),
+        ("bell,note,weight_kg\n1,H3,400\n", 2, ["H3"]),
+        ("bell,note,weight_kg\n1,C4,-5\n", 2, ["weight_kg"]),
+        ("bell,note,weight_kg\n1,C4,400\n2,D4\n", 3, []),
+        ("bell,note,weight_kg\n1,C4,400,7\n", 2, []),
+        ("bell,note,weight_kg\none,C4,400\n", 2, ["one"]),
+    ],
+)
+def test_malformed_rows_name_the_line(
+    tmp_path: Path, text: str, line: int, words: list[str]
+) -> None:
     path = _write(tmp_path, text)
     with pytest.raises(ValueError) as info:
         profiles.read_bell_list(path)
@@ -132,8 +137,10 @@ def test_canberra_keyboard(canberra_keys: list[dict[str, Any]]) -> None:
     assert first["sharp"] is False
     last = canberra_keys[-1]
     assert (last["note"], last["key"]) == ("C#8", "D8")
-    assert all(k["key_midi"] - 1 == profiles.load("canberra").bells[i].midi
-               for i, k in enumerate(canberra_keys[:3]))
+    assert all(
+        k["key_midi"] - 1 == profiles.load("canberra").bells[i].midi
+        for i, k in enumerate(canberra_keys[:3])
+    )
 
 
 def test_loughborough_keyboard() -> None:

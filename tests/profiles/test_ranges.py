@@ -55,8 +55,10 @@ class Bound:
 
 def _deref(node: Any) -> Any:
     while isinstance(node, dict) and "$ref" in node:
-        node = {**SCHEMA["$defs"][node["$ref"].split("/")[-1]],
-                **{k: v for k, v in node.items() if k != "$ref"}}
+        node = {
+            **SCHEMA["$defs"][node["$ref"].split("/")[-1]],
+            **{k: v for k, v in node.items() if k != "$ref"},
+        }
     if isinstance(node, dict) and "anyOf" in node:  # "X or null": X
         rest = [_deref(b) for b in node["anyOf"] if _deref(b).get("type") != "null"]
         if len(rest) == 1:
@@ -89,8 +91,9 @@ def _bounds(node: Any, path: tuple[str, ...]) -> Iterator[Bound]:
         if isinstance(extra, dict):
             yield Bound(path, "keys", node.get("minProperties"), node.get("maxProperties"))
             names = node.get("propertyNames", {})
-            yield Bound((*path, "*", "(name)"), "length", names.get("minLength"),
-                        names.get("maxLength"))
+            yield Bound(
+                (*path, "*", "(name)"), "length", names.get("minLength"), names.get("maxLength")
+            )
             yield from _bounds(extra, (*path, "*"))
 
 
@@ -123,8 +126,11 @@ NUMBERS = [b for b in BOUNDS.values() if b.kind in ("number", "integer")]
 
 
 def test_every_number_has_both_bounds_and_every_string_and_list_a_length_limit() -> None:
-    unbounded = [b.name for b in BOUNDS.values() if b.hi is None
-                 or (b.kind in ("number", "integer") and b.lo is None)]
+    unbounded = [
+        b.name
+        for b in BOUNDS.values()
+        if b.hi is None or (b.kind in ("number", "integer") and b.lo is None)
+    ]
     assert unbounded == []
     assert len(NUMBERS) > 50  # the walk saw the whole schema
 
@@ -170,16 +176,28 @@ def _outside(bound: Bound) -> st.SearchStrategy[float | int]:
     sides: list[st.SearchStrategy[float | int]] = []
     if bound.kind == "integer":
         if bound.lo is not None:
-            sides.append(st.integers(max_value=int(bound.lo) - 1, min_value=-10**12))
+            sides.append(st.integers(max_value=int(bound.lo) - 1, min_value=-(10**12)))
         if bound.hi is not None:
             sides.append(st.integers(min_value=int(bound.hi) + 1, max_value=10**12))
         return st.one_of(sides)
     if bound.lo is not None:
-        sides.append(st.floats(max_value=bound.lo, exclude_max=not bound.lo_open,
-                               allow_infinity=False, allow_nan=False))
+        sides.append(
+            st.floats(
+                max_value=bound.lo,
+                exclude_max=not bound.lo_open,
+                allow_infinity=False,
+                allow_nan=False,
+            )
+        )
     if bound.hi is not None:
-        sides.append(st.floats(min_value=bound.hi, exclude_min=not bound.hi_open,
-                               allow_infinity=False, allow_nan=False))
+        sides.append(
+            st.floats(
+                min_value=bound.hi,
+                exclude_min=not bound.hi_open,
+                allow_infinity=False,
+                allow_nan=False,
+            )
+        )
     return st.one_of(sides) | st.sampled_from([1e300, -1e300])
 
 
@@ -229,7 +247,8 @@ def test_the_values_of_the_issue_are_refused() -> None:
         (["defaults", "spring", "preload_n"], 1e300, "defaults.spring.preload_n: "),
         (["bells", 3, "spring", "stiffness_n_per_m"], 1e30, "bell 4: spring.stiffness_n_per_m: "),
         (["bells", 3, "weight_kg"], 999999999999, "bell 4: weight_kg: "),
-        (["name"], "x" * 100_000, "name: ")]
+        (["name"], "x" * 100_000, "name: "),
+    ]
     for path, value, named in cases:
         doc = copy.deepcopy(_CANBERRA)
         _put(doc, path, value)
@@ -257,17 +276,26 @@ def test_a_text_past_its_length_is_refused_naming_the_field(name: str) -> None:
     assert "at most" in str(info.value)
 
 
-@pytest.mark.parametrize("path, value, named", [
-    (["id"], "a" * 65, "id: "),
-    (["bells", 3, "note"], "F#3" + " " * 10, "bell 4: note: "),
-    (["acoustics", "partials", 0, "name"], "h" * 33, "acoustics.partials.0.name: "),
-    (["bells", 3, "sound", "t60_s"], {"h" * 33: 5.0}, "bell 4: sound.t60_s."),
-    (["notes"], ["n"] * 101, "notes: "),
-    (["acoustics", "partials"], [_CANBERRA["acoustics"]["partials"][0]] * 65,
-     "acoustics.partials: "),
-    (["calibration", "break_force_anchors"], [[10.0, 1.0]] * 65,
-     "calibration.break_force_anchors: "),
-])
+@pytest.mark.parametrize(
+    "path, value, named",
+    [
+        (["id"], "a" * 65, "id: "),
+        (["bells", 3, "note"], "F#3" + " " * 10, "bell 4: note: "),
+        (["acoustics", "partials", 0, "name"], "h" * 33, "acoustics.partials.0.name: "),
+        (["bells", 3, "sound", "t60_s"], {"h" * 33: 5.0}, "bell 4: sound.t60_s."),
+        (["notes"], ["n"] * 101, "notes: "),
+        (
+            ["acoustics", "partials"],
+            [_CANBERRA["acoustics"]["partials"][0]] * 65,
+            "acoustics.partials: ",
+        ),
+        (
+            ["calibration", "break_force_anchors"],
+            [[10.0, 1.0]] * 65,
+            "calibration.break_force_anchors: ",
+        ),
+    ],
+)
 def test_lengths_of_names_notes_and_lists(path: list[str | int], value: Any, named: str) -> None:
     doc = copy.deepcopy(_CANBERRA)
     _put(doc, path, value)
@@ -285,8 +313,7 @@ def _bell_lists(draw: st.DrawFn) -> list[ListedBell]:
     lightest the fixed step integrates (about 3 kg, docs/model.md) to the schema's 40 t."""
     n = draw(st.integers(1, 6))
     heaviest = BOUNDS["bell.weight_kg"].hi or 40_000.0
-    weights = sorted(draw(st.lists(st.floats(3.0, heaviest), min_size=n, max_size=n)),
-                     reverse=True)
+    weights = sorted(draw(st.lists(st.floats(3.0, heaviest), min_size=n, max_size=n)), reverse=True)
     first = draw(st.integers(24, 96))
     return [ListedBell(i + 1, name_of(first + i), w) for i, w in enumerate(weights)]
 
@@ -294,8 +321,9 @@ def _bell_lists(draw: st.DrawFn) -> list[ListedBell]:
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(rows=_bell_lists())
 def test_generated_profiles_fit_inside(rows: list[ListedBell]) -> None:
-    inst = profiles.generate(rows, id="g", name="Generated", place="Here",
-                             transposition_semitones=0)
+    inst = profiles.generate(
+        rows, id="g", name="Generated", place="Here", transposition_semitones=0
+    )
     profiles.resolve(json.loads(profiles.dump_json(inst)), source="g")  # and its file, read back
 
 
@@ -333,16 +361,26 @@ def documented() -> dict[str, tuple[float | None, bool, float | None, bool]]:
 
 def test_the_documented_ranges_are_the_schemas() -> None:
     table = documented()
-    want = {name: (b.lo, b.lo_open, b.hi, b.hi_open) for name, b in BOUNDS.items()
-            if not (b.kind in ("items", "keys", "length") and b.hi is None)}
+    want = {
+        name: (b.lo, b.lo_open, b.hi, b.hi_open)
+        for name, b in BOUNDS.items()
+        if not (b.kind in ("items", "keys", "length") and b.hi is None)
+    }
 
     def same(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:
-        return all((x is None and y is None) or (x is not None and y is not None and (
-            x == y if isinstance(x, bool) else math.isclose(x, y, rel_tol=1e-9)))
-            for x, y in zip(a, b, strict=True))
+        return all(
+            (x is None and y is None)
+            or (
+                x is not None
+                and y is not None
+                and (x == y if isinstance(x, bool) else math.isclose(x, y, rel_tol=1e-9))
+            )
+            for x, y in zip(a, b, strict=True)
+        )
 
     missing = sorted(set(want) - set(table))
     extra = sorted(set(table) - set(want))
     wrong = sorted(k for k in set(want) & set(table) if not same(want[k], table[k]))
-    assert (missing, extra, wrong) == ([], [], []), [(k, want.get(k), table.get(k))
-                                                     for k in missing + extra + wrong]
+    assert (missing, extra, wrong) == ([], [], []), [
+        (k, want.get(k), table.get(k)) for k in missing + extra + wrong
+    ]

@@ -20,7 +20,8 @@ _CANBERRA = json.loads((PROFILES_DIR / "canberra.json").read_text(encoding="utf-
 
 
 def _doc() -> dict[str, Any]:
-    return copy.deepcopy(_CANBERRA)
+    doc: dict[str, Any] = copy.deepcopy(_CANBERRA)
+    return doc
 
 
 def _bell(doc: dict[str, Any], number: int) -> dict[str, Any]:
@@ -149,10 +150,14 @@ def test_missing_profile_file(tmp_path: Path) -> None:
     assert "absent.json" in str(info.value)
 
 
-_BAD_BALL = st.one_of(st.floats(max_value=0.0, allow_nan=False),
-                      st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0]))
-_BAD_ROD = st.one_of(st.floats(max_value=-1e-300, allow_nan=False, allow_infinity=True),
-                     st.sampled_from([math.nan, math.inf, -math.inf, -1e-9]))
+_BAD_BALL = st.one_of(
+    st.floats(max_value=0.0, allow_nan=False),
+    st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0]),
+)
+_BAD_ROD = st.one_of(
+    st.floats(max_value=-1e-300, allow_nan=False, allow_infinity=True),
+    st.sampled_from([math.nan, math.inf, -math.inf, -1e-9]),
+)
 
 
 @settings(max_examples=25, deadline=None)

@@ -65,8 +65,9 @@ def test_no_temporary_file_left(inst: profiles.Instrument, tmp_path: Path) -> No
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]
 
 
-def test_failed_dump_leaves_the_old_file(inst: profiles.Instrument, tmp_path: Path,
-                                         monkeypatch: pytest.MonkeyPatch) -> None:
+def test_failed_dump_leaves_the_old_file(
+    inst: profiles.Instrument, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     path = tmp_path / "x.json"
     profiles.save(inst, path)
     before = path.read_bytes()
@@ -81,8 +82,9 @@ def test_failed_dump_leaves_the_old_file(inst: profiles.Instrument, tmp_path: Pa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.json"]
 
 
-def test_failed_write_leaves_the_old_file(inst: profiles.Instrument, tmp_path: Path,
-                                          monkeypatch: pytest.MonkeyPatch) -> None:
+def test_failed_write_leaves_the_old_file(
+    inst: profiles.Instrument, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # a failure after the temporary file exists (here: at fsync) must remove it too
     path = tmp_path / "x.json"
     profiles.save(inst, path)

@@ -16,7 +16,8 @@ HAVE_JSONSCHEMA = importlib.util.find_spec("jsonschema") is not None
 def test_checked_in_schema_equals_generator() -> None:
     on_disk = json.loads((PROFILES_DIR / "schema.json").read_text(encoding="utf-8"))
     assert on_disk == profiles.json_schema(), (
-        "profiles/schema.json is stale: regenerate it from profiles.json_schema()")
+        "profiles/schema.json is stale: regenerate it from profiles.json_schema()"
+    )
 
 
 def test_schema_is_well_formed() -> None:
@@ -24,8 +25,15 @@ def test_schema_is_well_formed() -> None:
     assert isinstance(schema.get("$defs"), dict) and schema["$defs"]
     props = schema.get("properties")
     assert isinstance(props, dict)
-    for name in ("schema_version", "id", "keyboard", "calibration", "acoustics", "defaults",
-                 "bells"):
+    for name in (
+        "schema_version",
+        "id",
+        "keyboard",
+        "calibration",
+        "acoustics",
+        "defaults",
+        "bells",
+    ):
         assert name in props, name
     assert set(schema.get("required", [])) >= {"id", "name", "bells", "defaults"}
     if HAVE_JSONSCHEMA:  # pragma: no cover - depends on the environment

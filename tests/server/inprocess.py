@@ -15,10 +15,10 @@ from typing import Any, TypeVar
 
 import uvicorn
 
-from server.app import create_app
-from server.auth import Authority
-from server.rooms import Room
-from server.settings import Settings
+from server.app.app import create_app
+from server.app.auth import Authority
+from server.app.rooms import Room
+from server.app.settings import Settings
 
 from .wsclient import Peer
 
@@ -81,13 +81,26 @@ def serve(data_dir: Path, **settings: Any) -> Iterator[Site]:
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]
-    base = Settings(data_dir=data_dir, port=port, spawn_engines=False, viser=False,
-                    realtime=False, secret="in-process-secret")
+    base = Settings(
+        data_dir=data_dir,
+        port=port,
+        spawn_engines=False,
+        viser=False,
+        realtime=False,
+        secret="in-process-secret",
+    )
     config = replace(base, **settings)
     app = create_app(config)
-    server = ReadyServer(uvicorn.Config(app, log_level="warning", ws_per_message_deflate=False,
-                                    ws_max_size=1 << 20, lifespan="on",
-                                    timeout_graceful_shutdown=5))  # as `carillon serve`
+    server = ReadyServer(
+        uvicorn.Config(
+            app,
+            log_level="warning",
+            ws_per_message_deflate=False,
+            ws_max_size=1 << 20,
+            lifespan="on",
+            timeout_graceful_shutdown=5,
+        )
+    )  # as `carillon serve`
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     try:
@@ -101,5 +114,13 @@ def serve(data_dir: Path, **settings: Any) -> Iterator[Site]:
 
 def engine_strike(bell: int, t: float, seq: int, velocity_m_s: float = 1.0) -> dict[str, Any]:
     """A strike as the engine's link delivers it."""
-    return {"type": "strike", "seq": seq, "bell": bell, "t": t, "velocity_m_s": velocity_m_s,
-            "contact_s": 0.002, "still_moving": False, "resting": False}
+    return {
+        "type": "strike",
+        "seq": seq,
+        "bell": bell,
+        "t": t,
+        "velocity_m_s": velocity_m_s,
+        "contact_s": 0.002,
+        "still_moving": False,
+        "resting": False,
+    }

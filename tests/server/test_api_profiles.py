@@ -19,11 +19,11 @@ from starlette.exceptions import StarletteDeprecationWarning
 
 import profiles
 from profiles.store import merge
-from server import api_profiles
-from server.auth import Authority
+from server.app import api_profiles
+from server.app.auth import Authority
+from server.app.profile_library import ProfileLibrary
+from server.app.settings import Settings
 from server.cli import main as cli_main
-from server.profile_library import ProfileLibrary
-from server.settings import Settings
 
 with warnings.catch_warnings():  # starlette 1.x asks for httpx2; httpx is what we have
     warnings.simplefilter("ignore", StarletteDeprecationWarning)
@@ -43,8 +43,7 @@ class Rooms:
         """The rooms that are open (a token's room must be)."""
         return self if room == "main" else None
 
-    async def apply_profile(self, room: str, instrument: profiles.Instrument
-                            ) -> dict[str, Any]:
+    async def apply_profile(self, room: str, instrument: profiles.Instrument) -> dict[str, Any]:
         if room != "main":
             raise KeyError(f"there is no room {room!r}")
         if self.refusal is not None:
@@ -72,9 +71,12 @@ class Api:
 
     def tree(self) -> dict[str, str]:
         """Every file and folder under the test's folder (data_dir and around it), hashed."""
-        return {str(p.relative_to(self.root)):
-                hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file() else "dir"
-                for p in sorted(self.root.rglob("*"))}
+        return {
+            str(p.relative_to(self.root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            if p.is_file()
+            else "dir"
+            for p in sorted(self.root.rglob("*"))
+        }
 
 
 @pytest.fixture
@@ -84,8 +86,7 @@ def api(tmp_path: Path) -> Api:
 
 @pytest.fixture
 def forked(api: Api) -> Api:
-    r = api.client.post("/api/profiles/loughborough/fork", json={"as": "mine"},
-                        headers=api.editor)
+    r = api.client.post("/api/profiles/loughborough/fork", json={"as": "mine"}, headers=api.editor)
     assert r.status_code == 201, r.text
     return api
 
@@ -101,8 +102,10 @@ def _bell_entry(doc: dict[str, Any], number: int) -> dict[str, Any]:
 
 
 def _preload(doc: dict[str, Any], number: int, preload_n: Any) -> dict[str, Any]:
-    bells = [merge(e, {"spring": {"preload_n": preload_n}}) if e["bell"] == number else e
-             for e in doc["bells"]]
+    bells = [
+        merge(e, {"spring": {"preload_n": preload_n}}) if e["bell"] == number else e
+        for e in doc["bells"]
+    ]
     return {**doc, "bells": bells}
 
 
@@ -139,8 +142,9 @@ def test_unknown_profile_and_version(forked: Api) -> None:
 
 
 def test_fork(api: Api) -> None:
-    r = api.client.post("/api/profiles/canberra/fork", json={"as": "practice", "name": "Mine"},
-                        headers=api.editor)
+    r = api.client.post(
+        "/api/profiles/canberra/fork", json={"as": "practice", "name": "Mine"}, headers=api.editor
+    )
     assert r.status_code == 201
     assert r.json()["id"] == "practice" and r.json()["name"] == "Mine"
     assert _stored(api, "practice") == r.json()
@@ -165,8 +169,11 @@ def test_put_keeps_versions(forked: Api) -> None:
 
 
 def test_patch_one_bell(forked: Api) -> None:
-    r = forked.client.patch("/api/profiles/mine", headers=forked.editor,
-                            json={"bells": {"5": {"spring": {"preload_n": 4.5}}}})
+    r = forked.client.patch(
+        "/api/profiles/mine",
+        headers=forked.editor,
+        json={"bells": {"5": {"spring": {"preload_n": 4.5}}}},
+    )
     assert r.status_code == 200, r.text
     assert _bell_entry(_stored(forked), 5)["spring"]["preload_n"] == 4.5
     assert len(forked.client.get("/api/profiles/mine/versions", headers=forked.editor).json()) == 1
@@ -193,35 +200,67 @@ def _refusal_cases(api: Api) -> list[tuple[str, str, dict[str, Any], int, str]]:
             yield b" " * (64 * 1024)
 
     return [
-        ("PUT", "/api/profiles/mine", {"json": _preload(doc, 5, -1.0), "headers": ed}, 422,
-         "bell 5: spring.preload_n"),
-        ("PUT", "/api/profiles/mine", {"json": {**doc, "id": "other"}, "headers": ed}, 422,
-         "id"),
+        (
+            "PUT",
+            "/api/profiles/mine",
+            {"json": _preload(doc, 5, -1.0), "headers": ed},
+            422,
+            "bell 5: spring.preload_n",
+        ),
+        ("PUT", "/api/profiles/mine", {"json": {**doc, "id": "other"}, "headers": ed}, 422, "id"),
         ("PUT", "/api/profiles/mine", {"content": b"{not json", "headers": ed}, 422, "JSON"),
         ("PUT", "/api/profiles/mine", {"content": b'{"a": NaN}', "headers": ed}, 422, "NaN"),
-        ("PATCH", "/api/profiles/mine", {"content": b'{"name": ' + b"[" * 200 + b"]" * 200
-                                         + b"}", "headers": ed}, 422, "nested"),
+        (
+            "PATCH",
+            "/api/profiles/mine",
+            {"content": b'{"name": ' + b"[" * 200 + b"]" * 200 + b"}", "headers": ed},
+            422,
+            "nested",
+        ),
         ("PUT", "/api/profiles/canberra", {"json": doc, "headers": ed}, 403, "shipped"),
-        ("PATCH", "/api/profiles/canberra", {"json": {"name": "x"}, "headers": ed}, 403,
-         "shipped"),
+        ("PATCH", "/api/profiles/canberra", {"json": {"name": "x"}, "headers": ed}, 403, "shipped"),
         ("DELETE", "/api/profiles/canberra", {"headers": ed}, 403, "shipped"),
         ("PUT", "/api/profiles/mine", {"json": doc, "headers": ls}, 403, "listener"),
         ("PATCH", "/api/profiles/mine", {"json": {"name": "x"}}, 401, "token"),
-        ("DELETE", "/api/profiles/mine", {"headers": {**ed, "Origin": "http://evil.example"}},
-         403, "origin"),
+        (
+            "DELETE",
+            "/api/profiles/mine",
+            {"headers": {**ed, "Origin": "http://evil.example"}},
+            403,
+            "origin",
+        ),
         ("POST", "/api/profiles/mine/fork", {"json": {"as": "x"}, "headers": ls}, 403, ""),
         ("PUT", "/api/profiles/mine", {"content": big, "headers": ed}, 413, "body"),
         ("PUT", "/api/profiles/mine", {"content": chunks(), "headers": ed}, 413, "body"),
-        ("POST", "/api/profiles/canberra/fork", {"json": {"as": "mine"}, "headers": ed}, 409,
-         "already"),
-        ("POST", "/api/profiles/canberra/fork", {"json": {"as": "loughborough"},
-                                                 "headers": ed}, 409, "shipped"),
-        ("POST", "/api/profiles/canberra/fork", {"json": {"as": "../../evil"}, "headers": ed},
-         422, "as: a profile name"),
-        ("POST", "/api/profiles/canberra/fork", {"json": {"as": "CON"}, "headers": ed}, 422,
-         "as"),
-        ("POST", "/api/profiles/canberra/fork", {"json": {"to": "x"}, "headers": ed}, 422,
-         "unknown field"),
+        (
+            "POST",
+            "/api/profiles/canberra/fork",
+            {"json": {"as": "mine"}, "headers": ed},
+            409,
+            "already",
+        ),
+        (
+            "POST",
+            "/api/profiles/canberra/fork",
+            {"json": {"as": "loughborough"}, "headers": ed},
+            409,
+            "shipped",
+        ),
+        (
+            "POST",
+            "/api/profiles/canberra/fork",
+            {"json": {"as": "../../evil"}, "headers": ed},
+            422,
+            "as: a profile name",
+        ),
+        ("POST", "/api/profiles/canberra/fork", {"json": {"as": "CON"}, "headers": ed}, 422, "as"),
+        (
+            "POST",
+            "/api/profiles/canberra/fork",
+            {"json": {"to": "x"}, "headers": ed},
+            422,
+            "unknown field",
+        ),
         ("PUT", "/api/profiles/..%2F..%2Fevil", {"json": doc, "headers": ed}, 404, ""),
         ("GET", "/api/profiles/..%2Fetc", {"headers": ed}, 404, ""),
         ("PATCH", "/api/profiles/%2E%2E", {"json": {"name": "x"}, "headers": ed}, 404, ""),
@@ -229,9 +268,13 @@ def _refusal_cases(api: Api) -> list[tuple[str, str, dict[str, Any], int, str]]:
         ("PUT", "/api/profiles/CON", {"json": {**doc, "id": "CON"}, "headers": ed}, 404, ""),
         ("PUT", "/api/profiles/Mine", {"json": doc, "headers": ed}, 404, ""),
         ("DELETE", "/api/profiles/nothing", {"headers": ed}, 404, "no profile"),
-        ("POST", "/api/profiles/mine/simulate/static",
-         {"json": {"bell": 5, "changes": {"spring": {"preload_n": -1}}}, "headers": ed}, 422,
-         "bell 5: spring.preload_n"),
+        (
+            "POST",
+            "/api/profiles/mine/simulate/static",
+            {"json": {"bell": 5, "changes": {"spring": {"preload_n": -1}}}, "headers": ed},
+            422,
+            "bell 5: spring.preload_n",
+        ),
     ]
 
 
@@ -257,19 +300,32 @@ def test_invalid_content_names_bell_and_field(forked: Api) -> None:
     assert locs[("bell", 5, "spring", "preload_n")].startswith("bell 5: spring.preload_n: ")
 
 
-@pytest.mark.parametrize("body, loc, words", [
-    ({"defaults": {"spring": {"preload_n": 1e300}}}, ["defaults", "spring", "preload_n"],
-     "less than or equal to 10000"),
-    ({"name": "x" * 100_000}, ["name"], "at most 200 characters"),
-    ({"bells": {"4": {"spring": {"stiffness_n_per_m": 1e30}}}},
-     ["bell", 4, "spring", "stiffness_n_per_m"], "less than or equal to 1000000"),
-    ({"bells": {"4": {"weight_kg": 999999999999}}}, ["bell", 4, "weight_kg"],
-     "less than or equal to 40000"),
-    ({"place": "p" * 201}, ["place"], "at most 200 characters"),
-    ({"bells": {"4": {"note": "C4" + " " * 100}}}, ["bell", 4, "note"], "at most 8 characters"),
-])
+@pytest.mark.parametrize(
+    "body, loc, words",
+    [
+        (
+            {"defaults": {"spring": {"preload_n": 1e300}}},
+            ["defaults", "spring", "preload_n"],
+            "less than or equal to 10000",
+        ),
+        ({"name": "x" * 100_000}, ["name"], "at most 200 characters"),
+        (
+            {"bells": {"4": {"spring": {"stiffness_n_per_m": 1e30}}}},
+            ["bell", 4, "spring", "stiffness_n_per_m"],
+            "less than or equal to 1000000",
+        ),
+        (
+            {"bells": {"4": {"weight_kg": 999999999999}}},
+            ["bell", 4, "weight_kg"],
+            "less than or equal to 40000",
+        ),
+        ({"place": "p" * 201}, ["place"], "at most 200 characters"),
+        ({"bells": {"4": {"note": "C4" + " " * 100}}}, ["bell", 4, "note"], "at most 8 characters"),
+    ],
+)
 def test_values_past_their_range_are_refused_naming_the_field(
-        forked: Api, body: dict[str, Any], loc: list[Any], words: str) -> None:
+    forked: Api, body: dict[str, Any], loc: list[Any], words: str
+) -> None:
     """Issue 12 item 6 (and issue 18 item 1): what PATCH used to store, and simulate to run."""
     before = forked.tree()
     r = forked.client.patch("/api/profiles/mine", json=body, headers=forked.editor)
@@ -344,8 +400,11 @@ def test_a_stiffer_return_spring_changes_the_static_curve(api: Api) -> None:
     assert bell.spring.kind == "return"
     stiffer = 3.0 * bell.spring.stiffness_n_per_m + 500.0
     before = api.tree()
-    got = _simulate(api, "static", {"bell": 40, "compare": True,
-                                    "changes": {"spring": {"stiffness_n_per_m": stiffer}}})
+    got = _simulate(
+        api,
+        "static",
+        {"bell": 40, "compare": True, "changes": {"spring": {"stiffness_n_per_m": stiffer}}},
+    )
     assert api.tree() == before  # a simulation saves nothing
     plain = _simulate(api, "static", {"bell": 40})
     assert got["original"] == plain
@@ -355,10 +414,17 @@ def test_a_stiffer_return_spring_changes_the_static_curve(api: Api) -> None:
 
 
 def test_compare_returns_both(forked: Api) -> None:
-    for kind, options in (("sweep", {}), ("free", {"duration_s": 2.0}),
-                          ("strike", {"press_s": [0.1]})):
-        got = _simulate(forked, kind, {"bell": 5, "compare": True, **options,
-                                       "changes": {"spring": {"preload_n": 2.0}}}, "mine")
+    for kind, options in (
+        ("sweep", {}),
+        ("free", {"duration_s": 2.0}),
+        ("strike", {"press_s": [0.1]}),
+    ):
+        got = _simulate(
+            forked,
+            kind,
+            {"bell": 5, "compare": True, **options, "changes": {"spring": {"preload_n": 2.0}}},
+            "mine",
+        )
         original = got.pop("original")
         assert set(original) == set(got) and original != got
     free = _simulate(forked, "free", {"bell": 5, "duration_s": 2.0}, "mine")
@@ -366,35 +432,55 @@ def test_compare_returns_both(forked: Api) -> None:
     assert set(free) == {"t_s", "tip_m", "settle_s"}
 
 
-@pytest.mark.parametrize("kind, body, status, text", [
-    ("bounce", {"bell": 4}, 404, "no simulation"),
-    ("static", {"bell": 99}, 422, "no bell 99"),
-    ("static", {"bell": "4"}, 422, "bell"),
-    ("static", {"bell": 4, "speed_m_s": 1.0}, 422, "speed_m_s"),
-    ("sweep", {"bell": 4, "speed_m_s": 0.0}, 422, "speed_m_s"),
-    ("free", {"bell": 4, "duration_s": 1e6}, 422, "duration_s"),
-    ("strike", {"bell": 4, "forces_n": []}, 422, "forces_n"),
-    ("static", {"bell": 4, "changes": {"bell": 5}}, 422, "renumber"),
-    ("static", {"bell": 4, "changes": {"spring": {"kind": "sideways"}}}, 422,
-     "bell 4: spring.kind"),
-    ("static", {"bell": 4, "changes": {"contacts": {"bell": {"stiffness": 1e13}}}}, 422,
-     "too stiff"),  # inside the physical range, past what the fixed step integrates
-    ("static", {"bell": 4, "changes": {"contacts": {"bell": {"stiffness": 1e15}}}}, 422,
-     "bell 4: contacts.bell.stiffness: Input should be less than or equal to"),
-    ("static", {"bell": 4, "changes": {"spring": {"preload_n": 1e300}}}, 422,
-     "bell 4: spring.preload_n: Input should be less than or equal to 10000"),
-])
-def test_simulation_refusals(api: Api, kind: str, body: dict[str, Any], status: int,
-                             text: str) -> None:
-    r = api.client.post(f"/api/profiles/canberra/simulate/{kind}", json=body,
-                        headers=api.editor)
+@pytest.mark.parametrize(
+    "kind, body, status, text",
+    [
+        ("bounce", {"bell": 4}, 404, "no simulation"),
+        ("static", {"bell": 99}, 422, "no bell 99"),
+        ("static", {"bell": "4"}, 422, "bell"),
+        ("static", {"bell": 4, "speed_m_s": 1.0}, 422, "speed_m_s"),
+        ("sweep", {"bell": 4, "speed_m_s": 0.0}, 422, "speed_m_s"),
+        ("free", {"bell": 4, "duration_s": 1e6}, 422, "duration_s"),
+        ("strike", {"bell": 4, "forces_n": []}, 422, "forces_n"),
+        ("static", {"bell": 4, "changes": {"bell": 5}}, 422, "renumber"),
+        (
+            "static",
+            {"bell": 4, "changes": {"spring": {"kind": "sideways"}}},
+            422,
+            "bell 4: spring.kind",
+        ),
+        (
+            "static",
+            {"bell": 4, "changes": {"contacts": {"bell": {"stiffness": 1e13}}}},
+            422,
+            "too stiff",
+        ),  # inside the physical range, past what the fixed step integrates
+        (
+            "static",
+            {"bell": 4, "changes": {"contacts": {"bell": {"stiffness": 1e15}}}},
+            422,
+            "bell 4: contacts.bell.stiffness: Input should be less than or equal to",
+        ),
+        (
+            "static",
+            {"bell": 4, "changes": {"spring": {"preload_n": 1e300}}},
+            422,
+            "bell 4: spring.preload_n: Input should be less than or equal to 10000",
+        ),
+    ],
+)
+def test_simulation_refusals(
+    api: Api, kind: str, body: dict[str, Any], status: int, text: str
+) -> None:
+    r = api.client.post(f"/api/profiles/canberra/simulate/{kind}", json=body, headers=api.editor)
     assert r.status_code == status, r.text
     assert text in r.json()["detail"]
 
 
 def test_simulation_is_for_editors(api: Api) -> None:
-    r = api.client.post("/api/profiles/canberra/simulate/static", json={"bell": 4},
-                        headers=api.listener)
+    r = api.client.post(
+        "/api/profiles/canberra/simulate/static", json={"bell": 4}, headers=api.listener
+    )
     assert r.status_code == 403
 
 
@@ -407,63 +493,130 @@ def test_warm_up_reports_its_time() -> None:
 
 
 def test_apply_a_profile_to_a_room(forked: Api) -> None:
-    r = forked.client.post("/api/rooms/main/profile", json={"profile": "mine"},
-                           headers=forked.editor)
+    r = forked.client.post(
+        "/api/rooms/main/profile", json={"profile": "mine"}, headers=forked.editor
+    )
     assert r.status_code == 200
     assert r.json() == {"room": "main", "profile": "mine", "applied": {"bells": 47}}
     [(room, instrument)] = forked.rooms.calls
     assert room == "main" and instrument.id == "mine" and len(instrument.bells) == 47
 
 
-@pytest.mark.parametrize("role, room, body, status, text", [
-    ("listener", "main", {"profile": "canberra"}, 403, "listener"),
-    ("editor", "other", {"profile": "canberra"}, 403, "room"),
-    ("editor", "main", {"profile": "nothing"}, 404, "no profile"),
-    ("editor", "main", {"name": "canberra"}, 422, "profile"),
-])
-def test_apply_refusals(api: Api, role: str, room: str, body: dict[str, Any], status: int,
-                        text: str) -> None:
+@pytest.mark.parametrize(
+    "role, room, body, status, text",
+    [
+        ("listener", "main", {"profile": "canberra"}, 403, "listener"),
+        ("editor", "other", {"profile": "canberra"}, 403, "room"),
+        ("editor", "main", {"profile": "nothing"}, 404, "no profile"),
+        ("editor", "main", {"name": "canberra"}, 422, "profile"),
+    ],
+)
+def test_apply_refusals(
+    api: Api, role: str, room: str, body: dict[str, Any], status: int, text: str
+) -> None:
     r = api.client.post("/api/rooms/main/profile", json=body, headers=api.auth(role, room))
     assert r.status_code == status and text in r.json()["detail"]
     assert api.rooms.calls == []
 
 
 def test_apply_to_an_unknown_room(api: Api) -> None:
-    r = api.client.post("/api/rooms/nowhere/profile", json={"profile": "canberra"},
-                        headers=api.auth("editor", "nowhere"))
+    r = api.client.post(
+        "/api/rooms/nowhere/profile",
+        json={"profile": "canberra"},
+        headers=api.auth("editor", "nowhere"),
+    )
     assert r.status_code == 404 and r.json()["detail"] == "there is no room 'nowhere'"
 
 
 def test_apply_refused_by_the_engine(api: Api) -> None:
     api.rooms.refusal = "a stroke is in progress"
-    r = api.client.post("/api/rooms/main/profile", json={"profile": "canberra"},
-                        headers=api.editor)
+    r = api.client.post("/api/rooms/main/profile", json={"profile": "canberra"}, headers=api.editor)
     assert r.status_code == 409 and "a stroke is in progress" in r.json()["detail"]
 
 
 # --- fuzz -------------------------------------------------------------------------------------
 
-_leaf = (st.none() | st.booleans() | st.integers(-10**6, 10**6)
-         | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=6))
-_json = st.recursive(_leaf, lambda kids: st.lists(kids, max_size=3)
-                     | st.dictionaries(st.text(max_size=6), kids, max_size=3), max_leaves=10)
-_bell_field = st.sampled_from(["spring", "friction", "clapper", "baton", "contacts", "sound",
-                               "weight_kg", "note", "bell", "resting_after_s"])
-_top_field = st.sampled_from(["name", "place", "keyboard", "defaults", "acoustics", "notes",
-                              "calibration", "id", "schema_version", "bells"])
-_bell_change = st.dictionaries(_bell_field, _json | st.dictionaries(
-    st.sampled_from(["preload_n", "kind", "stiffness_n_per_m", "breakaway_n", "ball_kg"]),
-    _leaf, max_size=2), max_size=2)
-_plausible = st.fixed_dictionaries({"bells": st.fixed_dictionaries({
-    "5": st.fixed_dictionaries({
-        "spring": st.fixed_dictionaries({"preload_n": st.floats(-1.0, 60.0)}),
-        "friction": st.fixed_dictionaries({"breakaway_n": st.floats(-0.1, 3.0) | st.none()})})})},
-    optional={"name": st.text(max_size=12), "place": st.text(max_size=12)})
-_patch = (_json
-          | _plausible
-          | st.dictionaries(_top_field, _json, max_size=2)
-          | st.fixed_dictionaries({"bells": st.dictionaries(
-              st.sampled_from(["1", "5", "47", "99", "x"]), _bell_change, max_size=2)}))
+_leaf = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=6)
+)
+_json = st.recursive(
+    _leaf,
+    lambda kids: (
+        st.lists(kids, max_size=3) | st.dictionaries(st.text(max_size=6), kids, max_size=3)
+    ),
+    max_leaves=10,
+)
+_bell_field = st.sampled_from(
+    [
+        "spring",
+        "friction",
+        "clapper",
+        "baton",
+        "contacts",
+        "sound",
+        "weight_kg",
+        "note",
+        "bell",
+        "resting_after_s",
+    ]
+)
+_top_field = st.sampled_from(
+    [
+        "name",
+        "place",
+        "keyboard",
+        "defaults",
+        "acoustics",
+        "notes",
+        "calibration",
+        "id",
+        "schema_version",
+        "bells",
+    ]
+)
+_bell_change = st.dictionaries(
+    _bell_field,
+    _json
+    | st.dictionaries(
+        st.sampled_from(["preload_n", "kind", "stiffness_n_per_m", "breakaway_n", "ball_kg"]),
+        _leaf,
+        max_size=2,
+    ),
+    max_size=2,
+)
+_plausible = st.fixed_dictionaries(
+    {
+        "bells": st.fixed_dictionaries(
+            {
+                "5": st.fixed_dictionaries(
+                    {
+                        "spring": st.fixed_dictionaries({"preload_n": st.floats(-1.0, 60.0)}),
+                        "friction": st.fixed_dictionaries(
+                            {"breakaway_n": st.floats(-0.1, 3.0) | st.none()}
+                        ),
+                    }
+                )
+            }
+        )
+    },
+    optional={"name": st.text(max_size=12), "place": st.text(max_size=12)},
+)
+_patch = (
+    _json
+    | _plausible
+    | st.dictionaries(_top_field, _json, max_size=2)
+    | st.fixed_dictionaries(
+        {
+            "bells": st.dictionaries(
+                st.sampled_from(["1", "5", "47", "99", "x"]), _bell_change, max_size=2
+            )
+        }
+    )
+)
 
 
 def test_patch_fuzz_never_fails_and_refusals_write_nothing(forked: Api) -> None:
@@ -484,10 +637,14 @@ def test_patch_fuzz_never_fails_and_refusals_write_nothing(forked: Api) -> None:
 
 
 def test_an_error_whose_own_text_holds_a_semicolon_stays_one_error() -> None:
-    from server.api_profiles import profile_errors
+    from server.app.api_profiles import profile_errors
 
-    errors = profile_errors("x: bell 40: contacts.bell.stiffness: unstable at 20 µs for a "
-                            "3.0 m/s impact; at most 0.5); bell 3: clapper.ball_kg: must be > 0")
-    assert [e["loc"] for e in errors] == [["bell", 40, "contacts", "bell", "stiffness"],
-                                          ["bell", 3, "clapper", "ball_kg"]]
+    errors = profile_errors(
+        "x: bell 40: contacts.bell.stiffness: unstable at 20 µs for a "
+        "3.0 m/s impact; at most 0.5); bell 3: clapper.ball_kg: must be > 0"
+    )
+    assert [e["loc"] for e in errors] == [
+        ["bell", 40, "contacts", "bell", "stiffness"],
+        ["bell", 3, "clapper", "ball_kg"],
+    ]
     assert errors[0]["msg"].endswith("impact; at most 0.5)")

@@ -1,5 +1,5 @@
 """``GET /api/rooms/{room}/sound`` on a small app: any role of the room reads the voices, the
-refusals name why, and the document holds what ``server.sound`` computes (the browser's
+refusals name why, and the document holds what ``server.sound.model`` computes (the browser's
 recomputation of the modes from it is checked in Chromium by tests/browser/test_sound_parity.py).
 """
 
@@ -16,9 +16,10 @@ from fastapi import FastAPI
 from starlette.exceptions import StarletteDeprecationWarning
 
 import profiles
-from server import api_sound, sound
-from server.auth import ROLES, Authority
-from server.settings import Settings
+from server.app import api_sound
+from server.app.auth import ROLES, Authority
+from server.app.settings import Settings
+from server.sound import model as sound
 
 with warnings.catch_warnings():  # starlette 1.x asks for httpx2; httpx is what we have
     warnings.simplefilter("ignore", StarletteDeprecationWarning)
@@ -85,13 +86,16 @@ def test_refusals_say_why(api: Api) -> None:
     assert r.status_code == 404 and r.json()["detail"] == "there is no room 'nave'"
     r = api.client.get("/api/rooms/nave/sound", headers=api.auth("editor"))
     assert r.status_code == 403 and "not 'nave'" in r.json()["detail"]
-    r = api.client.get("/api/rooms/main/sound",
-                       headers={**api.auth("listener"), "Origin": "http://elsewhere.example"})
+    r = api.client.get(
+        "/api/rooms/main/sound",
+        headers={**api.auth("listener"), "Origin": "http://elsewhere.example"},
+    )
     assert r.status_code == 403 and "origin" in r.json()["detail"]
 
 
-def test_a_new_instrument_gives_new_voices(tmp_path: Path, canberra: profiles.Instrument,
-                                           loughborough: profiles.Instrument) -> None:
+def test_a_new_instrument_gives_new_voices(
+    tmp_path: Path, canberra: profiles.Instrument, loughborough: profiles.Instrument
+) -> None:
     rooms = Rooms(main=canberra, lesson=canberra)
     api = Api(tmp_path, rooms)
     first = api.client.get("/api/rooms/main/sound", headers=api.auth("listener")).json()
@@ -99,8 +103,7 @@ def test_a_new_instrument_gives_new_voices(tmp_path: Path, canberra: profiles.In
     rooms.rooms["main"].instrument = loughborough  # a profile applied to the room
     second = api.client.get("/api/rooms/main/sound", headers=api.auth("listener")).json()
     assert second["instrument"] == "loughborough" and len(second["bells"]) == 47
-    lesson = api.client.get("/api/rooms/lesson/sound",
-                            headers=api.auth("teacher", "lesson")).json()
+    lesson = api.client.get("/api/rooms/lesson/sound", headers=api.auth("teacher", "lesson")).json()
     assert lesson == first
 
 
@@ -109,9 +112,19 @@ def test_the_voices_hold_what_sound_computes(name: str) -> None:
     inst = profiles.load(name)
     v = sound.voices(inst)
     assert v["version"] == sound.VOICES_VERSION and v["instrument"] == inst.id
-    assert v["model"] == {k: getattr(sound, k) for k in (
-        "NOMINAL_AMPLITUDE", "SPLASH_Q", "SPLASH_MIN_S", "SPLASH_MAX_S", "DROP_BELOW_DB",
-        "CULL_DB", "NYQUIST_SHARE", "TOP_OCTAVE_SEMITONES")}
+    assert v["model"] == {
+        k: getattr(sound, k)
+        for k in (
+            "NOMINAL_AMPLITUDE",
+            "SPLASH_Q",
+            "SPLASH_MIN_S",
+            "SPLASH_MAX_S",
+            "DROP_BELOW_DB",
+            "CULL_DB",
+            "NYQUIST_SHARE",
+            "TOP_OCTAVE_SEMITONES",
+        )
+    }
     ac = inst.acoustics
     drawn = {"beat_hz", "doublet_db"}  # the bells' own draws come per bell instead
     assert v["acoustics"]["partials"] == [p.model_dump(exclude=drawn) for p in ac.partials]
@@ -130,5 +143,6 @@ def test_the_voices_hold_what_sound_computes(name: str) -> None:
         assert set(entry["doublets"]) == {p.name for p in ac.partials if p.beat_hz}
         assert (entry["note"], entry["midi"]) == (bell.note, bell.midi)
     assert sum(b["top_octave"] for b in v["bells"]) == len(
-        {b.midi for b in inst.bells if max(x.midi for x in inst.bells) - b.midi < 12})
+        {b.midi for b in inst.bells if max(x.midi for x in inst.bells) - b.midi < 12}
+    )
     json.dumps(v, allow_nan=False)  # plain JSON

@@ -1,14 +1,15 @@
-"""``server.bench.bench_dynamics`` returns the shape the CLI prints (a shape test, not timing)."""
+"""``server.bench.dynamics.bench_dynamics`` returns the shape the CLI prints (not timing)."""
 
 from __future__ import annotations
 
 import json
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 
-from server.bench import bench_dynamics
+from server.bench.dynamics import bench_dynamics
 
 
 def _positive(x: object) -> bool:
@@ -29,6 +30,6 @@ def test_bench_dynamics_shape(canberra_slice: np.ndarray) -> None:
 
 
 @pytest.mark.parametrize("kwargs", [{"seconds": 0.0}, {"repeats": 0}])
-def test_bench_dynamics_rejects(canberra_slice: np.ndarray, kwargs: dict[str, float]) -> None:
+def test_bench_dynamics_rejects(canberra_slice: np.ndarray, kwargs: dict[str, Any]) -> None:
     with pytest.raises(ValueError):
         bench_dynamics(canberra_slice, **kwargs)

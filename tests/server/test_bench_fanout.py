@@ -12,22 +12,54 @@ import pytest
 from websockets.frames import OP_PING, Frame
 from websockets.server import ServerProtocol
 
-from server import messages as M
-from server.bench_fanout import _Client, _LightClient, performance
+from server.app import messages as M
+from server.app.fanout import Outbox, TooSlow
+from server.bench.children import performance
+from server.bench.fanout import _Client, _LightClient
 from server.cli import main
-from server.fanout import Outbox, TooSlow
 
-SHAPE = {"listeners", "viewers", "seconds", "strikes", "delivered", "lost", "duplicated",
-         "latency_ms", "viewer_latency_ms", "viewer_frames_hz", "server_cpu_pct",
-         "engine_cpu_pct", "clients_cpu_pct", "connect_s", "machine"}
+SHAPE = {
+    "listeners",
+    "viewers",
+    "seconds",
+    "strikes",
+    "delivered",
+    "lost",
+    "duplicated",
+    "latency_ms",
+    "viewer_latency_ms",
+    "viewer_frames_hz",
+    "server_cpu_pct",
+    "engine_cpu_pct",
+    "clients_cpu_pct",
+    "connect_s",
+    "machine",
+}
 
 
-@pytest.mark.parametrize("extra", [(), ("--client", "asyncio", "--no-viser")],
-                         ids=["light-viser", "asyncio-no-viser"])
-def test_a_short_run_loses_nothing(capsys: pytest.CaptureFixture[str],
-                                   extra: tuple[str, ...]) -> None:
-    assert main(["bench", "fanout", "--listeners", "20", "--viewers", "2", "--seconds", "3",
-                 "--json", *extra]) == 0
+@pytest.mark.parametrize(
+    "extra", [(), ("--client", "asyncio", "--no-viser")], ids=["light-viser", "asyncio-no-viser"]
+)
+def test_a_short_run_loses_nothing(
+    capsys: pytest.CaptureFixture[str], extra: tuple[str, ...]
+) -> None:
+    assert (
+        main(
+            [
+                "bench",
+                "fanout",
+                "--listeners",
+                "20",
+                "--viewers",
+                "2",
+                "--seconds",
+                "3",
+                "--json",
+                *extra,
+            ]
+        )
+        == 0
+    )
     doc = json.loads(capsys.readouterr().out)
     assert set(doc) >= SHAPE
     assert (doc["listeners"], doc["viewers"], doc["seconds"]) == (20, 2, 3.0)
@@ -79,8 +111,9 @@ class _Transport:
 def test_the_light_client_reads_frames_split_anywhere(chunk: int) -> None:
     async def run() -> tuple[_Client, _Transport, ServerProtocol]:
         tally = _Client()
-        client = _LightClient("ws://127.0.0.1:9/ws/main?token=t", "http://127.0.0.1:9",
-                              tally, asyncio.Event())
+        client = _LightClient(
+            "ws://127.0.0.1:9/ws/main?token=t", "http://127.0.0.1:9", tally, asyncio.Event()
+        )
         transport = _Transport()
         client.connection_made(transport)  # type: ignore[arg-type]
         server = ServerProtocol()
@@ -91,15 +124,29 @@ def test_the_light_client_reads_frames_split_anywhere(chunk: int) -> None:
         welcome = {"type": "welcome", "last_seq": 6, "instrument": {"pad": "x" * 70_000}}
         server.send_text(json.dumps(welcome).encode())  # a 64-bit length
         for seq in (7, 8):
-            server.send_text(M.dumps(M.strike("main", seq, {
-                "bell": 4, "t": 1.0, "velocity_m_s": 1.0, "contact_s": 0.001,
-                "still_moving": False, "resting": False}, 0.5)).encode())
+            server.send_text(
+                M.dumps(
+                    M.strike(
+                        "main",
+                        seq,
+                        {
+                            "bell": 4,
+                            "t": 1.0,
+                            "velocity_m_s": 1.0,
+                            "contact_s": 0.001,
+                            "still_moving": False,
+                            "resting": False,
+                        },
+                        0.5,
+                    )
+                ).encode()
+            )
         server.send_binary(b"CS" + bytes(200))  # a 16-bit length
         server.send_frame(Frame(OP_PING, b"hi"))
         stream = b"".join(server.data_to_send())
         transport.written.clear()
         for i in range(0, len(stream), chunk):
-            client.data_received(stream[i:i + chunk])
+            client.data_received(stream[i : i + chunk])
         return tally, transport, server
 
     tally, transport, server = asyncio.run(run())
@@ -185,8 +232,9 @@ def test_a_send_that_must_wait_is_taken_over_in_order() -> None:
 def test_a_stuck_client_is_cut_off_and_its_send_closed() -> None:
     async def main_() -> None:
         sock, other = _Socket(), _Socket()
-        boxes = [Outbox(s.send_text, s.send_bytes, max_events=3, state=False)
-                 for s in (sock, other)]
+        boxes = [
+            Outbox(s.send_text, s.send_bytes, max_events=3, state=False) for s in (sock, other)
+        ]
         runners = [await _parked(b) for b in boxes]
         sock.writable.clear()
         for i in range(10):

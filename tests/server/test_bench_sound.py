@@ -8,13 +8,29 @@ import json
 import pytest
 
 import profiles
-from server import bench_sound, sound
+from server.bench import sound as bench_sound
 from server.cli import main
+from server.sound import model as sound
 
 
 def test_a_short_run(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "sound", "--strikes", "3,6", "--render-seconds", "0.5",
-                 "--seconds", "3", "--repeats", "2"]) == 0
+    assert (
+        main(
+            [
+                "bench",
+                "sound",
+                "--strikes",
+                "3,6",
+                "--render-seconds",
+                "0.5",
+                "--seconds",
+                "3",
+                "--repeats",
+                "2",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out.strip().splitlines()
     assert out[0].startswith("bench sound (a): 0.5 s rendered offline at 48000 Hz")
     assert any(line.startswith("largest N at ratio >= 1.5: worklet ") for line in out)
@@ -26,10 +42,11 @@ def test_a_short_run(capsys: pytest.CaptureFixture[str]) -> None:
     per_bell = [len(sound.modes_for(canberra, k, 1.0, 0.0).names) for k in range(1, 7)]
     assert min(per_bell) >= 28  # partials, doublets and the clang
     for r in b["rows"]:
-        assert r["modes"] == sum(per_bell[:r["strikes"]])  # copies of Canberra's low bells
+        assert r["modes"] == sum(per_bell[: r["strikes"]])  # copies of Canberra's low bells
         assert r["modes_at_end"] == r["modes"]  # all still ringing after 0.5 s
         assert r["worklet_wall_s"] > 0 and r["worklet_ratio"] == pytest.approx(
-            0.5 / r["worklet_wall_s"])
+            0.5 / r["worklet_wall_s"]
+        )
         assert r["peer_wall_s"] > 0 and r["peer_ratio"] > 0
         assert r["worklet_cpu_s"] >= 0 and r["peer_cpu_s"] >= 0  # (10 ms ticks: may read 0)
     assert b["max_strikes_realtime"] in (0, 3, 6)
@@ -52,7 +69,8 @@ def test_a_short_run(capsys: pytest.CaptureFixture[str]) -> None:
 def test_bad_arguments_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bench", "sound", "--strikes", "15,x"]) == 2
     assert "--strikes: expected whole numbers such as 15,30,60, got '15,x'" in (
-        capsys.readouterr().err)
+        capsys.readouterr().err
+    )
     assert main(["bench", "sound", "--strikes", "0,15"]) == 2
     assert "--strikes: each within 1..2000" in capsys.readouterr().err
     assert main(["bench", "sound", "--seconds", "601"]) == 2
@@ -62,8 +80,10 @@ def test_bad_arguments_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_the_schedule_and_the_synthetic_instrument() -> None:
-    base = {"instrument": "canberra", "bells": [
-        {"bell": k, "reference_contact_s": 0.001 * k} for k in range(1, 20)]}
+    base = {
+        "instrument": "canberra",
+        "bells": [{"bell": k, "reference_contact_s": 0.001 * k} for k in range(1, 20)],
+    }
     voices = bench_sound.synthetic_voices(base, 30)
     assert [b["bell"] for b in voices["bells"]] == list(range(1, 31))
     assert voices["bells"][12]["reference_contact_s"] == 0.001  # a copy of bell 1

@@ -1,5 +1,6 @@
-"""The ``carillon`` command line, run in-process through ``server.cli.main`` (plus one run of the
-installed console script): every JSON shape, one plot, the error paths, profile generation."""
+"""The ``carillon`` command line, run in-process through ``server.cli.command.main`` (plus one
+run of the installed console script): every JSON shape, one plot, the error paths, profile
+generation."""
 
 from __future__ import annotations
 
@@ -76,8 +77,18 @@ def test_static_table(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_sweep_json(capsys: pytest.CaptureFixture[str]) -> None:
-    doc = run_json(capsys, "simulate", "sweep", "--profile", "canberra", "--bell", "1",
-                   "--speed", "0.1", "--json")
+    doc = run_json(
+        capsys,
+        "simulate",
+        "sweep",
+        "--profile",
+        "canberra",
+        "--bell",
+        "1",
+        "--speed",
+        "0.1",
+        "--json",
+    )
     assert set(doc) == {"down", "up"}
     for way in ("down", "up"):
         assert set(doc[way]) == {"tip_m", "force_n"}
@@ -97,21 +108,44 @@ def test_free_json(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_free_json_never_settled_is_null(capsys: pytest.CaptureFixture[str]) -> None:
-    doc = run_json(capsys, "simulate", "free", "--profile", "canberra", "--bell", "1",
-                   "--duration", "0.2", "--json")
+    doc = run_json(
+        capsys,
+        "simulate",
+        "free",
+        "--profile",
+        "canberra",
+        "--bell",
+        "1",
+        "--duration",
+        "0.2",
+        "--json",
+    )
     assert doc["settle_s"] is None
     assert len(doc["t_s"]) == 200
 
 
 def test_strike_json_given_grid(capsys: pytest.CaptureFixture[str]) -> None:
-    doc = run_json(capsys, "simulate", "strike", "--profile", "canberra", "--bell", "28",
-                   "--forces", "2,5,10", "--press", "0.1,0.2", "--json")
+    doc = run_json(
+        capsys,
+        "simulate",
+        "strike",
+        "--profile",
+        "canberra",
+        "--bell",
+        "28",
+        "--forces",
+        "2,5,10",
+        "--press",
+        "0.1,0.2",
+        "--json",
+    )
     assert set(doc) == {"threshold_force_n", "points"}
     assert isinstance(doc["threshold_force_n"], float) and doc["threshold_force_n"] > 0.0
     points = doc["points"]
     assert len(points) == 6
     assert {(p["peak_force_n"], p["press_s"]) for p in points} == {
-        (f, t) for f in (2.0, 5.0, 10.0) for t in (0.1, 0.2)}
+        (f, t) for f in (2.0, 5.0, 10.0) for t in (0.1, 0.2)
+    }
     for p in points:
         assert set(p) == {"peak_force_n", "press_s", "impact_velocity_m_s"}
         assert p["impact_velocity_m_s"] >= 0.0
@@ -125,11 +159,25 @@ def test_strike_json_default_grid(capsys: pytest.CaptureFixture[str]) -> None:
     assert any(p["impact_velocity_m_s"] == 0.0 for p in points)  # the lightest do not
 
 
-def test_free_plot_as_make_run_does(capsys: pytest.CaptureFixture[str], tmp_path: Path,
-                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_free_plot_as_make_run_does(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.chdir(tmp_path)
-    assert main(["simulate", "free", "--profile", "canberra", "--bell", "1",
-                 "--plot", "build/demo-free.png"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                "free",
+                "--profile",
+                "canberra",
+                "--bell",
+                "1",
+                "--plot",
+                "build/demo-free.png",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     target = (tmp_path / "build" / "demo-free.png").resolve()
     assert f"plot: {target}" in out.splitlines()
@@ -149,13 +197,16 @@ def test_absent_bell(capsys: pytest.CaptureFixture[str]) -> None:
     assert "bell 99" in line
 
 
-@pytest.mark.parametrize("argv", [
-    ["simulate", "sweep", "--profile", "canberra", "--bell", "1", "--speed", "-1"],
-    ["simulate", "strike", "--profile", "canberra", "--bell", "1", "--forces", "5,x"],
-    ["simulate", "sweep", "--profile", "canberra", "--bell", "1"],
-    ["simulate", "teleport"],
-    [],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "sweep", "--profile", "canberra", "--bell", "1", "--speed", "-1"],
+        ["simulate", "strike", "--profile", "canberra", "--bell", "1", "--forces", "5,x"],
+        ["simulate", "sweep", "--profile", "canberra", "--bell", "1"],
+        ["simulate", "teleport"],
+        [],
+    ],
+)
 def test_bad_arguments(capsys: pytest.CaptureFixture[str], argv: list[str]) -> None:
     run_error(capsys, *argv)
 
@@ -194,11 +245,27 @@ def test_profile_validate(capsys: pytest.CaptureFixture[str], tmp_path: Path) ->
 
 def test_profile_generate_calibrated(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     bell_list = tmp_path / "tiny.csv"
-    bell_list.write_text("bell,note,weight_kg\n1,C4,2000\n2,D4,1500\n3,E4,1100\n",
-                         encoding="utf-8")
+    bell_list.write_text("bell,note,weight_kg\n1,C4,2000\n2,D4,1500\n3,E4,1100\n", encoding="utf-8")
     out = tmp_path / "tiny.json"
-    assert main(["profile", "generate", str(bell_list), "--name", "Tiny Carillon", "--place",
-                 "Nowhere", "--transposition", "0", "--out", str(out), "--calibrate"]) == 0
+    assert (
+        main(
+            [
+                "profile",
+                "generate",
+                str(bell_list),
+                "--name",
+                "Tiny Carillon",
+                "--place",
+                "Nowhere",
+                "--transposition",
+                "0",
+                "--out",
+                str(out),
+                "--calibrate",
+            ]
+        )
+        == 0
+    )
     captured = capsys.readouterr()
     assert "converged" in captured.out and f"wrote: {out.resolve()}" in captured.out
     assert "3/3" in captured.err  # the progress bar, one tick per bell
@@ -223,8 +290,9 @@ def test_console_script(tmp_path: Path) -> None:
     cmd = [str(script), *argv] if script.exists() else [sys.executable, "-m", "server.cli", *argv]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
-    done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=120, check=False)
+    done = subprocess.run(
+        cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120, check=False
+    )
     assert done.returncode == 0, done.stderr
     doc = _strict_json(done.stdout)
     assert doc["profile"] == "canberra" and len(doc["bells"]) == BELLS_IN_CANBERRA

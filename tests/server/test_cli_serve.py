@@ -6,7 +6,7 @@ import asyncio
 import socket
 
 from server.cli import main
-from server.cli_serve import listening_socket
+from server.cli.serve import listening_socket
 
 
 def test_connections_it_accepts_send_without_nagle() -> None:

@@ -22,9 +22,13 @@ from .test_api_profiles import Api
 
 PARTIAL = b'{"bells": {"5": {"spring": {"preload_n": 4'  # of a body said to be 4,000 bytes
 DECLARED = 4000
-ROUTES = [("PATCH", "/api/profiles/mine"), ("PUT", "/api/profiles/mine"),
-          ("POST", "/api/profiles/mine/fork"), ("POST", "/api/profiles/mine/simulate/static"),
-          ("POST", "/api/rooms/main/profile")]
+ROUTES = [
+    ("PATCH", "/api/profiles/mine"),
+    ("PUT", "/api/profiles/mine"),
+    ("POST", "/api/profiles/mine/fork"),
+    ("POST", "/api/profiles/mine/simulate/static"),
+    ("POST", "/api/rooms/main/profile"),
+]
 
 
 class Watched:
@@ -58,14 +62,13 @@ class Records(logging.Handler):
 @pytest.fixture
 def forked(tmp_path: Path) -> Api:
     api = Api(tmp_path)
-    r = api.client.post("/api/profiles/loughborough/fork", json={"as": "mine"},
-                        headers=api.editor)
+    r = api.client.post("/api/profiles/loughborough/fork", json={"as": "mine"}, headers=api.editor)
     assert r.status_code == 201, r.text
     return api
 
 
 @pytest.fixture
-def served(forked: Api) -> Iterator[tuple[Api, Watched, int, Records]]:
+def gone_server(forked: Api) -> Iterator[tuple[Api, Watched, int, Records]]:
     watched = Watched(forked.app)
     records = Records()
     logger = logging.getLogger("uvicorn.error")
@@ -87,16 +90,19 @@ def served(forked: Api) -> Iterator[tuple[Api, Watched, int, Records]]:
 
 
 def _lying_request(method: str, path: str, token: str) -> bytes:
-    head = (f"{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
-            f"Authorization: Bearer {token}\r\nContent-Type: application/json\r\n"
-            f"Content-Length: {DECLARED}\r\n\r\n")
+    head = (
+        f"{method} {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+        f"Authorization: Bearer {token}\r\nContent-Type: application/json\r\n"
+        f"Content-Length: {DECLARED}\r\n\r\n"
+    )
     return head.encode("ascii") + PARTIAL
 
 
 @pytest.mark.parametrize("method, path", ROUTES)
 def test_a_client_gone_mid_body_over_a_real_socket(
-        served: tuple[Api, Watched, int, Records], method: str, path: str) -> None:
-    api, watched, port, records = served
+    gone_server: tuple[Api, Watched, int, Records], method: str, path: str
+) -> None:
+    api, watched, port, records = gone_server
     before = api.tree()
     token = api.editor["Authorization"].removeprefix("Bearer ")
     with socket.create_connection(("127.0.0.1", port), timeout=30.0) as client:
@@ -112,13 +118,25 @@ def test_a_client_gone_mid_body_over_a_real_socket(
 
 
 def _scope(method: str, path: str, token: str) -> dict[str, Any]:
-    return {"type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1",
-            "method": method, "scheme": "http", "path": path, "raw_path": path.encode(),
-            "query_string": b"", "root_path": "",
-            "headers": [(b"host", b"127.0.0.1"), (b"authorization", f"Bearer {token}".encode()),
-                        (b"content-type", b"application/json"),
-                        (b"content-length", str(DECLARED).encode())],
-            "client": ("127.0.0.1", 50000), "server": ("127.0.0.1", 8000)}
+    return {
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": method,
+        "scheme": "http",
+        "path": path,
+        "raw_path": path.encode(),
+        "query_string": b"",
+        "root_path": "",
+        "headers": [
+            (b"host", b"127.0.0.1"),
+            (b"authorization", f"Bearer {token}".encode()),
+            (b"content-type", b"application/json"),
+            (b"content-length", str(DECLARED).encode()),
+        ],
+        "client": ("127.0.0.1", 50000),
+        "server": ("127.0.0.1", 8000),
+    }
 
 
 @pytest.mark.parametrize("method, path", ROUTES)
@@ -126,7 +144,9 @@ def test_a_client_gone_mid_body_at_the_asgi_level(forked: Api, method: str, path
     before = forked.tree()
     token = forked.editor["Authorization"].removeprefix("Bearer ")
     arrivals: list[dict[str, Any]] = [
-        {"type": "http.request", "body": PARTIAL, "more_body": True}, {"type": "http.disconnect"}]
+        {"type": "http.request", "body": PARTIAL, "more_body": True},
+        {"type": "http.disconnect"},
+    ]
     sent: list[dict[str, Any]] = []
 
     async def receive() -> MutableMapping[str, Any]:
@@ -141,5 +161,6 @@ def test_a_client_gone_mid_body_at_the_asgi_level(forked: Api, method: str, path
     assert [m["status"] for m in sent if m["type"] == "http.response.start"] == [400]
     body = b"".join(m.get("body", b"") for m in sent if m["type"] == "http.response.body")
     detail = json.loads(body)["detail"]
-    assert detail.startswith(f"the client disconnected after {len(PARTIAL)} bytes of the "
-                             f"{DECLARED}"), detail
+    assert detail.startswith(
+        f"the client disconnected after {len(PARTIAL)} bytes of the {DECLARED}"
+    ), detail

@@ -1,7 +1,8 @@
-"""The security headers of a real ``carillon serve``: nosniff, no-referrer (invite tokens ride in
-page URLs) and a Content-Security-Policy on every page, static file, API answer and viser's view
-page, which has a policy of its own. The pages carry no inline script or style, so theirs is
-'self' alone (docs/security.md); tests/browser/test_csp_live.py opens them under it."""
+"""The security headers of the app served by uvicorn on a real socket, in process: nosniff,
+no-referrer (invite tokens ride in page URLs) and a Content-Security-Policy on every page, static
+file, API answer and viser's view page, which has a policy of its own. The pages carry no inline
+script or style, so theirs is 'self' alone (docs/security.md); tests/browser/test_csp_live.py opens
+them under it."""
 
 from __future__ import annotations
 
@@ -11,20 +12,25 @@ from pathlib import Path
 import httpx
 import pytest
 
-from server.app import PAGE_FILES, PAGE_POLICY
-from server.serve_process import ServeProcess
-from server.viser_relay import view_policy
+from server.app.app import PAGE_FILES, PAGE_POLICY
+from server.app.viser_relay import view_policy
 
-SECRET = "test-secret-of-the-csp-suite-0123456789"
-STATIC = ["/static/js/player.js", "/static/js/bell_worklet.js", "/static/css/carillon.css",
-          "/static/vendor/uplot/uPlot.esm.js", "/static/favicon.svg", "/favicon.ico"]
+from .inprocess import Site, serve
+
+STATIC = [
+    "/static/js/player.js",
+    "/static/js/bell_worklet.js",
+    "/static/css/carillon.css",
+    "/static/vendor/uplot/uPlot.esm.js",
+    "/static/favicon.svg",
+    "/favicon.ico",
+]
 
 
 @pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
-    with ServeProcess(tmp_path_factory.mktemp("headers"), "--no-realtime", "--no-viser",
-                      secret=SECRET) as s:
-        yield s
+def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
+    with serve(tmp_path_factory.mktemp("csp")) as site:
+        yield site
 
 
 def assert_headers(response: httpx.Response, policy: str = PAGE_POLICY) -> None:
@@ -33,18 +39,22 @@ def assert_headers(response: httpx.Response, policy: str = PAGE_POLICY) -> None:
     assert response.headers["content-security-policy"] == policy, response.url
 
 
-def test_every_page_static_file_and_api_answer_has_the_headers(served: ServeProcess) -> None:
-    urls = [f"{served.base_url}/{kind}/main?token={served.token(role)}"
-            for kind, (role, _) in PAGE_FILES.items()]
-    urls += [served.base_url + path for path in STATIC]
-    urls += [f"{served.base_url}/api/openapi.json", f"{served.base_url}/static/nothing.js",
-             f"{served.base_url}/play/main"]  # a 404 and a 401 carry them too
+def test_every_page_static_file_and_api_answer_has_the_headers(site: Site) -> None:
+    urls = [
+        f"{site.base_url}/{kind}/main?token={site.token(role)}"
+        for kind, (role, _) in PAGE_FILES.items()
+    ]
+    urls += [site.base_url + path for path in STATIC]
+    urls += [
+        f"{site.base_url}/api/openapi.json",
+        f"{site.base_url}/static/nothing.js",
+        f"{site.base_url}/play/main",
+    ]  # a 404 and a 401 carry them too
     for url in urls:
         r = httpx.get(url, timeout=10)
         assert r.status_code in (200, 401, 404), (url, r.status_code)
         assert_headers(r)
-    redirect = httpx.get(f"{served.base_url}/view/main/?token={served.token('listener')}",
-                         timeout=10)
+    redirect = httpx.get(f"{site.base_url}/view/main/?token={site.token('listener')}", timeout=10)
     assert_headers(redirect)
 
 

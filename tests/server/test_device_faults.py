@@ -21,11 +21,12 @@ from hw_bridge.channel import open_channel
 from hw_bridge.device import SimulatedDevice
 from hw_bridge.faults import FaultyChannel
 from hw_bridge.finger import Finger, repeated
+from hw_bridge.host import DeviceHost
 from hw_bridge.messages import Fault, Status
-from server.device_host import DeviceHost
-from server.engine import Engine, EngineConfig, make_hello
-from server.link_client import LinkClient
-from server.link_server import ThreadedLinkServer
+from server.app.link_server import ThreadedLinkServer
+from server.engine.core import Engine, EngineConfig, make_hello
+from server.engine.link_client import LinkClient
+from server.link.protocol import Message
 
 BELLS = [28, 35]
 TOKEN = "t"
@@ -39,7 +40,7 @@ class Rig:
     wire: FaultyChannel
     server: ThreadedLinkServer
     link: LinkClient
-    events: list[dict[str, Any]]
+    events: list[Message]
     thread: threading.Thread
     changed: threading.Condition
 
@@ -54,10 +55,26 @@ class Rig:
             return True
 
 
-def _rig(canberra: profiles.Instrument, name: str, finger: Finger | None = None,
-         **faults: float) -> Rig:
+def _rig(
+    canberra: profiles.Instrument,
+    name: str,
+    finger: Finger | None = None,
+    *,
+    latency_s: float = 0.0,
+    jitter_s: float = 0.0,
+    drop: float = 0.0,
+    corrupt: float = 0.0,
+    seed: int = 0,
+) -> Rig:
     url = f"sim://faults-{name}"
-    wire = FaultyChannel(open_channel(url, role="device"), **faults)
+    wire = FaultyChannel(
+        open_channel(url, role="device"),
+        latency_s=latency_s,
+        jitter_s=jitter_s,
+        drop=drop,
+        corrupt=corrupt,
+        seed=seed,
+    )
     device = SimulatedDevice(wire, n_batons=len(BELLS), finger=finger)
     limits = Engine.limits_for(canberra, BELLS, max_force_n=120.0, max_velocity_m_s=3.5)
     # the device shares this process's interpreter with the engine and the link: a 20 ms
@@ -69,9 +86,9 @@ def _rig(canberra: profiles.Instrument, name: str, finger: Finger | None = None,
     link = LinkClient(server.url, make_hello(engine, TOKEN, name), engine.submit)
     engine.link = link
     changed = threading.Condition()
-    events: list[dict[str, Any]] = []
+    events: list[Message] = []
 
-    def on_event(msg: dict[str, Any]) -> None:
+    def on_event(msg: Message) -> None:
         with changed:
             events.append(msg)
             changed.notify_all()
@@ -118,8 +135,9 @@ def _seqs(rig: Rig) -> list[int]:
     return [m["seq"] for m, _ in rig.server.strikes]
 
 
-def test_a_cut_cable_goes_safe_is_reported_and_recovers(canberra: profiles.Instrument,
-                                                        rigs: list[Rig]) -> None:
+def test_a_cut_cable_goes_safe_is_reported_and_recovers(
+    canberra: profiles.Instrument, rigs: list[Rig]
+) -> None:
     finger = Finger(repeated(0, 0.3, 40, 0.4, 14.0, 0.1))  # a stroke every 0.4 s on bell 28
     rig = _rig(canberra, "cut", finger)
     rigs.append(rig)
@@ -145,8 +163,9 @@ def test_a_cut_cable_goes_safe_is_reported_and_recovers(canberra: profiles.Instr
     assert rig.server.link.counters.gaps == 0
 
 
-def test_dropped_and_corrupted_frames_are_counted_and_survived(canberra: profiles.Instrument,
-                                                               rigs: list[Rig]) -> None:
+def test_dropped_and_corrupted_frames_are_counted_and_survived(
+    canberra: profiles.Instrument, rigs: list[Rig]
+) -> None:
     finger = Finger(repeated(0, 0.3, 20, 0.4, 14.0, 0.1))
     rig = _rig(canberra, "noise", finger, drop=0.03, corrupt=0.03, seed=5)
     rigs.append(rig)
@@ -160,10 +179,9 @@ def test_dropped_and_corrupted_frames_are_counted_and_survived(canberra: profile
     assert _seqs(rig) == list(range(1, len(_seqs(rig)) + 1))
 
 
-def test_a_stalled_host_leaves_the_device_safe_then_recovers(canberra: profiles.Instrument,
-                                                             rigs: list[Rig],
-                                                             monkeypatch: pytest.MonkeyPatch
-                                                             ) -> None:
+def test_a_stalled_host_leaves_the_device_safe_then_recovers(
+    canberra: profiles.Instrument, rigs: list[Rig], monkeypatch: pytest.MonkeyPatch
+) -> None:
     rig = _rig(canberra, "stall")
     rigs.append(rig)
     assert rig.wait(lambda: bool(rig.host.status[0] & Status.ENABLED))
@@ -182,15 +200,17 @@ def test_a_stalled_host_leaves_the_device_safe_then_recovers(canberra: profiles.
     assert rig.wait(lambda: rig.engine.loop.stats.missed >= 40)  # the lost ticks counted ...
     assert rig.wait(lambda: bool(rig.host.status[0] & Status.ENABLED))  # commanding again
     # ... and caught up: engine time keeps to the wall clock
-    assert rig.wait(lambda: abs(rig.engine.time_s - (time.monotonic() - rig.engine.wall_start))
-                    < 0.01)
+    assert rig.wait(
+        lambda: abs(rig.engine.time_s - (time.monotonic() - rig.engine.wall_start)) < 0.01
+    )
     rig.engine.submit({"type": "stroke", "bell": 28, "peak_n": 14.0, "press_s": 0.1})
     assert rig.server.wait_for(lambda: len(rig.server.strikes) >= 1, 5.0)
     assert Fault.COMMUNICATION not in Fault(rig.host.health.faults)
 
 
 def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
-        canberra: profiles.Instrument, rigs: list[Rig]) -> None:
+    canberra: profiles.Instrument, rigs: list[Rig]
+) -> None:
     finger = Finger(repeated(0, 0.3, 40, 0.4, 14.0, 0.1))  # a stroke every 0.4 s on bell 28
     rig = _rig(canberra, "delay", finger, latency_s=0.002, jitter_s=0.001, seed=3)
     rigs.append(rig)
@@ -206,8 +226,9 @@ def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
     # stops commanding and makes the device start a fresh session, its batons limp
     seen, hellos = len(rig.events), rig.device.counters.hellos
     rig.wire.latency_s, rig.wire.jitter_s = 25 * stale_after_s, 0.0
-    assert rig.wait(lambda: rig.host.health.stale
-                    and all(a.current_a == 0.0 for a in rig.device.actuators))
+    assert rig.wait(
+        lambda: rig.host.health.stale and all(a.current_a == 0.0 for a in rig.device.actuators)
+    )
     assert rig.wait(lambda: _reported(rig, "COMMUNICATION"))  # (the device's own may be up)
     assert rig.wait(lambda: rig.device.counters.hellos > hellos)
     # the delay is visible in the health the clients get: the round trip includes it
@@ -225,8 +246,9 @@ def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
     assert not rig.host.status[0] & Status.ENABLED
     # the delay removed: the queued states drain in order, the fault clears, the finger plays
     rig.wire.latency_s = 0.0
-    assert rig.wait(lambda: rig.wire.counters.queued <= 2
-                    and (rig.host.health.round_trip_ms or 1e9) < 100.0)
+    assert rig.wait(
+        lambda: rig.wire.counters.queued <= 2 and (rig.host.health.round_trip_ms or 1e9) < 100.0
+    )
     assert rig.wait(lambda: not rig.host.health.stale and _cleared(rig, "COMMUNICATION", seen))
     strikes_before = len(rig.server.strikes)
     assert rig.wait(lambda: len(rig.server.strikes) >= strikes_before + 2)
@@ -236,14 +258,16 @@ def test_delayed_frames_go_safe_past_the_staleness_and_play_when_prompt(
 
 
 def test_a_host_in_lockstep_waits_for_each_answer_and_goes_stale_without_one(
-        canberra: profiles.Instrument) -> None:
+    canberra: profiles.Instrument,
+) -> None:
     """With a device in lockstep, each poll reads the answer to the last command (one state a
     tick, however the two are scheduled); a device that stops answering is stale once the
     wait runs out, its forces unheard."""
     url = "sim://faults-lockstep"
     end = open_channel(url, role="device")
-    device = SimulatedDevice(end, n_batons=len(BELLS), lockstep=True,
-                             finger=Finger(repeated(0, 0.0, 4, 0.05, 8.0, 0.04)))
+    device = SimulatedDevice(
+        end, n_batons=len(BELLS), lockstep=True, finger=Finger(repeated(0, 0.0, 4, 0.05, 8.0, 0.04))
+    )
     limits = Engine.limits_for(canberra, BELLS, max_force_n=120.0, max_velocity_m_s=3.5)
     host = DeviceHost(url, list(range(len(BELLS))), limits, lockstep_s=0.5)
     zeros = np.zeros(len(BELLS))

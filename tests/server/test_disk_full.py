@@ -17,9 +17,9 @@ from pathlib import Path
 import httpx
 import pytest
 
-from server.serve_process import ServeProcess
+from server.tools.serve_process import ServeProcess
 
-from .test_serve import SECRET, peer, play
+from .serving import SECRET, peer, play
 
 AS_ROOT = os.geteuid() == 0
 
@@ -53,8 +53,9 @@ def fill(disk: Path) -> Path:
 
 
 @pytest.fixture(params=["tmpfs", "file-size-limit"] if AS_ROOT else ["file-size-limit"])
-def served(request: pytest.FixtureRequest, tmp_path: Path
-           ) -> Iterator[tuple[ServeProcess, Path, bool]]:
+def disk_server(
+    request: pytest.FixtureRequest, tmp_path: Path
+) -> Iterator[tuple[ServeProcess, Path, bool]]:
     full_disk = request.param == "tmpfs"
     with contextlib.ExitStack() as stack:
         if full_disk:
@@ -62,17 +63,22 @@ def served(request: pytest.FixtureRequest, tmp_path: Path
             s = ServeProcess(data, "--no-viser", "--no-realtime", secret=SECRET)
         else:  # files up to 120 kB: the profiles fit, one with 160 kB more of notes does not
             data = tmp_path / "data"
-            s = ServeProcess(data, "--no-viser", "--no-realtime", secret=SECRET,
-                             file_size_limit=120_000)
+            s = ServeProcess(
+                data, "--no-viser", "--no-realtime", secret=SECRET, file_size_limit=120_000
+            )
         stack.callback(s.stop)
         yield s, data, full_disk
 
 
 def test_a_full_disk_refuses_the_save_clearly_and_keeps_the_old_version(
-        served: tuple[ServeProcess, Path, bool]) -> None:
-    s, data, full_disk = served
-    with httpx.Client(base_url=s.base_url, timeout=30.0, headers={
-            "Authorization": f"Bearer {s.token('editor')}", "Origin": s.origin}) as api:
+    disk_server: tuple[ServeProcess, Path, bool],
+) -> None:
+    s, data, full_disk = disk_server
+    with httpx.Client(
+        base_url=s.base_url,
+        timeout=30.0,
+        headers={"Authorization": f"Bearer {s.token('editor')}", "Origin": s.origin},
+    ) as api:
         check(s, data, full_disk, api)
 
 

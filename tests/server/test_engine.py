@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import threading
 from collections.abc import Iterator
@@ -14,14 +15,18 @@ import pytest
 
 import profiles
 from dynamics import layout as L
-from server.engine import Engine, EngineConfig, make_hello
-from server.inputs import Performance, ScriptedStroke, load_performance
-from server.link_client import LinkClient
-from server.link_protocol import decode_state
-from server.link_server import ThreadedLinkServer
-from server.midi_input import MidiFilePlayer, note_ons
+from server.app.link_server import ThreadedLinkServer
+from server.engine.core import Engine, EngineConfig, make_hello
+from server.engine.inputs import Performance, ScriptedStroke, load_performance
+from server.engine.link_client import LinkClient
+from server.engine.midi_input import MidiFilePlayer, note_ons
+from server.link.protocol import Message, Strike, decode_state
 
 TOKEN = "test-token"
+
+
+def acked(client: LinkClient) -> bool:
+    return client.unacked == 0
 
 
 class Running:
@@ -29,26 +34,26 @@ class Running:
 
     def __init__(self, engine: Engine) -> None:
         self.engine = engine
-        self.strikes: list[dict[str, Any]] = []
-        self.events: list[dict[str, Any]] = []
+        self.strikes: list[Strike] = []
+        self.events: list[Message] = []
         self.changed = threading.Condition()
         engine.strike_listeners.append(self._strike)
         engine.event_listeners.append(self._event)
         self.thread = threading.Thread(target=engine.run, daemon=True)
 
-    def _strike(self, msg: dict[str, Any]) -> None:
+    def _strike(self, msg: Strike) -> None:
         with self.changed:
             self.strikes.append(msg)
             self.changed.notify_all()
 
-    def _event(self, msg: dict[str, Any]) -> None:
+    def _event(self, msg: Message) -> None:
         with self.changed:
             self.events.append(msg)
             self.changed.notify_all()
 
     def wait_for(self, predicate: Any, timeout_s: float = 10.0) -> bool:
         with self.changed:
-            return self.changed.wait_for(predicate, timeout_s)
+            return bool(self.changed.wait_for(predicate, timeout_s))
 
 
 @pytest.fixture
@@ -87,8 +92,7 @@ def test_bad_commands_get_an_error_and_change_nothing(running: Running) -> None:
     ]
     for msg in bad:
         e.submit(msg)
-    assert running.wait_for(lambda: sum(ev["type"] == "error" for ev in running.events)
-                            == len(bad))
+    assert running.wait_for(lambda: sum(ev["type"] == "error" for ev in running.events) == len(bad))
     errors = [ev["message"] for ev in running.events if ev["type"] == "error"]
     assert "no bell 99" in errors[0]
     assert "peak_n" in errors[1] and "action" in errors[2] and "force_n" in errors[3]
@@ -99,14 +103,14 @@ def test_bad_commands_get_an_error_and_change_nothing(running: Running) -> None:
     assert not running.strikes[:-1] or all(s["bell"] == 28 for s in running.strikes)
 
 
-def test_a_profile_change_applies_without_a_restart(running: Running,
-                                                    canberra: profiles.Instrument) -> None:
+def test_a_profile_change_applies_without_a_restart(
+    running: Running, canberra: profiles.Instrument
+) -> None:
     doc = json.loads(profiles.dump_json(canberra))
     for bell in doc["bells"]:  # each bell's own breakaway (a law of its weight, issue 14)
         bell.setdefault("friction", {})["breakaway_n"] = 0.5
     running.engine.submit({"type": "profile", "profile": doc})
-    assert running.wait_for(lambda: any(ev["type"] == "profile_applied"
-                                        for ev in running.events))
+    assert running.wait_for(lambda: any(ev["type"] == "profile_applied" for ev in running.events))
     assert running.engine.action.params[:, 0].tolist() != canberra.params()[:, 0].tolist()
 
 
@@ -123,7 +127,8 @@ def _midi_file(path: Path, keys: list[int], velocities: list[int], gap_s: float)
 
 
 def test_a_midi_file_gives_one_strike_per_note_on_in_order(
-        running: Running, canberra: profiles.Instrument, tmp_path: Path) -> None:
+    running: Running, canberra: profiles.Instrument, tmp_path: Path
+) -> None:
     keys = profiles.keyboard(canberra)
     rng = np.random.default_rng(4)
     chosen = [keys[i] for i in (0, 54, 3, 27, 40, 12, 33, 1, 20, 50, 8, 30)]
@@ -142,10 +147,17 @@ def test_a_midi_file_gives_one_strike_per_note_on_in_order(
 
 def test_a_scripted_performance_plays(canberra: profiles.Instrument, tmp_path: Path) -> None:
     path = tmp_path / "perf.json"
-    path.write_text(json.dumps({"strokes": [
-        {"t": 0.05, "bell": 28, "peak_n": 12, "press_s": 0.1},
-        {"t": 0.30, "bell": 55, "peak_n": 8, "press_s": 0.08},
-        {"t": 0.50, "bell": 4, "peak_n": 110, "press_s": 0.25}]}))
+    path.write_text(
+        json.dumps(
+            {
+                "strokes": [
+                    {"t": 0.05, "bell": 28, "peak_n": 12, "press_s": 0.1},
+                    {"t": 0.30, "bell": 55, "peak_n": 8, "press_s": 0.08},
+                    {"t": 0.50, "bell": 4, "peak_n": 110, "press_s": 0.25},
+                ]
+            }
+        )
+    )
     engine = Engine(canberra, EngineConfig(realtime=False))
     engine.performance = Performance(load_performance(path), engine.column)
     r = Running(engine)
@@ -164,8 +176,9 @@ def test_a_scripted_performance_plays(canberra: profiles.Instrument, tmp_path: P
 
 
 @pytest.fixture
-def linked(canberra: profiles.Instrument) -> Iterator[tuple[Running, ThreadedLinkServer,
-                                                               LinkClient]]:
+def linked(
+    canberra: profiles.Instrument,
+) -> Iterator[tuple[Running, ThreadedLinkServer, LinkClient]]:
     server = ThreadedLinkServer(TOKEN).start()
     engine = Engine(canberra, EngineConfig(realtime=False))
     client = LinkClient(server.url, make_hello(engine, TOKEN, "test-engine"), engine.submit)
@@ -181,7 +194,8 @@ def linked(canberra: profiles.Instrument) -> Iterator[tuple[Running, ThreadedLin
 
 
 def test_strikes_states_and_commands_cross_the_link(
-        linked: tuple[Running, ThreadedLinkServer, LinkClient]) -> None:
+    linked: tuple[Running, ThreadedLinkServer, LinkClient],
+) -> None:
     r, server, client = linked
     assert client.connected.wait(5.0)
     assert server.send({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
@@ -195,13 +209,15 @@ def test_strikes_states_and_commands_cross_the_link(
     health = next(m for m, _ in server.messages if m["type"] == "health")
     assert set(health["loop"]["lateness_us"]) == {"p50", "p99", "p999", "max"}
     assert server.send({"type": "ping", "id": 7})
-    assert server.wait_for(lambda: any(m["type"] == "pong" and m["id"] == 7
-                                       for m, _ in server.messages), 5.0)
+    assert server.wait_for(
+        lambda: any(m["type"] == "pong" and m["id"] == 7 for m, _ in server.messages), 5.0
+    )
     assert server.wait_for(lambda: client.unacked == 0, 5.0) or client.unacked == 0
 
 
 def test_a_dropped_link_loses_no_strike(
-        linked: tuple[Running, ThreadedLinkServer, LinkClient]) -> None:
+    linked: tuple[Running, ThreadedLinkServer, LinkClient],
+) -> None:
     r, server, client = linked
     assert client.connected.wait(5.0)
     for k in range(6):
@@ -216,8 +232,7 @@ def test_a_dropped_link_loses_no_strike(
     assert server.link.counters.connections >= 2
 
 
-def test_a_restarted_engine_is_heard_from_its_first_strike(
-        canberra: profiles.Instrument) -> None:
+def test_a_restarted_engine_is_heard_from_its_first_strike(canberra: profiles.Instrument) -> None:
     """A new engine run numbers its strikes from 1 again: none of them may be taken for a
     resend of the old run's (they were dropped as duplicates up to the old run's count)."""
     with ThreadedLinkServer(TOKEN) as server:
@@ -231,10 +246,9 @@ def test_a_restarted_engine_is_heard_from_its_first_strike(
             try:
                 assert client.connected.wait(5.0)
                 for k, bell in enumerate(bells):
-                    engine.submit({"type": "stroke", "bell": bell, "peak_n": 14.0,
-                                   "press_s": 0.1})
+                    engine.submit({"type": "stroke", "bell": bell, "peak_n": 14.0, "press_s": 0.1})
                     assert r.wait_for(lambda k=k, r=r: len(r.strikes) > k, 5.0)
-                assert server.wait_for(lambda c=client: c.unacked == 0, 5.0)
+                assert server.wait_for(functools.partial(acked, client), 5.0)
             finally:
                 engine.stop()
                 r.thread.join(5.0)
@@ -244,11 +258,12 @@ def test_a_restarted_engine_is_heard_from_its_first_strike(
 
 
 def test_the_room_reports_the_scheduler_the_loop_got(
-        canberra: profiles.Instrument, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    canberra: profiles.Instrument, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """The engine dials the server (its hello) before its loop asks for SCHED_FIFO: the hello
     says nothing of it, and once the loop has it, ``welcome.engine.sched`` says what
     ``health.loop.sched`` says. (SCHED_FIFO granted is stood in for: no real-time thread.)"""
-    from server import rtloop
+    from server.engine import rtloop
     from tests.server.inprocess import serve
 
     monkeypatch.setattr(rtloop, "request_fifo", lambda: "fifo")
@@ -295,7 +310,7 @@ def test_a_wrong_token_is_refused(canberra: profiles.Instrument) -> None:
 
 
 def test_state_frames_round_trip() -> None:
-    from server.link_protocol import LinkError, encode_state
+    from server.link.protocol import LinkError, encode_state
 
     n = 5
     a = np.linspace(0, 0.2, n)
@@ -315,12 +330,27 @@ def test_the_engine_command_runs_and_reports(tmp_path: Path) -> None:
     import sys
 
     perf = tmp_path / "perf.json"
-    perf.write_text(json.dumps({"strokes": [{"t": 0.2, "bell": 28, "peak_n": 12,
-                                             "press_s": 0.1}]}))
+    perf.write_text(json.dumps({"strokes": [{"t": 0.2, "bell": 28, "peak_n": 12, "press_s": 0.1}]}))
     out = subprocess.run(
-        [sys.executable, "-m", "server.cli", "engine", "--profile", "canberra", "--seconds",
-         "1", "--no-realtime", "--strikes", "--performance", str(perf)],
-        capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "engine",
+            "--profile",
+            "canberra",
+            "--seconds",
+            "1",
+            "--no-realtime",
+            "--strikes",
+            "--performance",
+            str(perf),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
     assert lines[1] == "ready"
@@ -332,22 +362,36 @@ def test_the_engine_command_runs_and_reports(tmp_path: Path) -> None:
     # caught up (simulated time kept to the wall clock)
     assert summary["ticks"] + summary["missed_ticks"] >= 990 and summary["sched"] == "other"
     assert summary["missed_ticks"] < summary["ticks"]
-    bad = subprocess.run([sys.executable, "-m", "server.cli", "engine", "--device",
-                          "sim://x", "--device-bells", "1,99", "--seconds", "1"],
-                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "engine",
+            "--device",
+            "sim://x",
+            "--device-bells",
+            "1,99",
+            "--seconds",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert bad.returncode == 2 and "no bell 99" in bad.stderr
 
 
 def test_a_live_midi_port_that_is_not_there_is_a_clear_error(running: Running) -> None:
-    from server.midi_input import MidiPortInput
+    from server.engine.midi_input import MidiPortInput
 
     with pytest.raises(ValueError, match="MIDI"):
         MidiPortInput("No Such Clavier", running.engine)
 
 
-def test_a_held_midi_key_keeps_the_baton_down_until_note_off(
-        canberra: profiles.Instrument) -> None:
-    from server.engine import MidiMapping
+def test_a_held_midi_key_keeps_the_baton_down_until_note_off(canberra: profiles.Instrument) -> None:
+    from server.engine.core import MidiMapping
 
     engine = Engine(canberra, EngineConfig(realtime=False), midi=MidiMapping(hold=True))
     r = Running(engine)
@@ -388,8 +432,7 @@ FOLLOWED_BELLS = (7, 9, 13, 15)  # where the bouncing action sent the clapper ba
 
 
 @pytest.mark.parametrize("factor", [1.5, 3.0, 6.0])
-def test_every_stroke_sounds_its_bell_once(canberra: profiles.Instrument,
-                                           factor: float) -> None:
+def test_every_stroke_sounds_its_bell_once(canberra: profiles.Instrument, factor: float) -> None:
     """After the strike the hand follows the baton up (a light damped finger, 0.25 s): the
     clapper's rebound, bounced off the détente stop, does not come back to the bell. Strokes
     of 0.1 and 0.2 s at ``factor`` × the bell's sounding threshold, and MIDI note-ons whose
@@ -402,25 +445,30 @@ def test_every_stroke_sounds_its_bell_once(canberra: profiles.Instrument,
     keys = {k["bell"]: k["key_midi"] for k in profiles.keyboard(canberra)}
     plays: list[tuple[str, Any]] = []
     for press in (0.1, 0.2):
-        peaks = [factor * float(sounding_thresholds(params, c, np.array([press]))[0])
-                 for c in cols]
+        peaks = [factor * float(sounding_thresholds(params, c, np.array([press]))[0]) for c in cols]
 
         def strokes(engine: Engine, press: float = press, peaks: list[float] = peaks) -> None:
             for bell, peak in zip(FOLLOWED_BELLS, peaks, strict=True):
-                engine.submit({"type": "stroke", "bell": bell, "peak_n": peak,
-                               "press_s": press})
+                engine.submit({"type": "stroke", "bell": bell, "peak_n": peak, "press_s": press})
+
         plays.append((f"{press} s stroke", strokes))
     velocity = max(1, round((factor - 2.5) / 3.5 * 127))  # peak = (2.5 + 3.5 v/127) × hold
 
     def notes(engine: Engine) -> None:
         for bell in FOLLOWED_BELLS:
             engine.note_on(keys[bell], velocity)
+
     plays.append((f"note-on {velocity}", notes))
     wrong = []
     for name, start in plays:
         strikes: list[dict[str, Any]] = []
-        engine = _play(canberra, lambda e, start=start, heard=strikes.append: (
-            e.strike_listeners.append(heard), start(e)))
+        engine = _play(
+            canberra,
+            lambda e, start=start, heard=strikes.append: (
+                e.strike_listeners.append(heard),
+                start(e),
+            ),
+        )
         for bell in FOLLOWED_BELLS:
             mine = [round(s["velocity_m_s"], 3) for s in strikes if s["bell"] == bell]
             if len(mine) != 1:
@@ -431,9 +479,10 @@ def test_every_stroke_sounds_its_bell_once(canberra: profiles.Instrument,
 
 
 def test_a_new_stroke_or_force_takes_the_baton_from_a_following_hand(
-        canberra: profiles.Instrument) -> None:
+    canberra: profiles.Instrument,
+) -> None:
     col = canberra.bell_index(28)
-    strikes: list[dict[str, Any]] = []
+    strikes: list[Strike] = []
 
     def start(e: Engine) -> None:
         e.strike_listeners.append(strikes.append)

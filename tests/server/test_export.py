@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 import profiles
-from server import export, sound
-from server.midi_input import note_ons
-from server.recordings import RecordingStore
+from server.app.recordings import RecordingStore
+from server.engine.midi_input import note_ons
+from server.sound import export
+from server.sound import model as sound
 
 
 def played(inst: profiles.Instrument, n: int = 80, seed: int = 5) -> list[dict[str, Any]]:
@@ -24,10 +25,19 @@ def played(inst: profiles.Instrument, n: int = 80, seed: int = 5) -> list[dict[s
     bells = rng.choice([b.bell for b in inst.bells], n)
     bells[20:24] = 7  # a repeated bell: each note ends at the next strike
     v = rng.uniform(0.02, 1.5, n)
-    return [{"type": "strike", "seq": i + 1, "bell": int(b), "t": float(tk),
-             "velocity_m_s": float(vk), "contact_s": 0.0008, "still_moving": False,
-             "resting": i % 17 == 5}
-            for i, (tk, b, vk) in enumerate(zip(t, bells, v, strict=True))]
+    return [
+        {
+            "type": "strike",
+            "seq": i + 1,
+            "bell": int(b),
+            "t": float(tk),
+            "velocity_m_s": float(vk),
+            "contact_s": 0.0008,
+            "still_moving": False,
+            "resting": i % 17 == 5,
+        }
+        for i, (tk, b, vk) in enumerate(zip(t, bells, v, strict=True))
+    ]
 
 
 def read_notes(path: Path) -> list[tuple[int, int, int]]:
@@ -66,8 +76,9 @@ def test_midi_round_trip(tmp_path: Path, canberra: profiles.Instrument) -> None:
     assert [n for _, n, _ in got] == [keys[s["bell"]] for s in strikes]
     for (tick, _, _), s in zip(got, strikes, strict=True):
         assert abs(tick - (s["t"] - 100.0) * 960) <= 1
-    by_speed = sorted(zip((s["velocity_m_s"] for s in strikes), (v for _, _, v in got),
-                          strict=True))
+    by_speed = sorted(
+        zip((s["velocity_m_s"] for s in strikes), (v for _, _, v in got), strict=True)
+    )
     velocities = [v for _, v in by_speed]
     assert velocities == sorted(velocities) and velocities[0] < velocities[-1]
     # the engine's own reader hears the same keys at the same times (s)
@@ -87,17 +98,19 @@ def test_note_lengths(canberra: profiles.Instrument) -> None:
     nominal_t60 = sound.t60_s(canberra, 55)
     last = export.notes({"t0": 0.0}, [dict(strikes[0], bell=55, t=1.0)], canberra)[0][0]
     assert last.off_tick - last.on_tick == round(min(nominal_t60, 4.0) * 960)
-    rest = export.notes({"t0": 0.0}, [dict(strikes[0], bell=55, t=1.0, resting=True)],
-                        canberra)[0][0]
+    rest = export.notes({"t0": 0.0}, [dict(strikes[0], bell=55, t=1.0, resting=True)], canberra)[0][
+        0
+    ]
     factor = canberra.acoustics.resting_damping_factor
     assert rest.off_tick - rest.on_tick == round(min(nominal_t60 / factor, 4.0) * 960)
 
 
-def test_exported_recording_from_the_store(tmp_path: Path, canberra: profiles.Instrument,
-                                           ) -> None:
+def test_exported_recording_from_the_store(
+    tmp_path: Path,
+    canberra: profiles.Instrument,
+) -> None:
     store = RecordingStore(tmp_path / "rec.db")
-    rid = store.start("hall", "canberra", canberra, "performer", t0=100.0,
-                      title="From the store")
+    rid = store.start("hall", "canberra", canberra, "performer", t0=100.0, title="From the store")
     strikes = played(canberra, 30)
     for s in strikes:
         store.add_strike(rid, s)
@@ -105,7 +118,8 @@ def test_exported_recording_from_the_store(tmp_path: Path, canberra: profiles.In
     store.flush()
     recording = store.get(rid)
     store_doc = recording["profile"]
-    report = export.write_midi(tmp_path / "s.mid", recording, store.strikes(rid), canberra)
+    strikes = [dict(s) for s in store.strikes(rid)]
+    report = export.write_midi(tmp_path / "s.mid", recording, strikes, canberra)
     store.close()
     assert report.written == 30
     assert profiles.resolve(store_doc).bells == canberra.bells  # the profile as used
@@ -121,12 +135,13 @@ def test_wav_on_its_own_profile(tmp_path: Path, canberra: profiles.Instrument) -
         pcm = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2")
     assert pcm.size == round(report.duration_s * 22050)
     first = round((strikes[0]["t"] - 100.0) * 22050)
-    assert np.abs(pcm[:first]).max() == 0 and np.abs(pcm[first:first + 2000]).max() > 1000
+    assert np.abs(pcm[:first]).max() == 0 and np.abs(pcm[first : first + 2000]).max() > 1000
     assert np.abs(pcm).max() == round(32767 * 10 ** (-1 / 20))
 
 
-def test_rerender_on_another_profile(tmp_path: Path, canberra: profiles.Instrument,
-                                     loughborough: profiles.Instrument) -> None:
+def test_rerender_on_another_profile(
+    tmp_path: Path, canberra: profiles.Instrument, loughborough: profiles.Instrument
+) -> None:
     strikes = played(canberra, 120, seed=9)
     there = {k["key_midi"] for k in profiles.keyboard(loughborough)}
     keys = {k["bell"]: k["key_midi"] for k in profiles.keyboard(canberra)}
@@ -142,15 +157,18 @@ def test_rerender_on_another_profile(tmp_path: Path, canberra: profiles.Instrume
     for m, s in zip(moved, kept, strict=True):
         if not s["resting"]:
             assert m["contact_s"] / ref(loughborough, m["bell"]) == pytest.approx(
-                s["contact_s"] / ref(canberra, s["bell"]))
-    report = export.to_wav(tmp_path / "l.wav", strikes, loughborough, 16000, t0=100.0,
-                           source=canberra)
+                s["contact_s"] / ref(canberra, s["bell"])
+            )
+    report = export.to_wav(
+        tmp_path / "l.wav", strikes, loughborough, 16000, t0=100.0, source=canberra
+    )
     assert (report.written, report.skipped) == (len(moved), len(lacking))
     assert set(report.skipped_bells) == {s["bell"] for s in lacking}
     # by sounding note instead: Canberra's F#3 bourdon has no counterpart (Loughborough
     # starts at G#3), and G#3 lands on Loughborough's bell 1
     by_note, skipped_note = export.retarget(
-        [dict(strikes[0], bell=1), dict(strikes[0], bell=2)], canberra, loughborough, "note")
+        [dict(strikes[0], bell=1), dict(strikes[0], bell=2)], canberra, loughborough, "note"
+    )
     assert skipped_note == [1] and by_note[0]["bell"] == 1
     # without a source, bell numbers Loughborough lacks are skipped and counted
     direct = export.to_wav(tmp_path / "d.wav", strikes, loughborough, 16000, t0=100.0)

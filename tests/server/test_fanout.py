@@ -6,7 +6,7 @@ import asyncio
 
 import pytest
 
-from server.fanout import Outbox, TooSlow
+from server.app.fanout import Outbox, TooSlow
 
 
 class Socket:
@@ -34,6 +34,7 @@ async def _until(predicate: object, timeout_s: float = 2.0) -> None:
     async def wait() -> None:
         while not predicate():  # type: ignore[operator]
             await asyncio.sleep(0)
+
     await asyncio.wait_for(wait(), timeout_s)
 
 
@@ -63,8 +64,7 @@ def test_a_slow_client_is_cut_off_and_others_are_not_held() -> None:
     async def main() -> None:
         slow, fast = Socket(), Socket()
         slow.open.clear()
-        boxes = [Outbox(s.send_text, s.send_bytes, max_events=5, state=False)
-                 for s in (slow, fast)]
+        boxes = [Outbox(s.send_text, s.send_bytes, max_events=5, state=False) for s in (slow, fast)]
         runs = [asyncio.create_task(b.run()) for b in boxes]
         for i in range(20):
             for b in boxes:
@@ -83,11 +83,13 @@ def test_a_slow_client_is_cut_off_and_others_are_not_held() -> None:
 def test_a_client_behind_by_more_bytes_than_it_may_hold_is_cut_off() -> None:
     """Few events, but large ones (resync pages): the byte bound cuts the client off where the
     event count alone would not."""
+
     async def main() -> None:
         slow = Socket()
         slow.open.clear()
-        box = Outbox(slow.send_text, slow.send_bytes, max_events=1000, state=False,
-                     max_bytes=10_000)
+        box = Outbox(
+            slow.send_text, slow.send_bytes, max_events=1000, state=False, max_bytes=10_000
+        )
         run = asyncio.create_task(box.run())
         box.event("x" * 100)  # taken by a send that now waits on the stalled socket
         await asyncio.sleep(0)
@@ -144,7 +146,7 @@ def test_a_shared_frame_is_what_websockets_would_send() -> None:
     from websockets.frames import Frame, Opcode
     from websockets.streams import StreamReader
 
-    from server.wire import text_frame
+    from server.app.wire import text_frame
 
     reader = StreamReader()
     reader.feed_data(text_frame('{"type":"strike","seq":7}'))

@@ -14,31 +14,25 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import httpx
-import pytest
 
-from server.serve_process import ServeProcess
+from server.tools.serve_process import ServeProcess
 
-from .test_serve import SECRET, peer, play
+from .serving import SECRET, peer, play
 from .wsclient import Peer
 
 ENGINE_RESTART_S = 60.0  # a restarted engine warms up (Numba cache) before it dials again
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
-    with ServeProcess(tmp_path_factory.mktemp("faults"), "--no-realtime", "--no-viser",
-                      secret=SECRET) as s:
-        yield s
-
-
 def room_state(s: ServeProcess) -> dict[str, Any]:
-    r = httpx.get(f"{s.base_url}/api/rooms/main",
-                  headers={"Authorization": f"Bearer {s.token('listener')}"}, timeout=10)
+    r = httpx.get(
+        f"{s.base_url}/api/rooms/main",
+        headers={"Authorization": f"Bearer {s.token('listener')}"},
+        timeout=10,
+    )
     assert r.status_code == 200, r.text
     state: dict[str, Any] = r.json()
     return state
@@ -52,8 +46,7 @@ def kill_engine(s: ServeProcess, watcher: Peer) -> tuple[int, float]:
     seen = len(watcher.of("engine"))
     killed_at = time.monotonic()
     os.kill(pid, signal.SIGKILL)
-    assert watcher.wait(lambda: any(not m["connected"]
-                                    for m in watcher.of("engine")[seen:]), 5.0)
+    assert watcher.wait(lambda: any(not m["connected"] for m in watcher.of("engine")[seen:]), 5.0)
     return pid, time.monotonic() - killed_at
 
 
@@ -67,10 +60,11 @@ def _note_errors(p: Peer) -> list[dict[str, Any]]:
 
 # -- the engine killed ----------------------------------------------------------------------------
 
+
 def test_a_killed_engine_is_noticed_reported_restarted_and_the_room_plays_on(
-        served: ServeProcess) -> None:
-    performer, listener, teacher = (peer(served, r) for r in
-                                    ("performer", "listener", "teacher"))
+    served: ServeProcess,
+) -> None:
+    performer, listener, teacher = (peer(served, r) for r in ("performer", "listener", "teacher"))
     try:
         for p in (performer, listener, teacher):
             p.wait_for("welcome")
@@ -86,10 +80,15 @@ def test_a_killed_engine_is_noticed_reported_restarted_and_the_room_plays_on(
         # what a performer plays meanwhile is refused with a reason, not silently lost (unless
         # the engine is back already: a restart takes a second or more, so it never is here)
         play(performer, 8)
-        assert performer.wait(lambda: bool(_note_errors(performer))
-                              or any(m["connected"] for m in performer.of("engine")), 5.0)
-        assert any("the engine is not connected" in e["message"]
-                   for e in _note_errors(performer)), performer.messages[-5:]
+        assert performer.wait(
+            lambda: (
+                bool(_note_errors(performer)) or any(m["connected"] for m in performer.of("engine"))
+            ),
+            5.0,
+        )
+        assert any(
+            "the engine is not connected" in e["message"] for e in _note_errors(performer)
+        ), performer.messages[-5:]
         # restarted by the server, with back-off, as a new process
         for p in (performer, listener, teacher):
             wait_engine_back(p)
@@ -98,14 +97,17 @@ def test_a_killed_engine_is_noticed_reported_restarted_and_the_room_plays_on(
         assert engine["connected"] and engine["pid"] != pid and engine["starts"] == starts + 1
         # the room plays again: the same connections, the numbering running on, nothing twice
         play(performer, 12)
-        after = listener.wait_for("strike", lambda m: m["bell"] == 12 and m["seq"] > before["seq"],
-                                  10.0)
+        after = listener.wait_for(
+            "strike", lambda m: m["bell"] == 12 and m["seq"] > before["seq"], 10.0
+        )
         assert teacher.wait_for("strike", lambda m: m["seq"] == after["seq"]) == after
         seqs = [m["seq"] for m in listener.of("strike")]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), seqs
         assert not any(p.closed.is_set() for p in (performer, listener, teacher))
-        print(f"engine killed: told after {noticed_s * 1000:.0f} ms, playing again after "
-              f"{back_s:.1f} s")
+        print(
+            f"engine killed: told after {noticed_s * 1000:.0f} ms, playing again after "
+            f"{back_s:.1f} s"
+        )
     finally:
         for p in (performer, listener, teacher):
             p.close()
@@ -126,9 +128,13 @@ def raw_listener(s: ServeProcess, rcvbuf: int = 4096) -> socket.socket:
     sock.connect((host, int(port)))
     path = s.ws_url("listener").split(f"{host}:{port}", 1)[1]
     key = base64.b64encode(os.urandom(16)).decode()
-    sock.sendall((f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
-                  f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-                  f"Sec-WebSocket-Version: 13\r\nOrigin: {s.origin}\r\n\r\n").encode())
+    sock.sendall(
+        (
+            f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+            f"Sec-WebSocket-Version: 13\r\nOrigin: {s.origin}\r\n\r\n"
+        ).encode()
+    )
     head = b""
     while b"\r\n\r\n" not in head:
         head += sock.recv(1)
@@ -140,8 +146,11 @@ def send_masked(sock: socket.socket, msg: dict[str, Any]) -> None:
     payload = json.dumps(msg).encode()
     assert len(payload) < 126
     mask = os.urandom(4)
-    sock.sendall(bytes([0x81, 0x80 | len(payload)]) + mask
-                 + bytes(b ^ mask[i % 4] for i, b in enumerate(payload)))
+    sock.sendall(
+        bytes([0x81, 0x80 | len(payload)])
+        + mask
+        + bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+    )
 
 
 def drain(sock: socket.socket) -> tuple[list[dict[str, Any]], int, int | None]:
@@ -154,12 +163,12 @@ def drain(sock: socket.socket) -> tuple[list[dict[str, Any]], int, int | None]:
     while i + 2 <= len(data):
         op, n, i = data[i] & 0x0F, data[i + 1] & 0x7F, i + 2
         if n == 126:
-            n, i = struct.unpack("!H", data[i:i + 2])[0], i + 2
+            n, i = struct.unpack("!H", data[i : i + 2])[0], i + 2
         elif n == 127:
-            n, i = struct.unpack("!Q", data[i:i + 8])[0], i + 8
+            n, i = struct.unpack("!Q", data[i : i + 8])[0], i + 8
         if i + n > len(data):
             break  # cut off mid-frame
-        body, i = bytes(data[i:i + n]), i + n
+        body, i = bytes(data[i : i + n]), i + n
         if op == 1:
             messages.append(json.loads(body))
         elif op == 8 and n >= 2:
@@ -167,10 +176,10 @@ def drain(sock: socket.socket) -> tuple[list[dict[str, Any]], int, int | None]:
     return messages, len(data), close
 
 
-def test_a_listener_that_stops_reading_is_cut_off_and_the_others_play_on(
-        tmp_path: Path) -> None:
-    with ServeProcess(tmp_path, "--no-realtime", "--no-viser", "--outbox-events",
-                      str(SLOW_OUTBOX), secret=SECRET) as s:
+def test_a_listener_that_stops_reading_is_cut_off_and_the_others_play_on(tmp_path: Path) -> None:
+    with ServeProcess(
+        tmp_path, "--no-realtime", "--no-viser", "--outbox-events", str(SLOW_OUTBOX), secret=SECRET
+    ) as s:
         performers = [peer(s, "performer") for _ in range(3)]
         fast = peer(s, "listener")
         slow = raw_listener(s)
@@ -197,6 +206,7 @@ def test_a_listener_that_stops_reading_is_cut_off_and_the_others_play_on(
             def watch() -> None:
                 seen = 0
                 while not stop.is_set() or seen < len(fast.messages):
+
                     def more(n: int = seen) -> bool:
                         return len(fast.messages) > n
 
@@ -210,9 +220,10 @@ def test_a_listener_that_stops_reading_is_cut_off_and_the_others_play_on(
                     if stop.is_set() and seen >= len(fast.messages):
                         return
 
-            threads = [threading.Thread(target=perform, args=(p, i), daemon=True)
-                       for i, p in enumerate(performers)] + [
-                threading.Thread(target=watch, daemon=True)]
+            threads = [
+                threading.Thread(target=perform, args=(p, i), daemon=True)
+                for i, p in enumerate(performers)
+            ] + [threading.Thread(target=watch, daemon=True)]
             for t in threads:
                 t.start()
             started = time.monotonic()
@@ -221,7 +232,8 @@ def test_a_listener_that_stops_reading_is_cut_off_and_the_others_play_on(
                 # once the room holds some strikes, the stalled client asks for all of them
                 # again and again without reading: the kernel's buffers fill (MBs on loopback)
                 assert fast.wait(lambda: len(fast.of("strike")) >= 60, 30.0), [
-                    p.messages[-3:] for p in performers]
+                    p.messages[-3:] for p in performers
+                ]
                 for _ in range(200):  # within the burst; each reply ~20 kB
                     send_masked(slow, {"type": "resync", "from_seq": 1})
                 started = time.monotonic()
@@ -253,10 +265,12 @@ def test_a_listener_that_stops_reading_is_cut_off_and_the_others_play_on(
             lat = sorted(arrivals[q] for q in seqs if q in arrivals)
             p50, p99 = lat[len(lat) // 2], lat[int(len(lat) * 0.99)]
             assert p99 < 0.25, (p50, p99)
-            print(f"stalled listener: cut after {cut_after_s:.1f} s at seq {cut_at_seq}, "
-                  f"{behind} strikes behind, {nbytes} bytes read after (close {close}); "
-                  f"others: {len(seqs)} strikes, latency p50 {p50 * 1000:.1f} ms "
-                  f"p99 {p99 * 1000:.1f} ms")
+            print(
+                f"stalled listener: cut after {cut_after_s:.1f} s at seq {cut_at_seq}, "
+                f"{behind} strikes behind, {nbytes} bytes read after (close {close}); "
+                f"others: {len(seqs)} strikes, latency p50 {p50 * 1000:.1f} ms "
+                f"p99 {p99 * 1000:.1f} ms"
+            )
         finally:
             slow.close()
             fast.close()

@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from profiles.store import ProfileError, load
-from server.midi_input import MidiFilePlayer, note_ons
+from server.engine.midi_input import MidiFilePlayer, note_ons
 
 SHIPPED = Path(__file__).resolve().parents[2] / "profiles" / "canberra.json"
 
@@ -48,7 +48,7 @@ def _broken(data: st.DataObject) -> bytes:
     if kind == "random":
         return data.draw(st.binary(max_size=200))
     if kind == "truncated":
-        return GOOD[:data.draw(st.integers(0, len(GOOD) - 1))]
+        return GOOD[: data.draw(st.integers(0, len(GOOD) - 1))]
     out = bytearray(GOOD)
     for i in data.draw(st.lists(st.integers(0, len(GOOD) - 1), min_size=1, max_size=4)):
         out[i] ^= 1 << data.draw(st.integers(0, 7))
@@ -57,8 +57,9 @@ def _broken(data: st.DataObject) -> bytes:
 
 @settings(max_examples=150, deadline=2000, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
-def test_a_broken_midi_file_is_a_clear_error_or_plays(tmp_path_factory: Any,
-                                                      data: st.DataObject) -> None:
+def test_a_broken_midi_file_is_a_clear_error_or_plays(
+    tmp_path_factory: Any, data: st.DataObject
+) -> None:
     path = tmp_path_factory.mktemp("midi") / "x.mid"
     path.write_bytes(_broken(data))
     try:
@@ -72,8 +73,14 @@ def test_a_key_signature_mido_cannot_name_is_a_clear_error(tmp_path: Path) -> No
     KeySignatureError, an Exception that is no ValueError."""
     track = b"\x00\xff\x59\x02\x07\xa1" + b"\x00\xff\x2f\x00"
     path = tmp_path / "key.mid"
-    path.write_bytes(b"MThd" + (6).to_bytes(4, "big") + bytes([0, 0, 0, 1, 1, 224])
-                     + b"MTrk" + len(track).to_bytes(4, "big") + track)
+    path.write_bytes(
+        b"MThd"
+        + (6).to_bytes(4, "big")
+        + bytes([0, 0, 0, 1, 1, 224])
+        + b"MTrk"
+        + len(track).to_bytes(4, "big")
+        + track
+    )
     with pytest.raises(ValueError, match="not a readable MIDI file.*KeySignatureError"):
         MidiFilePlayer(path, Sink())
     with pytest.raises(ValueError, match=str(path)):
@@ -92,7 +99,8 @@ def test_absurd_tempos_load(tmp_path: Path, tempo: int) -> None:
 
 BASE: dict[str, Any] = json.loads(SHIPPED.read_text())
 _odd: st.SearchStrategy[Any] = st.sampled_from(
-    [None, True, "x", -1, -1e300, 1e300, 10**400, [], {}, [1, "a"], {"a": {"b": {}}}, "NaN", 0])
+    [None, True, "x", -1, -1e300, 1e300, 10**400, [], {}, [1, "a"], {"a": {"b": {}}}, "NaN", 0]
+)
 
 
 def _paths(doc: Any, prefix: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
@@ -110,10 +118,16 @@ PATHS = [p for p in _paths(BASE) if p]
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(edits=st.lists(st.tuples(st.sampled_from(PATHS), st.sampled_from(["set", "drop", "nest"]),
-                                _odd), min_size=1, max_size=3))
+@given(
+    edits=st.lists(
+        st.tuples(st.sampled_from(PATHS), st.sampled_from(["set", "drop", "nest"]), _odd),
+        min_size=1,
+        max_size=3,
+    )
+)
 def test_a_mutated_profile_is_a_profile_error_naming_the_path(
-        tmp_path_factory: Any, edits: list[tuple[tuple[Any, ...], str, Any]]) -> None:
+    tmp_path_factory: Any, edits: list[tuple[tuple[Any, ...], str, Any]]
+) -> None:
     doc = copy.deepcopy(BASE)
     for path, how, value in edits:
         parent: Any = doc

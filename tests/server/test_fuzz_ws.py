@@ -15,22 +15,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from server import messages as M
-from server.serve_process import ServeProcess
+from server.app import messages as M
+from server.tools.serve_process import ServeProcess
 
-from .test_serve import SECRET, play
+from .serving import play
 from .wsclient import Peer
 
 ROLES = M.ROLES
 NOT_AN_OBJECT = "a message is a JSON object with a string 'type'"
-
-
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
-    data = tmp_path_factory.mktemp("fuzz-ws")
-    with ServeProcess(data, "--no-realtime", "--no-viser", secret=SECRET) as s:
-        yield s
-    assert not [line for line in s.stderr_lines if "Traceback" in line], s.stderr_lines[-40:]
 
 
 @pytest.fixture(scope="module")
@@ -65,32 +57,43 @@ def _errors(p: Peer, texts: list[str]) -> list[str]:
 
 
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False)
-    | st.text(max_size=20),
-    lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=8), inner,
-                                                                max_size=5),
-    max_leaves=30)
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=20),
+    lambda inner: (
+        st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=8), inner, max_size=5)
+    ),
+    max_leaves=30,
+)
 
 
-@settings(max_examples=30, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(role=st.sampled_from(ROLES), values=st.lists(json_values, min_size=1, max_size=8))
-def test_arbitrary_json_values_are_refused_by_shape(peers: dict[str, Peer], role: str,
-                                                    values: list[Any]) -> None:
+def test_arbitrary_json_values_are_refused_by_shape(
+    peers: dict[str, Peer], role: str, values: list[Any]
+) -> None:
     # a bare value, or an object without a string 'type': one error each, saying so
-    texts = [json.dumps(v) for v in values
-             if not (isinstance(v, dict) and isinstance(v.get("type"), str))]
+    texts = [
+        json.dumps(v)
+        for v in values
+        if not (isinstance(v, dict) and isinstance(v.get("type"), str))
+    ]
     errors = _errors(peers[role], texts)
     assert errors == [NOT_AN_OBJECT] * len(texts)
 
 
-@settings(max_examples=30, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(role=st.sampled_from(ROLES), kind=st.sampled_from(M.CLIENT_TYPES),
-       field=st.text(min_size=1, max_size=12).filter(lambda f: f != "type"),
-       value=json_values)
-def test_arbitrary_extra_fields_are_named(peers: dict[str, Peer], role: str, kind: str,
-                                          field: str, value: Any) -> None:
+@settings(
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    role=st.sampled_from(ROLES),
+    kind=st.sampled_from(M.CLIENT_TYPES),
+    field=st.text(min_size=1, max_size=12).filter(lambda f: f != "type"),
+    value=json_values,
+)
+def test_arbitrary_extra_fields_are_named(
+    peers: dict[str, Peer], role: str, kind: str, field: str, value: Any
+) -> None:
     fields = M._client_models()[kind].model_fields
     if field in fields:
         return  # an arbitrary value for a real field: test_wrong_types_are_named covers them
@@ -98,8 +101,9 @@ def test_arbitrary_extra_fields_are_named(peers: dict[str, Peer], role: str, kin
     assert len(errors) == 1
     if kind in M.PERMISSIONS[role]:
         # the first problem pydantic reports: a missing field or the extra one, named
-        assert errors[0].startswith(f"{kind}: '") and ("extra" in errors[0]
-                                                      or "required" in errors[0]), errors[0]
+        assert errors[0].startswith(f"{kind}: '") and (
+            "extra" in errors[0] or "required" in errors[0]
+        ), errors[0]
     else:
         assert f"may not send '{kind}'" in errors[0]
 
@@ -112,15 +116,31 @@ WRONG: dict[str, list[Any]] = {
     "str": [1, 2.5, False, None, ["press"], {"a": "b"}],
 }
 VALID: dict[str, dict[str, Any]] = {
-    "ping": {"id": 1, "client_t": 0.0}, "subscribe": {"state": True},
-    "resync": {"from_seq": 1}, "force": {"bell": 28, "action": "press", "force_n": 10.0},
-    "stroke": {"bell": 28, "peak_n": 10.0, "press_s": 0.1}, "note": {"key": 60, "velocity": 64},
-    "cue": {"kind": "tick", "bpm": 120.0}, "recording": {"action": "stop", "title": "x"},
+    "ping": {"id": 1, "client_t": 0.0},
+    "subscribe": {"state": True},
+    "resync": {"from_seq": 1},
+    "force": {"bell": 28, "action": "press", "force_n": 10.0},
+    "stroke": {"bell": 28, "peak_n": 10.0, "press_s": 0.1},
+    "note": {"key": 60, "velocity": 64},
+    "cue": {"kind": "tick", "bpm": 120.0},
+    "recording": {"action": "stop", "title": "x"},
 }
-FIELD_TYPES = {"id": "int", "client_t": "float", "state": "bool", "from_seq": "int",
-               "bell": "int", "action": "str", "force_n": "float", "peak_n": "float",
-               "press_s": "float", "key": "int", "velocity": "int", "kind": "str",
-               "bpm": "float", "title": "str"}
+FIELD_TYPES = {
+    "id": "int",
+    "client_t": "float",
+    "state": "bool",
+    "from_seq": "int",
+    "bell": "int",
+    "action": "str",
+    "force_n": "float",
+    "peak_n": "float",
+    "press_s": "float",
+    "key": "int",
+    "velocity": "int",
+    "kind": "str",
+    "bpm": "float",
+    "title": "str",
+}
 
 
 def _wrong_type_cases() -> list[tuple[str, str, Any]]:
@@ -143,7 +163,7 @@ def test_wrong_types_are_named(peers: dict[str, Peer], role: str) -> None:
     p = peers[role]
     mine = [c for c in WRONG_TYPE_CASES if c[0] in M.PERMISSIONS[role]]
     for i in range(0, len(mine), 20):  # in batches well under the rate limit's burst
-        chunk = mine[i:i + 20]
+        chunk = mine[i : i + 20]
         texts = [json.dumps({"type": k, **VALID[k], name: bad}) for k, name, bad in chunk]
         errors = _errors(p, texts)
         assert len(errors) == len(chunk)
@@ -166,14 +186,18 @@ def _padded(total_bytes: int, char: str) -> str:
     return text
 
 
-@settings(max_examples=16, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(role=st.sampled_from(ROLES),
-       size=st.integers(M.MAX_MESSAGE_BYTES - 64, M.MAX_MESSAGE_BYTES + 64)
-       | st.sampled_from([M.MAX_MESSAGE_BYTES, M.MAX_MESSAGE_BYTES + 1, 500_000]),
-       char=st.sampled_from(["x", "é", "\u202e", "鐘", "\U0001f514"]))
-def test_messages_near_and_over_the_size_limit(peers: dict[str, Peer], role: str, size: int,
-                                               char: str) -> None:
+@settings(
+    max_examples=16, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    role=st.sampled_from(ROLES),
+    size=st.integers(M.MAX_MESSAGE_BYTES - 64, M.MAX_MESSAGE_BYTES + 64)
+    | st.sampled_from([M.MAX_MESSAGE_BYTES, M.MAX_MESSAGE_BYTES + 1, 500_000]),
+    char=st.sampled_from(["x", "é", "\u202e", "鐘", "\U0001f514"]),
+)
+def test_messages_near_and_over_the_size_limit(
+    peers: dict[str, Peer], role: str, size: int, char: str
+) -> None:
     errors = _errors(peers[role], [_padded(size, char)])
     if size <= M.MAX_MESSAGE_BYTES:  # parsed: the extra field is named
         assert errors == ["ping: 'pad' extra inputs are not permitted"]
@@ -181,8 +205,9 @@ def test_messages_near_and_over_the_size_limit(peers: dict[str, Peer], role: str
         assert errors == [f"message of {size} bytes exceeds {M.MAX_MESSAGE_BYTES}"]
 
 
-def test_a_frame_over_a_mebibyte_closes_that_connection_only(served: ServeProcess,
-                                                             peers: dict[str, Peer]) -> None:
+def test_a_frame_over_a_mebibyte_closes_that_connection_only(
+    served: ServeProcess, peers: dict[str, Peer]
+) -> None:
     big = Peer(served.ws_url("listener"), served.origin)
     try:
         big.wait_for("welcome")
@@ -204,16 +229,17 @@ HAND_BUILT: list[tuple[str, str]] = [
     (_deep("[", "]", 10_000), DEEP),
     ('{"a":' * 10_000 + "1" + "}" * 10_000, DEEP),
     ('{"type":"ping","id":' + _deep("[", "]", 5_000) + ',"client_t":0}', DEEP),
-    ('{"type":"ping","id":1,"client_t":0,"x":' + '{"a":' * 2_000 + "0" + "}" * 2_000 + "}",
-     DEEP),
+    ('{"type":"ping","id":1,"client_t":0,"x":' + '{"a":' * 2_000 + "0" + "}" * 2_000 + "}", DEEP),
     ('{"type":"ping","id":' + "9" * 5_000 + ',"client_t":0}', "not JSON: Exceeds the limit"),
     ('{"type":"ping","id":1,"client_t":1e400}', "ping: 'client_t' input should be a finite"),
     ('{"type":"ping","id":1e400,"client_t":0}', "ping: 'id' input should be a valid integer"),
     ('{"type":"ping","id":1,"client_t":-1e400}', "ping: 'client_t' input should be a finite"),
     ('{"type":"ping","id":1,"client_t":NaN}', "ping: 'client_t' input should be a finite"),
     ('{"type":"ping","id":1,"client_t":Infinity}', "ping: 'client_t' input should be a finite"),
-    ('{"type":"ping","id":' + str(10**300) + ',"client_t":0}',
-     "ping: 'id' input should be less than or equal to"),
+    (
+        '{"type":"ping","id":' + str(10**300) + ',"client_t":0}',
+        "ping: 'id' input should be less than or equal to",
+    ),
     ('{"type":"ping","id":-1,"client_t":0}', "ping: 'id' input should be greater than or equal"),
     ('{"type":"resync","from_seq":' + str(2**64) + "}", "resync: 'from_seq' input should be"),
     ('{"type":"\\ud800"}', "unknown message type '\\ud800'"),
@@ -254,8 +280,9 @@ def test_hand_built_nasties(peers: dict[str, Peer], role: str) -> None:
             assert errors == [] and [m["type"] for m in answered] == ["pong"], answered
 
 
-def test_unicode_titles_are_kept_and_the_room_plays_on(served: ServeProcess,
-                                                      peers: dict[str, Peer]) -> None:
+def test_unicode_titles_are_kept_and_the_room_plays_on(
+    served: ServeProcess, peers: dict[str, Peer]
+) -> None:
     performer, listener = peers["performer"], peers["listener"]
     title = "\u202e\u05e9\u05dc\u05d5\u05dd \u0000 <b>鐘</b> \U0001f514"
     performer.send({"type": "recording", "action": "start", "title": title})

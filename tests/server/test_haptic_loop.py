@@ -24,7 +24,6 @@ import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -32,22 +31,28 @@ import pytest
 import profiles
 from dynamics import analysis as A
 from hw_bridge.finger import Finger, Stroke, dump_script
+from hw_bridge.host import DeviceHost
 from hw_bridge.messages import Fault
-from server.device_host import DeviceHost
-from server.engine import Engine, EngineConfig
+from server.engine.core import Engine, EngineConfig
+from server.link.protocol import Strike
 
 BELLS = [28, 4, 55, 12]  # the device's batons 0..3 play these bells
-STROKES = [Stroke(0, 0.40, 12.0, 0.10), Stroke(1, 0.80, 80.0, 0.30),
-           Stroke(2, 1.50, 8.0, 0.08), Stroke(3, 1.90, 35.0, 0.15),
-           Stroke(0, 2.40, 20.0, 0.08)]
+STROKES = [
+    Stroke(0, 0.40, 12.0, 0.10),
+    Stroke(1, 0.80, 80.0, 0.30),
+    Stroke(2, 1.50, 8.0, 0.08),
+    Stroke(3, 1.90, 35.0, 0.15),
+    Stroke(0, 2.40, 20.0, 0.08),
+]
 
 
-def pure_first_strikes(params: np.ndarray, column: int, strokes: list[Stroke],
-                       duration_s: float) -> list[float]:
+def pure_first_strikes(
+    params: np.ndarray, column: int, strokes: list[Stroke], duration_s: float
+) -> list[float]:
     """The model alone, driven tick by tick by the finger's force on one baton."""
     finger = Finger(strokes)
     baton = strokes[0].baton
-    action = A.at_rest(np.ascontiguousarray(params[:, column:column + 1]))
+    action = A.at_rest(np.ascontiguousarray(params[:, column : column + 1]))
     velocities = []
     for k in range(int(duration_s / A.TICK_S)):
         action.press(finger.force_n(baton, (k + 0.5) * A.TICK_S))
@@ -60,13 +65,14 @@ class Loop:
     engine: Engine
     host: DeviceHost
     device: subprocess.Popen[str]
-    strikes: list[dict[str, Any]]
+    strikes: list[Strike]
     thread: threading.Thread
 
 
 @contextlib.contextmanager
-def running_loop(canberra: profiles.Instrument, tmp_path: Path,
-                 lockstep: bool = False) -> Iterator[Loop]:
+def running_loop(
+    canberra: profiles.Instrument, tmp_path: Path, lockstep: bool = False
+) -> Iterator[Loop]:
     """The simulated actuator in its own process (as a device is its own machine), over UDP.
     The engine is warm before the device starts, whose finger begins 0.4 s later (in lockstep,
     0.4 s of the device's time)."""
@@ -78,17 +84,36 @@ def running_loop(canberra: profiles.Instrument, tmp_path: Path,
         port = s.getsockname()[1]
     # (in lockstep: the engine waits up to a second for each answer, the device's watchdog a
     # second of its own time)
-    host = DeviceHost(f"udp://127.0.0.1:{port}", list(range(len(BELLS))), limits,
-                      watchdog_ms=1000 if lockstep else 5, lockstep_s=1.0 if lockstep else 0.0)
+    host = DeviceHost(
+        f"udp://127.0.0.1:{port}",
+        list(range(len(BELLS))),
+        limits,
+        watchdog_ms=1000 if lockstep else 5,
+        lockstep_s=1.0 if lockstep else 0.0,
+    )
     engine = Engine(canberra, EngineConfig(realtime=False), device=host, device_bells=BELLS)
-    strikes: list[dict[str, Any]] = []
+    strikes: list[Strike] = []
     engine.strike_listeners.append(strikes.append)
     engine.warm_up()
     device = subprocess.Popen(
-        [sys.executable, "-m", "server.cli", "device-sim", "--udp", str(port), "--batons",
-         str(len(BELLS)), "--script", str(script), "--seconds", "60",
-         *(["--lockstep"] if lockstep else [])],
-        stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "device-sim",
+            "--udp",
+            str(port),
+            "--batons",
+            str(len(BELLS)),
+            "--script",
+            str(script),
+            "--seconds",
+            "60",
+            *(["--lockstep"] if lockstep else []),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert device.stdout is not None
     lines = [device.stdout.readline().strip() for _ in range(4 if lockstep else 3)]
     assert lines[0] == f"udp: 127.0.0.1:{port}" and lines[-1] == "ready", lines
@@ -119,14 +144,17 @@ def disagreements(loop: Loop, canberra: profiles.Instrument, rel: float) -> list
         played = [s["velocity_m_s"] for s in loop.strikes if s["bell"] == bell]
         # within rel, or 1 mm/s for a clapper's soft rebound (the calibrated action bounces:
         # a 0.02 m/s touch moves by a few tenths of a mm/s with the device's force estimate)
-        if len(played) != len(pure) or any(got != pytest.approx(want, rel=rel, abs=1e-3)
-                                           for got, want in zip(played, pure, strict=True)):
+        if len(played) != len(pure) or any(
+            got != pytest.approx(want, rel=rel, abs=1e-3)
+            for got, want in zip(played, pure, strict=True)
+        ):
             out.append(f"bell {bell}: played {played}, the model {pure}")
     return out
 
 
-def test_in_lockstep_the_strikes_agree_with_pure_simulation(canberra: profiles.Instrument,
-                                                            tmp_path: Path) -> None:
+def test_in_lockstep_the_strikes_agree_with_pure_simulation(
+    canberra: profiles.Instrument, tmp_path: Path
+) -> None:
     with running_loop(canberra, tmp_path, lockstep=True) as loop:
         loop.thread.join(60.0)
         assert not loop.thread.is_alive()
@@ -136,14 +164,14 @@ def test_in_lockstep_the_strikes_agree_with_pure_simulation(canberra: profiles.I
     assert not wrong, (wrong, health)
     # every tick read the device's answer to the tick before (but those before the device was
     # first heard, a few ms): none lost, none late, no gap
-    assert summary is not None and health["states"] >= 0.99 * (summary.ticks
-                                                                + summary.missed_ticks)
+    assert summary is not None and health["states"] >= 0.99 * (summary.ticks + summary.missed_ticks)
     assert health["lost_states"] == 0 and health["late_states"] == 0
     assert health["stale_events"] == 0 and not health["stale"] and health["faults"] == 0
 
 
 def test_in_real_time_the_loop_keeps_time_and_counts_what_disturbs_it(
-        canberra: profiles.Instrument, tmp_path: Path) -> None:
+    canberra: profiles.Instrument, tmp_path: Path
+) -> None:
     with running_loop(canberra, tmp_path) as loop:
         loop.thread.join(10.0)
         assert not loop.thread.is_alive()

@@ -15,7 +15,7 @@ from typing import Any
 import httpx
 import pytest
 
-from server import messages as M
+from server.app import messages as M
 
 from .inprocess import Site, engine_strike, serve
 from .wsclient import Peer
@@ -64,6 +64,7 @@ def _nth_strikes(p: Peer, n: int) -> dict[str, Any]:
 
 # -- 1. resync -------------------------------------------------------------------------------
 
+
 def test_resync_answers_in_pages_continued_by_seq(site: Site) -> None:
     listener = site.peer("listener")
     try:
@@ -109,16 +110,19 @@ def test_a_resync_costs_its_sender_by_the_strikes_it_returns(site: Site) -> None
 
 # -- 2, 3. invites are bound to the room instance; revocation stays in its room ------------------
 
+
 def test_a_recreated_room_refuses_the_old_invites(site: Site) -> None:
     with httpx.Client(base_url=site.base_url, timeout=30.0) as http:
         editor = bearer(site.token("editor"))
-        made = http.post("/api/rooms", json={"id": "lesson-2", "profile": "canberra"},
-                         headers=editor)
+        made = http.post(
+            "/api/rooms", json={"id": "lesson-2", "profile": "canberra"}, headers=editor
+        )
         assert made.status_code == 201, made.text
         old = {role: link.split("token=")[1] for role, link in made.json()["invites"].items()}
         assert http.delete("/api/rooms/lesson-2", headers=bearer(old["editor"])).status_code == 204
-        again = http.post("/api/rooms", json={"id": "lesson-2", "profile": "canberra"},
-                          headers=editor)
+        again = http.post(
+            "/api/rooms", json={"id": "lesson-2", "profile": "canberra"}, headers=editor
+        )
         assert again.status_code == 201, again.text
         new = {role: link.split("token=")[1] for role, link in again.json()["invites"].items()}
         for verb in ("get", "delete"):
@@ -133,14 +137,20 @@ def test_a_recreated_room_refuses_the_old_invites(site: Site) -> None:
 
 def test_a_rooms_route_revokes_only_that_rooms_invites(site: Site) -> None:
     with httpx.Client(base_url=site.base_url, timeout=30.0) as http:
-        made = http.post("/api/rooms", json={"id": "lesson-3", "profile": "canberra"},
-                         headers=bearer(site.token("editor")))
+        made = http.post(
+            "/api/rooms",
+            json={"id": "lesson-3", "profile": "canberra"},
+            headers=bearer(site.token("editor")),
+        )
         assert made.status_code == 201, made.text
         lesson_editor = made.json()["invites"]["editor"].split("token=")[1]
         victim = site.token("listener")  # of room main
         victim_id = site.authority.claims(victim).token_id  # readable by anyone holding it
-        r = http.post("/api/rooms/lesson-3/invites/revoke", json={"id": victim_id},
-                      headers=bearer(lesson_editor))
+        r = http.post(
+            "/api/rooms/lesson-3/invites/revoke",
+            json={"id": victim_id},
+            headers=bearer(lesson_editor),
+        )
         assert r.status_code == 200 and r.json()["room"] == "lesson-3", r.text
         assert http.get("/api/rooms/main", headers=bearer(victim)).status_code == 200
         still = site.peer("listener", token=victim)
@@ -149,14 +159,18 @@ def test_a_rooms_route_revokes_only_that_rooms_invites(site: Site) -> None:
         finally:
             still.close()
         # main's own route does revoke it
-        r = http.post("/api/rooms/main/invites/revoke", json={"id": victim_id},
-                      headers=bearer(site.token("editor")))
+        r = http.post(
+            "/api/rooms/main/invites/revoke",
+            json={"id": victim_id},
+            headers=bearer(site.token("editor")),
+        )
         assert r.status_code == 200, r.text
         assert http.get("/api/rooms/main", headers=bearer(victim)).status_code == 401
         assert http.delete("/api/rooms/lesson-3", headers=bearer(lesson_editor)).status_code == 204
 
 
 # -- 4. an open connection ends with its token ---------------------------------------------------
+
 
 def test_an_open_connection_is_closed_when_its_token_expires(site: Site) -> None:
     short = site.token("performer", ttl_s=2.0)
@@ -172,7 +186,7 @@ def test_an_open_connection_is_closed_when_its_token_expires(site: Site) -> None
 
 # -- 5. one rule for every flood -----------------------------------------------------------------
 
-FLOODS = {
+FLOODS: dict[str, str | bytes] = {
     "pings": json.dumps({"type": "ping", "id": 1, "client_t": 0.0}),
     "forbidden": json.dumps({"type": "force", "bell": 1, "action": "press", "force_n": 5.0}),
     "binary": b"\x00" * 16,
@@ -196,8 +210,7 @@ def test_a_sustained_flood_of_any_kind_is_closed(site: Site, kind: str) -> None:
                 break
             time.sleep(0.001)  # the load's pace, not a wait for anything
         assert flood.closed.wait(30.0), f"a flood of {kind} was never closed"
-        assert flood.close_code == M.CLOSE_CODES["flooding"], (flood.close_code,
-                                                               flood.close_reason)
+        assert flood.close_code == M.CLOSE_CODES["flooding"], (flood.close_code, flood.close_reason)
         # at most one rate-limit error a second came back, not one per message
         assert len([m for m in flood.of("error") if "rate limit" in m["message"]]) <= 30
         other.round_trip()
@@ -221,29 +234,35 @@ def test_a_burst_within_the_limit_is_answered_whole(site: Site) -> None:
 
 # -- 7, the documents: no caching of invites, one refusal shape ----------------------------------
 
+
 def test_answers_carrying_invites_are_not_cached(site: Site) -> None:
     with httpx.Client(base_url=site.base_url, timeout=30.0) as http:
         editor = bearer(site.token("editor"))
         r = http.get("/api/rooms/main/invites/listener", headers=editor)
         assert r.status_code == 200 and r.headers["cache-control"] == "no-store"
-        r = http.post("/api/rooms", json={"id": "lesson-4", "profile": "canberra"},
-                      headers=editor)
+        r = http.post("/api/rooms", json={"id": "lesson-4", "profile": "canberra"}, headers=editor)
         assert r.status_code == 201 and r.headers["cache-control"] == "no-store"
         own = bearer(r.json()["invites"]["editor"].split("token=")[1])
         assert http.delete("/api/rooms/lesson-4", headers=own).status_code == 204
 
 
-@pytest.mark.parametrize("method,path,body", [
-    ("GET", "/api/recordings/abc", None),  # a path parameter
-    ("POST", "/api/rooms", b'{"id": "Not A Room", "profile": "canberra"}'),  # a body field
-    ("POST", "/api/rooms", b'{"id": "ok"}'),  # a missing body field
-    ("POST", "/api/rooms", b'{"id": '),  # not JSON
-])
-def test_every_refusal_is_one_shape(site: Site, method: str, path: str,
-                                    body: bytes | None) -> None:
+@pytest.mark.parametrize(
+    "method,path,body",
+    [
+        ("GET", "/api/recordings/abc", None),  # a path parameter
+        ("POST", "/api/rooms", b'{"id": "Not A Room", "profile": "canberra"}'),  # a body field
+        ("POST", "/api/rooms", b'{"id": "ok"}'),  # a missing body field
+        ("POST", "/api/rooms", b'{"id": '),  # not JSON
+    ],
+)
+def test_every_refusal_is_one_shape(site: Site, method: str, path: str, body: bytes | None) -> None:
     with httpx.Client(base_url=site.base_url, timeout=30.0) as http:
-        r = http.request(method, path, content=body, headers={
-            **bearer(site.token("editor")), "Content-Type": "application/json"})
+        r = http.request(
+            method,
+            path,
+            content=body,
+            headers={**bearer(site.token("editor")), "Content-Type": "application/json"},
+        )
     assert r.status_code == 422, r.text
     doc = r.json()
     assert isinstance(doc["detail"], str) and doc["detail"], doc

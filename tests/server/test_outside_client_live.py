@@ -5,17 +5,15 @@ old invites, and no revocation across rooms."""
 
 from __future__ import annotations
 
+import functools
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import httpx
-import pytest
 
-from server.auth import Authority
-from server.serve_process import ServeProcess
+from server.app.auth import Authority
+from server.tools.serve_process import ServeProcess
 
-from .test_serve import SECRET
+from .serving import SECRET
 from .wsclient import Peer
 
 ROOM_STRIKES = 3000
@@ -32,20 +30,16 @@ def round_trips(p: Peer, n: int) -> list[float]:
     return trips
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
-    data: Path = tmp_path_factory.mktemp("outside-live")
-    with ServeProcess(data, "--no-realtime", "--no-viser", secret=SECRET) as s:
-        yield s
-    assert not [line for line in s.stderr_lines if "Traceback" in line], s.stderr_lines[-40:]
-
-
 def bearer(token: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
 
 
 def token_of(link: str) -> str:
     return link.split("token=")[1]
+
+
+def heard_at_least(audience: Peer, n: int) -> bool:
+    return len(audience.of("strike")) >= n
 
 
 def chords(performers: list[Peer], audience: Peer, until: int) -> None:
@@ -59,7 +53,7 @@ def chords(performers: list[Peer], audience: Peer, until: int) -> None:
             return
         for k in keys:
             performers[i % len(performers)].send({"type": "note", "key": k, "velocity": 127})
-        audience.wait(lambda h=heard: len(audience.of("strike")) >= h + len(keys) - 5, 10.0)
+        audience.wait(functools.partial(heard_at_least, audience, heard + len(keys) - 5), 10.0)
     raise AssertionError(f"the room reached only {len(audience.of('strike'))} strikes")
 
 
@@ -91,12 +85,15 @@ def test_a_resync_flood_costs_the_room_nothing(served: ServeProcess) -> None:
         seqs = [m["seq"] for m in audience.of("strike")]
         first = seqs[0]
         assert seqs == list(range(first, first + len(seqs))), "the audience lost strikes"
-        room = httpx.get(f"{served.base_url}/api/rooms/main",
-                         headers=bearer(served.token("listener"))).json()
+        room = httpx.get(
+            f"{served.base_url}/api/rooms/main", headers=bearer(served.token("listener"))
+        ).json()
         assert audience.wait(lambda: audience.of("strike")[-1]["seq"] == room["strikes"], 10.0)
-        print(f"resync flood on {room['strikes']} strikes: teacher ping max "
-              f"{max(trips) * 1e3:.1f} ms over {len(trips)} round trips (before the flood: "
-              f"{max(quiet) * 1e3:.1f} ms)")
+        print(
+            f"resync flood on {room['strikes']} strikes: teacher ping max "
+            f"{max(trips) * 1e3:.1f} ms over {len(trips)} round trips (before the flood: "
+            f"{max(quiet) * 1e3:.1f} ms)"
+        )
     finally:
         for p in everyone:
             p.close()
@@ -105,18 +102,19 @@ def test_a_resync_flood_costs_the_room_nothing(served: ServeProcess) -> None:
 def test_a_recreated_room_refuses_the_old_invites(served: ServeProcess) -> None:
     editor = bearer(served.token("editor"))
     with httpx.Client(base_url=served.base_url, timeout=60.0) as http:
-        made = http.post("/api/rooms", json={"id": "lesson-2", "profile": "canberra"},
-                         headers=editor)
+        made = http.post(
+            "/api/rooms", json={"id": "lesson-2", "profile": "canberra"}, headers=editor
+        )
         assert made.status_code == 201, made.text
         old = {r: token_of(link) for r, link in made.json()["invites"].items()}
         assert http.delete("/api/rooms/lesson-2", headers=bearer(old["editor"])).status_code == 204
-        again = http.post("/api/rooms", json={"id": "lesson-2", "profile": "canberra"},
-                          headers=editor)
+        again = http.post(
+            "/api/rooms", json={"id": "lesson-2", "profile": "canberra"}, headers=editor
+        )
         assert again.status_code == 201, again.text
         new = {r: token_of(link) for r, link in again.json()["invites"].items()}
         assert http.get("/api/rooms/lesson-2", headers=bearer(old["editor"])).status_code == 401
-        assert http.delete("/api/rooms/lesson-2",
-                           headers=bearer(old["editor"])).status_code == 401
+        assert http.delete("/api/rooms/lesson-2", headers=bearer(old["editor"])).status_code == 401
         host = served.base_url.removeprefix("http://")
         stale = Peer(f"ws://{host}/ws/lesson-2?token={old['listener']}", served.origin)
         assert stale.wait_closed(10.0) == 4401
@@ -125,14 +123,18 @@ def test_a_recreated_room_refuses_the_old_invites(served: ServeProcess) -> None:
 
 def test_no_revocation_across_rooms(served: ServeProcess) -> None:
     with httpx.Client(base_url=served.base_url, timeout=60.0) as http:
-        made = http.post("/api/rooms", json={"id": "lesson-3", "profile": "canberra"},
-                         headers=bearer(served.token("editor")))
+        made = http.post(
+            "/api/rooms",
+            json={"id": "lesson-3", "profile": "canberra"},
+            headers=bearer(served.token("editor")),
+        )
         assert made.status_code == 201, made.text
         other_editor = bearer(token_of(made.json()["invites"]["editor"]))
         victim = served.token("listener")  # main's (its id is in its payload, unencrypted)
         victim_id = Authority(SECRET, 60).claims(victim).token_id
-        r = http.post("/api/rooms/lesson-3/invites/revoke", json={"id": victim_id},
-                      headers=other_editor)
+        r = http.post(
+            "/api/rooms/lesson-3/invites/revoke", json={"id": victim_id}, headers=other_editor
+        )
         assert r.status_code == 200, r.text
         assert http.get("/api/rooms/main", headers=bearer(victim)).status_code == 200
         listener = Peer(served.ws_url("listener"), served.origin)

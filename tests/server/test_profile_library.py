@@ -12,7 +12,7 @@ import pytest
 
 import profiles
 from profiles import ProfileError
-from server.profile_library import (
+from server.app.profile_library import (
     ProfileConflict,
     ProfileLibrary,
     ProfileNotFound,
@@ -91,8 +91,26 @@ def test_valid_names(name: str) -> None:
     assert valid_name(name)
 
 
-@pytest.mark.parametrize("name", ["", "A", "a/b", "../x", ".x", "-x", "a.b", "a b", "con", "nul",
-                                  "com1", "lpt9", "schema", "x" * 65, "é"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "",
+        "A",
+        "a/b",
+        "../x",
+        ".x",
+        "-x",
+        "a.b",
+        "a b",
+        "con",
+        "nul",
+        "com1",
+        "lpt9",
+        "schema",
+        "x" * 65,
+        "é",
+    ],
+)
 def test_invalid_names(name: str) -> None:
     assert not valid_name(name)
 
@@ -107,7 +125,8 @@ def test_fork_copies_under_the_new_id(library: ProfileLibrary) -> None:
     assert json.loads(path.read_text(encoding="utf-8")) == doc
     source = library.get("canberra")
     assert {k: v for k, v in doc.items() if k not in ("id", "name")} == {
-        k: v for k, v in source.items() if k not in ("id", "name")}
+        k: v for k, v in source.items() if k not in ("id", "name")
+    }
     entry = {e["id"]: e for e in library.list()}["practice"]
     assert entry["shipped"] is False and entry["versions"] == 0 and entry["bells"] == 55
     assert library.instrument("practice").id == "practice"
@@ -156,7 +175,9 @@ def test_update_keeps_each_earlier_version(mine: ProfileLibrary) -> None:
     assert mine.version("mine", 1) == first and mine.version("mine", 2) == second
     assert mine.get("mine") == third
     assert sorted(p.name for p in (mine.root / "versions" / "mine").iterdir()) == [
-        "0001.json", "0002.json"]
+        "0001.json",
+        "0002.json",
+    ]
     assert {e["id"]: e for e in mine.list()}["mine"]["versions"] == 2
     assert not [p for p in mine.data_dir.rglob(".*")]  # no temporary files left behind
 
@@ -217,16 +238,20 @@ def test_patch_with_a_list_replaces_the_bells(mine: ProfileLibrary) -> None:
     assert [b.bell for b in mine.instrument("mine").bells] == [1, 2, 3]
 
 
-@pytest.mark.parametrize("changes, match", [
-    ({"bells": {"99": {"spring": {"preload_n": 1.0}}}}, "no bell 99"),
-    ({"bells": {"5": {"bell": 6}}}, "cannot renumber"),
-    ({"bells": {"5": 3}}, "bell 5: entry"),
-    ({"keyboard": {"transposition_semitones": 99}}, "keyboard.transposition_semitones"),
-    ({"id": "other"}, "id"),
-    ({"name": None}, "name"),
-])
-def test_patch_refusals_write_nothing(mine: ProfileLibrary, changes: dict[str, Any],
-                                      match: str) -> None:
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"bells": {"99": {"spring": {"preload_n": 1.0}}}}, "no bell 99"),
+        ({"bells": {"5": {"bell": 6}}}, "cannot renumber"),
+        ({"bells": {"5": 3}}, "bell 5: entry"),
+        ({"keyboard": {"transposition_semitones": 99}}, "keyboard.transposition_semitones"),
+        ({"id": "other"}, "id"),
+        ({"name": None}, "name"),
+    ],
+)
+def test_patch_refusals_write_nothing(
+    mine: ProfileLibrary, changes: dict[str, Any], match: str
+) -> None:
     before = tree(mine.data_dir)
     with pytest.raises(ProfileError, match=match):
         mine.patch("mine", changes)
@@ -279,8 +304,9 @@ def test_an_unreadable_file_is_listed_with_its_error(library: ProfileLibrary) ->
         library.get("broken")
 
 
-def test_a_failed_write_leaves_the_profile(mine: ProfileLibrary,
-                                           monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_failed_write_leaves_the_profile(
+    mine: ProfileLibrary, monkeypatch: pytest.MonkeyPatch
+) -> None:
     path = mine.root / "mine.json"
     old = path.read_bytes()
 

@@ -14,16 +14,16 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
 import profiles
-from server.api_recordings import _forces
-from server.link_protocol import StateFrame
-from server.recordings import RecordingError, RecordingStore
-from server.rooms import Room
+from server.app.api_recordings import _forces
+from server.app.recordings import RecordingError, RecordingStore
+from server.app.rooms import Room
+from server.link import protocol as link
+from server.link.protocol import StateFrame, Strike
 
 PROFILE = {"id": "canberra", "name": "test", "bells": [{"bell": 1, "note": "F#3"}]}
 
@@ -35,10 +35,16 @@ def store(tmp_path: Path) -> Iterator[RecordingStore]:
     s.close()
 
 
-def strike(seq: int, bell: int = 4, t: float | None = None) -> dict[str, Any]:
-    return {"type": "strike", "seq": seq, "bell": bell, "t": 10.0 + 0.1 * seq if t is None else t,
-            "velocity_m_s": 0.1 * seq, "contact_s": 0.0009, "still_moving": seq % 2 == 0,
-            "resting": seq % 3 == 0}
+def strike(seq: int, bell: int = 4, t: float | None = None) -> Strike:
+    return Strike(
+        seq=seq,
+        bell=bell,
+        t=10.0 + 0.1 * seq if t is None else t,
+        velocity_m_s=0.1 * seq,
+        contact_s=0.0009,
+        still_moving=seq % 2 == 0,
+        resting=seq % 3 == 0,
+    )
 
 
 def frame(seq: int, t: float, n: int = 5) -> StateFrame:
@@ -54,8 +60,9 @@ def test_round_trip(store: RecordingStore) -> None:
     for s in sent:
         store.add_strike(rid, s)
     store.add_strike(rid, sent[4])  # an engine resend: kept once
-    store.add_input(rid, 10.05, "force", {"type": "force", "bell": 4, "action": "press",
-                                          "force_n": 3.5})
+    store.add_input(
+        rid, 10.05, "force", {"type": "force", "bell": 4, "action": "press", "force_n": 3.5}
+    )
     store.add_input(rid, 10.5, "cue", {"type": "cue", "kind": "tick"})
     for k in range(30):
         store.add_state(rid, frame(k, 10.0 + k / 10))
@@ -63,9 +70,13 @@ def test_round_trip(store: RecordingStore) -> None:
     store.flush()
     assert store.strikes(rid) == sent
     assert store.inputs(rid) == [
-        {"t": 10.05, "kind": "force",
-         "msg": {"type": "force", "bell": 4, "action": "press", "force_n": 3.5}},
-        {"t": 10.5, "kind": "cue", "msg": {"type": "cue", "kind": "tick"}}]
+        {
+            "t": 10.05,
+            "kind": "force",
+            "msg": {"type": "force", "bell": 4, "action": "press", "force_n": 3.5},
+        },
+        {"t": 10.5, "kind": "cue", "msg": {"type": "cue", "kind": "tick"}},
+    ]
     times, angles = store.trace(rid)
     assert times.tolist() == [10.0 + k / 10 for k in range(30)]
     assert angles.shape == (30, 5)
@@ -115,10 +126,14 @@ def test_a_version_1_database_opens_and_reads_with_no_forces(tmp_path: Path) -> 
     old = [np.array([0.1, 0.2, 0.3]), np.array([0.15, 0.25, 0.35])]
     with sqlite3.connect(path) as con:
         con.executescript(_SCHEMA_V1)
-        con.execute("INSERT INTO recordings VALUES (3, 'hall', 'canberra', '{}', NULL, 1.0, "
-                    "'performer', 5.0, 2.0, 'stopped', 0, 5.1)")
-        con.executemany("INSERT INTO trace VALUES (3, ?, 3, ?)",
-                        [(5.0 + 0.05 * k, a.astype("<f4").tobytes()) for k, a in enumerate(old)])
+        con.execute(
+            "INSERT INTO recordings VALUES (3, 'hall', 'canberra', '{}', NULL, 1.0, "
+            "'performer', 5.0, 2.0, 'stopped', 0, 5.1)"
+        )
+        con.executemany(
+            "INSERT INTO trace VALUES (3, ?, 3, ?)",
+            [(5.0 + 0.05 * k, a.astype("<f4").tobytes()) for k, a in enumerate(old)],
+        )
     con.close()
     store = RecordingStore(path)
     try:
@@ -142,7 +157,12 @@ def test_a_version_1_database_opens_and_reads_with_no_forces(tmp_path: Path) -> 
     with sqlite3.connect(path) as con:
         assert con.execute("PRAGMA user_version").fetchone() == (2,)
         assert [r[1] for r in con.execute("PRAGMA table_info(trace)")] == [
-            "recording_id", "t", "n", "baton", "force"]
+            "recording_id",
+            "t",
+            "n",
+            "baton",
+            "force",
+        ]
     con.close()
     again = RecordingStore(path)  # a second open finds the column there
     assert [r["id"] for r in again.list()] == [3, 4]
@@ -158,22 +178,21 @@ def test_forces_as_json() -> None:
 
 def test_engine_beats_are_recorded_as_inputs(tmp_path: Path) -> None:
     store = RecordingStore(tmp_path / "b.db")
-    room = Room("hall", profiles.load("canberra"), tmp_path, recordings=store,
-                spawn_engine=False)
+    room = Room("hall", profiles.load("canberra"), tmp_path, recordings=store, spawn_engine=False)
     try:
-        room._on_message({"type": "cue", "t": 1.0}, 0.0)  # not recording: not kept
+        room._on_message(link.CueEvent(t=1.0), 0.0)  # not recording: not kept
         assert room.start_recording("teacher") is None
         assert room.recording is not None
         rid = room.recording["id"]
         for t in (12.5, 13.0, 13.5):
-            room._on_message({"type": "cue", "t": t}, 0.0)
-        room._on_message({"type": "cue"}, 0.0)  # no engine time: not a beat to time against
-        room._on_message({"type": "fault", "t": 13.6, "faults": 1}, 0.0)
+            room._on_message(link.CueEvent(t=t), 0.0)
+        room._on_message(link.Fault(t=13.6, raised=["TIMER"], cleared=[]), 0.0)
         assert room.stop_recording("teacher") is None
-        room._on_message({"type": "cue", "t": 14.0}, 0.0)
+        room._on_message(link.CueEvent(t=14.0), 0.0)
         store.flush()
-        assert store.inputs(rid) == [{"t": t, "kind": "beat", "msg": {"type": "cue", "t": t}}
-                                     for t in (12.5, 13.0, 13.5)]
+        assert store.inputs(rid) == [
+            {"t": t, "kind": "beat", "msg": {"type": "cue", "t": t}} for t in (12.5, 13.0, 13.5)
+        ]
         assert store.get(rid)["duration_s"] == pytest.approx(13.5)  # t0 0: no clock yet
     finally:
         store.close()
@@ -183,8 +202,7 @@ def test_a_recording_starts_at_the_latest_frame_not_ahead_of_it(tmp_path: Path) 
     """The clock's estimate of the engine's present runs ahead of the frames by the link's lag:
     a recording started at it would begin after frames and strikes still arriving."""
     store = RecordingStore(tmp_path / "s.db")
-    room = Room("hall", profiles.load("canberra"), tmp_path, recordings=store,
-                spawn_engine=False)
+    room = Room("hall", profiles.load("canberra"), tmp_path, recordings=store, spawn_engine=False)
     n = len(room.instrument.bells)
 
     def frame(t: float) -> StateFrame:
@@ -197,8 +215,18 @@ def test_a_recording_starts_at_the_latest_frame_not_ahead_of_it(tmp_path: Path) 
         room._on_state(frame(49.5), 0.0)  # ... the latest frame 0.5 s behind it
         assert room.start_recording("teacher") is None
         rid = room.recording["id"]  # type: ignore[index]
-        room._on_strike({"bell": 3, "t": 49.6, "velocity_m_s": 0.5, "seq": 1, "contact_s": 0.001,
-                        "still_moving": False, "resting": False}, 0.0)
+        room._on_strike(
+            link.Strike(
+                bell=3,
+                t=49.6,
+                velocity_m_s=0.5,
+                seq=1,
+                contact_s=0.001,
+                still_moving=False,
+                resting=False,
+            ),
+            0.0,
+        )
         room._on_state(frame(49.7), 0.0)
         assert room.stop_recording("teacher") is None
         store.flush()
@@ -209,7 +237,12 @@ def test_a_recording_starts_at_the_latest_frame_not_ahead_of_it(tmp_path: Path) 
         assert t.min() >= rec["t0"] and rec["duration_s"] == pytest.approx(0.2)
 
         async def a_new_engine() -> None:  # its own time base
-            room._on_connected({"type": "hello"})
+            room._on_connected(
+                link.Hello(
+                    version=1, token="t", engine="another run", profile="canberra", bells=[1]
+                )
+            )
+
         asyncio.run(a_new_engine())
         assert room.latest_frame_t is None
     finally:
@@ -295,8 +328,7 @@ def test_left_recording_becomes_interrupted_and_ids_are_not_reused(tmp_path: Pat
     with sqlite3.connect(path) as con:
         assert con.execute("SELECT status FROM recordings").fetchall() == [("recording",)]
     again = RecordingStore(path)
-    assert [(r["id"], r["status"], r["strikes"]) for r in again.list()] == [
-        (b, "interrupted", 1)]
+    assert [(r["id"], r["status"], r["strikes"]) for r in again.list()] == [(b, "interrupted", 1)]
     assert again.strikes(b) == [strike(1)]
     c = again.start("hall", "canberra", PROFILE, "performer", t0=0.0)
     assert c > b > a
@@ -309,7 +341,7 @@ def test_left_recording_becomes_interrupted_and_ids_are_not_reused(tmp_path: Pat
 
 _CHILD = r"""
 import sys, time
-from server.recordings import RecordingError, RecordingStore
+from server.app.recordings import RecordingError, RecordingStore
 store = RecordingStore(sys.argv[1], commit_interval_s=0.2)
 rid = store.start("hall", "canberra", {"id": "canberra"}, "performer", t0=0.0)
 print("id", rid, flush=True)
@@ -327,8 +359,9 @@ while True:
 
 def test_sigkill_loses_at_most_half_a_second(tmp_path: Path) -> None:
     path = tmp_path / "k.db"
-    child = subprocess.Popen([sys.executable, "-c", _CHILD, str(path)],
-                             stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        [sys.executable, "-c", _CHILD, str(path)], stdout=subprocess.PIPE, text=True
+    )
     assert child.stdout is not None
     handed: dict[int, float] = {}
     try:
@@ -420,7 +453,7 @@ def test_a_failed_write_is_reported(store: RecordingStore) -> None:
 
 
 def test_a_bell_a_frame_lacks_is_null_not_a_failure() -> None:
-    from server.api_recordings import _nulls
+    from server.app.api_recordings import _nulls
 
     nan = float("nan")
     assert _nulls(np.array([[0.1, nan]], dtype=np.float32)) == [[pytest.approx(0.1), None]]

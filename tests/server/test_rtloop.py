@@ -11,7 +11,7 @@ from collections.abc import Callable
 import numpy as np
 import pytest
 
-from server.rtloop import FixedRateLoop, TickStats, _hist_percentiles
+from server.engine.rtloop import FixedRateLoop, TickStats, _hist_percentiles
 
 
 def test_runs_for_its_duration_and_catches_up_missed_ticks() -> None:
@@ -36,10 +36,12 @@ def test_runs_for_its_duration_and_catches_up_missed_ticks() -> None:
 
 
 def test_the_scheduler_is_unknown_until_the_loop_has_asked_for_it(
-        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """``sched`` is None before ``run`` (not a guess of "other"), then what the request got,
     from the first tick on."""
-    from server import rtloop
+    from server.engine import rtloop
+
     monkeypatch.setattr(rtloop, "request_fifo", lambda: "fifo")  # as granted, without RT
     monkeypatch.setattr(rtloop, "drop_fifo", lambda: None)
     loop = FixedRateLoop(1e-3, realtime=True)
@@ -53,8 +55,12 @@ def test_the_scheduler_is_unknown_until_the_loop_has_asked_for_it(
 
     summary = loop.run(tick, stop)
     assert seen == ["fifo"] and summary.sched == "fifo" and loop.sched == "fifo"
-    assert FixedRateLoop(1e-3, realtime=False).run(lambda due: None, threading.Event(),
-                                                   duration_s=0.01).sched == "other"
+    assert (
+        FixedRateLoop(1e-3, realtime=False)
+        .run(lambda due: None, threading.Event(), duration_s=0.01)
+        .sched
+        == "other"
+    )
 
 
 def test_stop_ends_the_loop() -> None:
@@ -83,10 +89,13 @@ def test_overlapping_loops_leave_the_interpreter_as_they_found_it() -> None:
     def ticker(k: int) -> Callable[[int], None]:
         def tick(due: int) -> None:
             running[k].set()
+
         return tick
 
-    threads = [threading.Thread(target=FixedRateLoop(1e-3, realtime=False).run,
-                                args=(ticker(k), stops[k])) for k in (0, 1)]
+    threads = [
+        threading.Thread(target=FixedRateLoop(1e-3, realtime=False).run, args=(ticker(k), stops[k]))
+        for k in (0, 1)
+    ]
     threads[0].start()
     assert running[0].wait(10.0)
     threads[1].start()
@@ -96,7 +105,7 @@ def test_overlapping_loops_leave_the_interpreter_as_they_found_it() -> None:
     seen.append((sys.getswitchinterval(), gc.isenabled()))  # the second still runs
     stops[1].set()
     threads[1].join(10.0)
-    assert seen == [(pytest.approx(1e-4), False)]
+    assert len(seen) == 1 and seen[0][0] == pytest.approx(1e-4) and seen[0][1] is False
     assert (sys.getswitchinterval(), gc.isenabled(), gc.get_freeze_count()) == before
 
 

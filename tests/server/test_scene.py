@@ -20,14 +20,14 @@ from websockets.exceptions import ConnectionClosed
 from websockets.typing import Subprotocol
 
 import profiles
-from server.link_protocol import StateFrame
-from server.scene import (
+from server.app.scene import (
     FLASH_S,
     RoomScene,
     about_x,
     action_quaternions,
     layout,
 )
+from server.link.protocol import StateFrame
 
 VISER_SUBPROTOCOL = Subprotocol(f"viser-v{viser.__version__}")
 Message = dict[str, Any]
@@ -35,12 +35,12 @@ Message = dict[str, Any]
 
 # -- a viser protocol client (also used by test_viser_relay.py) --------------------------------
 
+
 def decode_viser(buf: bytes) -> list[Message]:
     """The messages of one server → client frame, arrays as numpy views."""
     size = int.from_bytes(buf[0:8], "little")
     compressed = int.from_bytes(buf[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(buf[16:16 + compressed],
-                                                    max_output_size=size)
+    inner = zstandard.ZstdDecompressor().decompress(buf[16 : 16 + compressed], max_output_size=size)
     data = msgspec.msgpack.decode(inner)
     offsets, at = [], 16 + compressed
     for length in data.get("binaryBufferLengths") or ():
@@ -68,10 +68,18 @@ def encode_viser(message: Message) -> bytes:
     return msgspec.msgpack.encode(message)
 
 
-CAMERA = {"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
-          "position": [0.0, -10.0, 5.0], "fov": 1.0, "near": 0.01, "far": 1000.0,
-          "image_height": 480, "image_width": 640, "look_at": [0.0, 0.0, 2.0],
-          "up_direction": [0.0, 0.0, 1.0]}
+CAMERA = {
+    "type": "ViewerCameraMessage",
+    "wxyz": [1.0, 0.0, 0.0, 0.0],
+    "position": [0.0, -10.0, 5.0],
+    "fov": 1.0,
+    "near": 0.01,
+    "far": 1000.0,
+    "image_height": 480,
+    "image_width": 640,
+    "look_at": [0.0, 0.0, 2.0],
+    "up_direction": [0.0, 0.0, 1.0],
+}
 
 
 class ViserClient:
@@ -104,17 +112,27 @@ def made(name: str) -> Callable[[Message], bool]:
 
 
 def scene_update(name: str, prop: str) -> Callable[[Message], bool]:
-    return lambda m: (m["type"] == "SceneNodeUpdateMessage" and m["name"] == name
-                      and prop in m["updates"])
+    return lambda m: (
+        m["type"] == "SceneNodeUpdateMessage" and m["name"] == name and prop in m["updates"]
+    )
 
 
-def frame(n: int, seq: int, baton: float = 0.0, crank: float = 0.0,
-          clapper: float = 0.0) -> StateFrame:
-    return StateFrame(seq, seq / 1000.0, np.full(n, baton), np.full(n, crank),
-                      np.full(n, clapper), np.zeros(n), np.zeros(n, np.uint8))
+def frame(
+    n: int, seq: int, baton: float = 0.0, crank: float = 0.0, clapper: float = 0.0
+) -> StateFrame:
+    return StateFrame(
+        seq,
+        seq / 1000.0,
+        np.full(n, baton),
+        np.full(n, crank),
+        np.full(n, clapper),
+        np.zeros(n),
+        np.zeros(n, np.uint8),
+    )
 
 
 # -- pure parts --------------------------------------------------------------------------------
+
 
 def test_about_x_matches_scipy() -> None:
     angles = np.random.default_rng(1).uniform(-3.0, 3.0, 50)
@@ -146,8 +164,13 @@ def test_playing_direction_moves_each_body_the_right_way() -> None:
 
 
 def test_rest_angles_tilt_the_baton_up_and_hang_the_clapper_off_vertical() -> None:
-    q = action_quaternions(np.zeros(1), np.zeros(1), np.zeros(1),
-                           baton_tilt_rad=np.array([0.1]), clapper_rest_rad=np.array([0.17]))
+    q = action_quaternions(
+        np.zeros(1),
+        np.zeros(1),
+        np.zeros(1),
+        baton_tilt_rad=np.array([0.1]),
+        clapper_rest_rad=np.array([0.17]),
+    )
     assert _rotate(q[0], (0.0, -1.0, 0.0))[0, 2] == pytest.approx(np.sin(0.1), abs=1e-6)
     assert _rotate(q[2], (0.0, 0.0, -1.0))[0, 1] == pytest.approx(-np.sin(0.17), abs=1e-6)
 
@@ -172,6 +195,7 @@ def test_layout_hangs_bells_apart_with_each_action_in_front() -> None:
 
 # -- the viser server --------------------------------------------------------------------------
 
+
 @pytest.fixture(scope="module")
 def scene() -> Iterator[RoomScene]:
     with RoomScene(profiles.load("canberra")) as s:
@@ -194,6 +218,7 @@ def test_a_connection_without_the_relay_key_is_closed_unsent(scene: RoomScene) -
             with pytest.raises(ConnectionClosed):
                 await asyncio.wait_for(ws.recv(), 5.0)
             assert ws.close_code == 4403
+
     run(go())
 
 
@@ -201,8 +226,9 @@ def test_the_scene_arrives_and_updates_stream_as_rotations(scene: RoomScene) -> 
     n = 55
 
     async def go() -> None:
-        async with connect(scene.url, subprotocols=[VISER_SUBPROTOCOL],
-                           additional_headers=scene.relay_headers) as ws:
+        async with connect(
+            scene.url, subprotocols=[VISER_SUBPROTOCOL], additional_headers=scene.relay_headers
+        ) as ws:
             client = ViserClient(ws)
             for part in ("bells", "batons", "cranks", "clappers"):
                 mesh = await client.wait_for(made(f"/carillon/{part}"))
@@ -211,29 +237,40 @@ def test_the_scene_arrives_and_updates_stream_as_rotations(scene: RoomScene) -> 
             seq = scene.drawn_seq + 1
             scene.update(frame(n, seq, baton=0.2, crank=0.1, clapper=0.05))
             got = await client.wait_for(scene_update("/carillon/batons", "batched_wxyzs"))
-            expect = action_quaternions(np.full(n, 0.2), np.full(n, 0.1), np.full(n, 0.05),
-                                        scene._layout.baton_tilt_rad,
-                                        scene._layout.clapper_rest_rad)
-            np.testing.assert_allclose(got["updates"]["batched_wxyzs"].reshape(n, 4), expect[0],
-                                       atol=1e-6)
+            expect = action_quaternions(
+                np.full(n, 0.2),
+                np.full(n, 0.1),
+                np.full(n, 0.05),
+                scene._layout.baton_tilt_rad,
+                scene._layout.clapper_rest_rad,
+            )
+            np.testing.assert_allclose(
+                got["updates"]["batched_wxyzs"].reshape(n, 4), expect[0], atol=1e-6
+            )
             got = await client.wait_for(scene_update("/carillon/clappers", "batched_wxyzs"))
-            np.testing.assert_allclose(got["updates"]["batched_wxyzs"].reshape(n, 4), expect[2],
-                                       atol=1e-6)
+            np.testing.assert_allclose(
+                got["updates"]["batched_wxyzs"].reshape(n, 4), expect[2], atol=1e-6
+            )
+
     run(go())
 
 
 def test_a_viewer_is_lit_without_an_environment_image_before_the_scene_arrives(
-        scene: RoomScene) -> None:
+    scene: RoomScene,
+) -> None:
     """viser's page, told of no environment map, shows its own HDRI: it holds the canvas at
     5 % opacity until that image is decoded and prefiltered, then fades it in over five frames,
     10-20 s of a washed-out view in software WebGL (docs/scene.md). The replay turns it off,
     and the shadows, before the first mesh."""
+
     async def go() -> list[Message]:
-        async with connect(scene.url, subprotocols=[VISER_SUBPROTOCOL],
-                           additional_headers=scene.relay_headers) as ws:
+        async with connect(
+            scene.url, subprotocols=[VISER_SUBPROTOCOL], additional_headers=scene.relay_headers
+        ) as ws:
             client = ViserClient(ws)
             await client.wait_for(lambda m: m["type"] == "ReplayDoneMessage")
             return client.seen
+
     seen = run(go())
     kinds = [m["type"] for m in seen]
     environment = [m for m in seen if m["type"] == "EnvironmentMapMessage"]
@@ -254,8 +291,13 @@ def test_updates_faster_than_60_hz_are_coalesced_newest_last(scene: RoomScene) -
     sent = scene.updates_sent - start_sent
     assert sent <= 3  # at most one now, then the newest when due (and maybe one between)
     assert scene.updates_coalesced - start_coalesced >= 10 - sent - 1
-    expect = action_quaternions(np.full(55, 0.09), np.zeros(55), np.zeros(55),
-                                scene._layout.baton_tilt_rad, scene._layout.clapper_rest_rad)
+    expect = action_quaternions(
+        np.full(55, 0.09),
+        np.zeros(55),
+        np.zeros(55),
+        scene._layout.baton_tilt_rad,
+        scene._layout.clapper_rest_rad,
+    )
     np.testing.assert_allclose(scene._batons.batched_wxyzs, expect[0], atol=1e-6)
 
 
@@ -281,8 +323,9 @@ def test_what_does_not_fit_the_instrument_is_refused_and_counted(scene: RoomScen
 
 def test_a_strike_flashes_its_bell_then_it_fades(scene: RoomScene) -> None:
     async def go() -> None:
-        async with connect(scene.url, subprotocols=[VISER_SUBPROTOCOL],
-                           additional_headers=scene.relay_headers) as ws:
+        async with connect(
+            scene.url, subprotocols=[VISER_SUBPROTOCOL], additional_headers=scene.relay_headers
+        ) as ws:
             client = ViserClient(ws)
             made = await client.wait_for(lambda m: m.get("name") == "/carillon/bells")
             bronze = made["props"]["batched_colors"].reshape(-1, 3)[3].copy()
@@ -295,13 +338,16 @@ def test_a_strike_flashes_its_bell_then_it_fades(scene: RoomScene) -> None:
             np.testing.assert_array_equal(colours[4], bronze)
             dark = await client.wait_for(scene_update("/carillon/bells", "batched_colors"))
             assert time.monotonic() - struck >= FLASH_S * 0.9
-            np.testing.assert_array_equal(dark["updates"]["batched_colors"].reshape(-1, 3)[3],
-                                          bronze)
+            np.testing.assert_array_equal(
+                dark["updates"]["batched_colors"].reshape(-1, 3)[3], bronze
+            )
+
     run(go())
 
 
-def ask_for_a_share_url(scene: RoomScene, url: str, headers: dict[str, str],
-                        monkeypatch: pytest.MonkeyPatch) -> None:
+def ask_for_a_share_url(
+    scene: RoomScene, url: str, headers: dict[str, str], monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Send viser's share requests and see that no tunnel is made and no share URL comes."""
     tunnel_made = threading.Event()
 
@@ -315,8 +361,7 @@ def ask_for_a_share_url(scene: RoomScene, url: str, headers: dict[str, str],
     scene.viser.on_client_connect(lambda client: connected.set())
 
     async def go() -> None:
-        async with connect(url, subprotocols=[VISER_SUBPROTOCOL],
-                           additional_headers=headers) as ws:
+        async with connect(url, subprotocols=[VISER_SUBPROTOCOL], additional_headers=headers) as ws:
             client = ViserClient(ws)
             await client.wait_for(lambda m: m["type"] == "ReplayDoneMessage")
             for kind in ("ShareUrlRequest", "ShareUrlDisconnect"):
@@ -325,13 +370,15 @@ def ask_for_a_share_url(scene: RoomScene, url: str, headers: dict[str, str],
             assert await asyncio.to_thread(connected.wait, 5.0)
             await client.drain(0.5)
             assert not [m for m in client.seen if m["type"] == "ShareUrlUpdated"]
+
     run(go())
     assert not tunnel_made.is_set()
     assert scene.viser._share_tunnel is None
 
 
 def test_a_share_url_request_reaches_no_handler_and_opens_no_tunnel(
-        scene: RoomScene, monkeypatch: pytest.MonkeyPatch) -> None:
+    scene: RoomScene, monkeypatch: pytest.MonkeyPatch
+) -> None:
     ask_for_a_share_url(scene, scene.url, scene.relay_headers, monkeypatch)
 
 
@@ -342,12 +389,18 @@ def test_set_instrument_rebuilds_for_another_profile() -> None:
         n = len(other.bells)
 
         async def go() -> None:
-            async with connect(scene.url, subprotocols=[VISER_SUBPROTOCOL],
-                               additional_headers=scene.relay_headers) as ws:
+            async with connect(
+                scene.url, subprotocols=[VISER_SUBPROTOCOL], additional_headers=scene.relay_headers
+            ) as ws:
                 client = ViserClient(ws)
-                made = await client.wait_for(lambda m: m.get("name") == "/carillon/clappers"
-                                             and m["type"] == "BatchedMeshesMessage")
+                made = await client.wait_for(
+                    lambda m: (
+                        m.get("name") == "/carillon/clappers"
+                        and m["type"] == "BatchedMeshesMessage"
+                    )
+                )
                 assert made["props"]["batched_wxyzs"].shape == (n * 4,)
+
         run(go())
         assert scene.update(frame(n, 1, baton=0.1))
         assert scene.wait_drawn(1, 2.0)

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import select
 import signal
 import sqlite3
-from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
@@ -16,38 +17,28 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from websockets.sync.client import connect
 
-from server.auth import Authority
-from server.serve_process import ServeProcess
+from server.app.auth import Authority
+from server.tools.serve_process import ServeProcess
 
+from .serving import SECRET, peer, play
 from .wsclient import Peer
 
-SECRET = "test-secret-of-this-suite-0123456789"
 
-
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
-    data = tmp_path_factory.mktemp("serve")
-    with ServeProcess(data, "--no-realtime", "--no-viser", secret=SECRET) as s:
-        yield s
-
-
-def peer(s: ServeProcess, role: str, room: str = "main") -> Peer:
-    return Peer(s.ws_url(role, room), s.origin)
-
-
-def play(performer: Peer, bell: int, velocity: int = 100) -> None:
-    """A clavier key, as a browser sends it: the bell's written key as a MIDI note."""
-    bells = performer.wait_for("welcome")["instrument"]["bells"]
-    key = next(b["key_midi"] for b in bells if b["bell"] == bell)
-    performer.send({"type": "note", "key": key, "velocity": velocity})
+def names(needle: str, message: dict[str, Any]) -> bool:
+    return needle in message["message"]
 
 
 def test_invites_then_ready(served: ServeProcess) -> None:
-    assert served.lines[-5:-1] == [f"{r}: {served.invites[r]}" for r in
-                                   ("performer", "teacher", "listener", "editor")]
+    assert served.lines[-5:-1] == [
+        f"{r}: {served.invites[r]}" for r in ("performer", "teacher", "listener", "editor")
+    ]
     assert served.lines[-1] == "ready"
-    for role, page in (("performer", "play"), ("teacher", "teach"), ("listener", "listen"),
-                       ("editor", "edit")):
+    for role, page in (
+        ("performer", "play"),
+        ("teacher", "teach"),
+        ("listener", "listen"),
+        ("editor", "edit"),
+    ):
         assert served.invites[role].startswith("http://127.0.0.1:")
         assert f"/{page}/main?token=" in served.invites[role]
         r = httpx.get(served.invites[role])
@@ -61,8 +52,7 @@ def test_invites_then_ready(served: ServeProcess) -> None:
 
 
 def test_performer_plays_listener_hears_teacher_sees(served: ServeProcess) -> None:
-    listener, teacher, performer = (peer(served, r) for r in
-                                    ("listener", "teacher", "performer"))
+    listener, teacher, performer = (peer(served, r) for r in ("listener", "teacher", "performer"))
     try:
         for p in (listener, teacher, performer):
             assert p.wait_for("welcome")["role"] in ("listener", "teacher", "performer")
@@ -73,8 +63,10 @@ def test_performer_plays_listener_hears_teacher_sees(served: ServeProcess) -> No
         assert teacher.wait(lambda: len(teacher.frames) >= 3)
         assert performer.wait(lambda: len(performer.frames) >= 3)
         assert listener.frames == []  # listeners get strikes, not the state stream
-        room = httpx.get(f"{served.base_url}/api/rooms/main",
-                         headers={"Authorization": f"Bearer {served.token('listener')}"}).json()
+        room = httpx.get(
+            f"{served.base_url}/api/rooms/main",
+            headers={"Authorization": f"Bearer {served.token('listener')}"},
+        ).json()
         assert room["events_sent_shared"] >= 2  # the strike, framed once, to two idle clients
         # a cue from the teacher: the engine renders it and the performer is told
         teacher.send({"type": "cue", "kind": "tick"})
@@ -99,8 +91,10 @@ def test_a_role_may_not_send_what_it_may_not(served: ServeProcess) -> None:
         listener.round_trip()
         # nothing was played: a ping through the room shows the same strike count
         assert not listener.wait(lambda: bool(listener.of("strike")), timeout_s=1.0)
-        r = httpx.get(f"{served.base_url}/api/rooms/main",
-                      headers={"Authorization": f"Bearer {served.token('listener')}"})
+        r = httpx.get(
+            f"{served.base_url}/api/rooms/main",
+            headers={"Authorization": f"Bearer {served.token('listener')}"},
+        )
         assert r.json()["strikes"] == before
     finally:
         listener.close()
@@ -145,8 +139,7 @@ def test_clock_sync_and_resync(served: ServeProcess) -> None:
         p.close()
 
 
-@pytest.mark.parametrize("case", ["none", "forged", "expired", "other_room", "origin",
-                                  "no_room"])
+@pytest.mark.parametrize("case", ["none", "forged", "expired", "other_room", "origin", "no_room"])
 def test_refused_connections(served: ServeProcess, case: str) -> None:
     auth = Authority(SECRET, 60)
     origin = served.origin
@@ -165,7 +158,8 @@ def test_refused_connections(served: ServeProcess, case: str) -> None:
         origin, code = "http://evil.example", 4403
     else:
         url = url.replace("/ws/main?", "/ws/nowhere?").replace(
-            served.token("listener"), auth.issue("listener", "nowhere"))
+            served.token("listener"), auth.issue("listener", "nowhere")
+        )
         code = 4404
     p = Peer(url, origin)
     assert p.wait_closed() == code
@@ -177,15 +171,19 @@ def test_bad_messages_get_errors_and_the_connection_lives(served: ServeProcess) 
     p = peer(served, "performer")
     try:
         p.wait_for("welcome")
-        cases = {"{not json": "not JSON", json.dumps({"type": "ping", "id": 1, "client_t": 0,
-                                                      "pad": "x" * 70_000}): "exceeds",
-                 json.dumps({"type": "force", "bell": 99, "action": "press",
-                             "force_n": 10}): "there is no bell 99",
-                 json.dumps({"type": "note", "key": 1, "velocity": 64}): "not on the clavier",
-                 json.dumps({"type": "warp"}): "unknown message type"}
+        cases = {
+            "{not json": "not JSON",
+            json.dumps({"type": "ping", "id": 1, "client_t": 0, "pad": "x" * 70_000}): "exceeds",
+            json.dumps(
+                {"type": "force", "bell": 99, "action": "press", "force_n": 10}
+            ): "there is no bell 99",
+            json.dumps({"type": "note", "key": 1, "velocity": 64}): "not on the clavier",
+            json.dumps({"type": "warp"}): "unknown message type",
+        }
         for text, needle in cases.items():
             p.send(text)
-            assert needle in p.wait_for("error", lambda m, n=needle: n in m["message"])["message"]
+            said = p.wait_for("error", functools.partial(names, needle))["message"]
+            assert needle in said
         p.ws.send(b"\x00\x01")
         p.wait_for("error", lambda m: "binary" in m["message"])
         p.round_trip()
@@ -215,27 +213,42 @@ def test_flooding_is_limited_then_cut_off_and_others_play_on(served: ServeProces
 
 
 messages = st.one_of(
-    st.fixed_dictionaries({"type": st.sampled_from(["force", "stroke", "note", "cue", "ping",
-                                                    "resync", "subscribe", "recording",
-                                                    "??"])},
-                          optional={"bell": st.integers(-5, 200), "action": st.text(max_size=8),
-                                    "force_n": st.floats(allow_nan=False), "peak_n":
-                                    st.floats(-10, 1e4, allow_nan=False), "press_s":
-                                    st.floats(-1, 5, allow_nan=False), "key": st.integers(-1, 300),
-                                    "velocity": st.integers(-1, 300), "kind": st.text(max_size=9),
-                                    "id": st.integers(-1, 2**60), "client_t": st.floats(
-                                        allow_nan=False, allow_infinity=False),
-                                    "state": st.booleans(), "from_seq": st.integers(-3, 10**6)}
-                          ).map(json.dumps),
-    st.text(max_size=200), st.binary(max_size=100))
+    st.fixed_dictionaries(
+        {
+            "type": st.sampled_from(
+                ["force", "stroke", "note", "cue", "ping", "resync", "subscribe", "recording", "??"]
+            )
+        },
+        optional={
+            "bell": st.integers(-5, 200),
+            "action": st.text(max_size=8),
+            "force_n": st.floats(allow_nan=False),
+            "peak_n": st.floats(-10, 1e4, allow_nan=False),
+            "press_s": st.floats(-1, 5, allow_nan=False),
+            "key": st.integers(-1, 300),
+            "velocity": st.integers(-1, 300),
+            "kind": st.text(max_size=9),
+            "id": st.integers(-1, 2**60),
+            "client_t": st.floats(allow_nan=False, allow_infinity=False),
+            "state": st.booleans(),
+            "from_seq": st.integers(-3, 10**6),
+        },
+    ).map(json.dumps),
+    st.text(max_size=200),
+    st.binary(max_size=100),
+)
 
 
-@settings(max_examples=40, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(role=st.sampled_from(["performer", "teacher", "listener", "editor"]),
-       batch=st.lists(messages, min_size=1, max_size=12))
-def test_fuzzed_input_never_breaks_the_server(served: ServeProcess, role: str,
-                                              batch: list[str | bytes]) -> None:
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    role=st.sampled_from(["performer", "teacher", "listener", "editor"]),
+    batch=st.lists(messages, min_size=1, max_size=12),
+)
+def test_fuzzed_input_never_breaks_the_server(
+    served: ServeProcess, role: str, batch: list[str | bytes]
+) -> None:
     p = peer(served, role)
     try:
         p.wait_for("welcome")
@@ -249,8 +262,11 @@ def test_fuzzed_input_never_breaks_the_server(served: ServeProcess, role: str,
 
 
 def test_no_per_message_compression(served: ServeProcess) -> None:
-    ws = connect(served.ws_url("teacher"), origin=served.origin,  # type: ignore[arg-type]
-                 compression="deflate")
+    ws = connect(
+        served.ws_url("teacher"),
+        origin=served.origin,  # type: ignore[arg-type]
+        compression="deflate",
+    )
     try:
         assert ws.protocol.extensions == []  # offered, and declined by the server
     finally:
@@ -262,8 +278,9 @@ def test_metronome_cues_are_rendered_on_every_beat(served: ServeProcess) -> None
     try:
         performer.wait_for("welcome")
         teacher.send({"type": "cue", "kind": "metronome", "bpm": 240})
-        assert performer.wait(lambda: len([m for m in performer.of("cue")
-                                           if not m.get("announce")]) >= 4)
+        assert performer.wait(
+            lambda: len([m for m in performer.of("cue") if not m.get("announce")]) >= 4
+        )
         teacher.send({"type": "cue", "kind": "stop"})
         teacher.round_trip()
         beats = [m["t"] for m in performer.of("cue") if not m.get("announce")][:4]
@@ -276,16 +293,27 @@ def test_metronome_cues_are_rendered_on_every_beat(served: ServeProcess) -> None
 
 def test_a_second_room_has_its_own_engine_and_clients(served: ServeProcess) -> None:
     auth = {"Authorization": f"Bearer {served.token('performer')}"}
-    r = httpx.post(f"{served.base_url}/api/rooms", json={"id": "lesson",
-                                                         "profile": "loughborough"},
-                   headers=auth, timeout=60)
+    r = httpx.post(
+        f"{served.base_url}/api/rooms",
+        json={"id": "lesson", "profile": "loughborough"},
+        headers=auth,
+        timeout=60,
+    )
     assert r.status_code == 201, r.text
     room = r.json()
     assert set(room["invites"]) == {"performer", "teacher", "listener"}  # no editor for them
-    lesson_listener = Peer(room["invites"]["listener"].replace("http://", "ws://").replace(
-        "/listen/lesson?", "/ws/lesson?"), served.origin)
-    lesson_player = Peer(room["invites"]["performer"].replace("http://", "ws://").replace(
-        "/play/lesson?", "/ws/lesson?"), served.origin)
+    lesson_listener = Peer(
+        room["invites"]["listener"]
+        .replace("http://", "ws://")
+        .replace("/listen/lesson?", "/ws/lesson?"),
+        served.origin,
+    )
+    lesson_player = Peer(
+        room["invites"]["performer"]
+        .replace("http://", "ws://")
+        .replace("/play/lesson?", "/ws/lesson?"),
+        served.origin,
+    )
     main_listener = peer(served, "listener")
     try:
         welcome = lesson_player.wait_for("welcome")
@@ -302,16 +330,23 @@ def test_a_second_room_has_its_own_engine_and_clients(served: ServeProcess) -> N
         other = Peer(served.ws_url("listener", "lesson"), served.origin)
         assert other.wait_closed() == 4403
         lesson_token = room["invites"]["performer"].split("token=")[1]
-        r = httpx.delete(f"{served.base_url}/api/rooms/lesson",
-                         headers={"Authorization": f"Bearer {lesson_token}"})
+        r = httpx.delete(
+            f"{served.base_url}/api/rooms/lesson",
+            headers={"Authorization": f"Bearer {lesson_token}"},
+        )
         assert r.status_code == 204
         assert lesson_player.wait_closed(20.0) is not None
         # the closed room's invites open nothing: not its stream, not the routes naming no room
-        r = httpx.get(f"{served.base_url}/api/profiles",
-                      headers={"Authorization": f"Bearer {lesson_token}"})
+        r = httpx.get(
+            f"{served.base_url}/api/profiles", headers={"Authorization": f"Bearer {lesson_token}"}
+        )
         assert r.status_code == 401 and "room 'lesson', which is closed" in r.json()["detail"]
-        gone = Peer(room["invites"]["listener"].replace("http://", "ws://").replace(
-            "/listen/lesson?", "/ws/lesson?"), served.origin)
+        gone = Peer(
+            room["invites"]["listener"]
+            .replace("http://", "ws://")
+            .replace("/listen/lesson?", "/ws/lesson?"),
+            served.origin,
+        )
         try:
             assert gone.wait_closed() is not None
         finally:
@@ -323,7 +358,8 @@ def test_a_second_room_has_its_own_engine_and_clients(served: ServeProcess) -> N
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_flushes_the_recording_and_stops_engine_and_server(
-        tmp_path: Path, sig: int) -> None:
+    tmp_path: Path, sig: int
+) -> None:
     s = ServeProcess(tmp_path, "--no-realtime", "--no-viser", secret=SECRET)
     p = Peer(s.ws_url("performer"), s.origin)
     pid = p.wait_for("welcome")["engine"]["pid"]
@@ -336,24 +372,32 @@ def test_a_signal_flushes_the_recording_and_stops_engine_and_server(
     p.close()
     assert _gone(pid, 5.0)
     db = sqlite3.connect(tmp_path / "recordings.sqlite3")
-    (status,), = db.execute("SELECT status FROM recordings").fetchall()
+    ((status,),) = db.execute("SELECT status FROM recordings").fetchall()
     seqs = [seq for (seq,) in db.execute("SELECT seq FROM strikes")]
     db.close()
     assert status == "stopped" and struck["seq"] in seqs
 
 
 def test_a_simulated_haptic_device_joins_the_engine(tmp_path: Path) -> None:
-    with ServeProcess(tmp_path, "--no-realtime", "--no-viser", "--device", "sim://serve-test",
-                      secret=SECRET) as s:
+    with ServeProcess(
+        tmp_path, "--no-realtime", "--no-viser", "--device", "sim://serve-test", secret=SECRET
+    ) as s:
         p = Peer(s.ws_url("performer"), s.origin)
         try:
             # connected, heard and without a safety fault (a late tick, TIMER, may show now
             # and then). Until the host's first commands, or when a busy machine leaves its
             # threads unscheduled, the device's watchdog trips for a moment (COMMUNICATION,
             # then re-armed): the health after that
-            health = p.wait_for("health", lambda m: bool(
-                m["device"] and m["device"]["connected"] and not m["device"]["stale"]
-                and set(m["device"]["faults"]) <= {"TIMER"}), 30.0)
+            health = p.wait_for(
+                "health",
+                lambda m: bool(
+                    m["device"]
+                    and m["device"]["connected"]
+                    and not m["device"]["stale"]
+                    and set(m["device"]["faults"]) <= {"TIMER"}
+                ),
+                30.0,
+            )
             assert health["device"]["url"] == "sim://serve-test"
             assert health["device"]["states"] > 0 and health["device"]["handshakes"] >= 1
         finally:

@@ -5,21 +5,31 @@ over REST."""
 
 from __future__ import annotations
 
+import functools
 import io
 import sqlite3
 import threading
 import time
 import wave
+from collections.abc import Sized
 from pathlib import Path
 
 import httpx
 import mido
 import numpy as np
 
-from server.serve_process import ServeProcess
+from server.tools.serve_process import ServeProcess
 
-from .test_serve import SECRET, peer, play
+from .serving import SECRET, peer, play
 from .wsclient import Peer
+
+
+def grown(p: Peer, seen: int) -> bool:
+    return len(p.messages) > seen or p.closed.is_set()
+
+
+def longer(items: Sized, n: int) -> bool:
+    return len(items) > n
 
 
 def _arrivals(p: Peer) -> dict[int, float]:
@@ -30,7 +40,7 @@ def _arrivals(p: Peer) -> dict[int, float]:
         seen = 0
         while not p.closed.is_set():
             with p.changed:
-                p.changed.wait_for(lambda s=seen: len(p.messages) > s or p.closed.is_set(), 1.0)
+                p.changed.wait_for(functools.partial(grown, p, seen), 1.0)
                 now = time.monotonic()
                 for m in p.messages[seen:]:
                     if m["type"] == "strike":
@@ -56,15 +66,16 @@ def test_a_killed_server_keeps_every_strike_older_than_half_a_second(tmp_path: P
             k += 1
             performer.round_trip()
             heard = len(arrived)
-            listener.wait(lambda n=heard: len(arrived) > n, timeout_s=0.3)
+            listener.wait(functools.partial(longer, arrived, heard), timeout_s=0.3)
         killed_at = time.monotonic()
         s.kill()
     finally:
         performer.close()
         listener.close()
     db = sqlite3.connect(tmp_path / "recordings.sqlite3")
-    kept = {seq for (seq,) in db.execute("SELECT seq FROM strikes WHERE recording_id = ?",
-                                         (rec["id"],))}
+    kept = {
+        seq for (seq,) in db.execute("SELECT seq FROM strikes WHERE recording_id = ?", (rec["id"],))
+    }
     db.close()
     old = {seq for seq, t in arrived.items() if t < killed_at - 0.5}
     assert old, "nothing was heard more than half a second before the kill"
@@ -95,16 +106,22 @@ def test_a_killed_server_keeps_every_strike_older_than_half_a_second(tmp_path: P
         assert np.abs(force[(t > hit["t"] + 0.25) & (t < hit["t"] + 0.5), col]).max() < 0.5
         midi = httpx.get(f"{base}/api/recordings/{rec['id']}/export.mid", headers=auth)
         assert midi.status_code == 200
-        notes = [m for m in mido.MidiFile(file=io.BytesIO(midi.content)) if m.type == "note_on"
-                 and m.velocity > 0]
+        notes = [
+            m
+            for m in mido.MidiFile(file=io.BytesIO(midi.content))
+            if m.type == "note_on" and m.velocity > 0
+        ]
         assert len(notes) == len(strikes)
-        wav = httpx.get(f"{base}/api/recordings/{rec['id']}/export.wav", headers=auth,
-                        timeout=60)
+        wav = httpx.get(f"{base}/api/recordings/{rec['id']}/export.wav", headers=auth, timeout=60)
         assert wav.status_code == 200
         with wave.open(io.BytesIO(wav.content)) as w:
             assert w.getframerate() == 48000 and w.getnframes() > 48000
-        other = httpx.get(f"{base}/api/recordings/{rec['id']}/export.wav",
-                          params={"profile": "loughborough"}, headers=auth, timeout=60)
+        other = httpx.get(
+            f"{base}/api/recordings/{rec['id']}/export.wav",
+            params={"profile": "loughborough"},
+            headers=auth,
+            timeout=60,
+        )
         assert other.status_code == 200 and other.content != wav.content
         # replay into the room: a listener hears the recorded strikes, numbered on
         listener2 = peer(s2, "listener")
@@ -130,30 +147,41 @@ def test_profile_forked_edited_and_applied_to_the_running_room(tmp_path: Path) -
         performer.wait_for("welcome")
         ed = {"Authorization": f"Bearer {s.token('editor')}"}
         base = s.base_url
-        r = httpx.post(f"{base}/api/profiles/canberra/fork", json={"as": "canberra-light"},
-                       headers=ed)
+        r = httpx.post(
+            f"{base}/api/profiles/canberra/fork", json={"as": "canberra-light"}, headers=ed
+        )
         assert r.status_code == 201, r.text
-        r = httpx.patch(f"{base}/api/profiles/canberra-light",
-                        json={"bells": {"4": {"spring": {"preload_n": 0.5}}}}, headers=ed)
+        r = httpx.patch(
+            f"{base}/api/profiles/canberra-light",
+            json={"bells": {"4": {"spring": {"preload_n": 0.5}}}},
+            headers=ed,
+        )
         assert r.status_code == 200, r.text
-        r = httpx.post(f"{base}/api/rooms/main/profile", json={"profile": "canberra-light"},
-                       headers=ed, timeout=30)
+        r = httpx.post(
+            f"{base}/api/rooms/main/profile",
+            json={"profile": "canberra-light"},
+            headers=ed,
+            timeout=30,
+        )
         assert r.status_code == 200, r.text
         applied = performer.wait_for("profile_applied", lambda m: "how" in m)
         assert applied["profile"] == "canberra-light" and applied["how"] == "live"
         play(performer, 4)
         assert performer.wait_for("strike", lambda m: m["bell"] == 4)["velocity_m_s"] > 0
         # another instrument: the engine restarts on it and the room plays on
-        r = httpx.post(f"{base}/api/rooms/main/profile", json={"profile": "loughborough"},
-                       headers=ed, timeout=30)
+        r = httpx.post(
+            f"{base}/api/rooms/main/profile",
+            json={"profile": "loughborough"},
+            headers=ed,
+            timeout=30,
+        )
         assert r.status_code == 200 and r.json()["applied"]["how"] == "restarted"
         performer.wait_for("engine", lambda m: m["connected"], timeout_s=60)
         room = httpx.get(f"{base}/api/rooms/main", headers=ed).json()
         assert room["profile"] == "loughborough" and len(room["instrument"]["bells"]) == 47
         # a performer may not apply profiles
         pf = {"Authorization": f"Bearer {s.token('performer')}"}
-        r = httpx.post(f"{base}/api/rooms/main/profile", json={"profile": "canberra"},
-                       headers=pf)
+        r = httpx.post(f"{base}/api/rooms/main/profile", json={"profile": "canberra"}, headers=pf)
         assert r.status_code == 403
     finally:
         performer.close()

@@ -5,23 +5,18 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Iterator
 
 import httpx
 import numpy as np
 import pytest
 from websockets.asyncio.client import connect
 
-from server.serve_process import ServeProcess
+from server.tools.serve_process import ServeProcess
 
+from .serving import peer, play
 from .test_scene import CAMERA, VISER_SUBPROTOCOL, ViserClient, encode_viser, made, scene_update
-from .test_serve import SECRET, peer, play
 
-
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
-    with ServeProcess(tmp_path_factory.mktemp("view"), "--no-realtime", secret=SECRET) as s:
-        yield s
+pytestmark = pytest.mark.serve(viser=True)
 
 
 def test_the_page_is_served_under_the_apps_origin(served: ServeProcess) -> None:
@@ -35,8 +30,11 @@ def test_the_page_is_served_under_the_apps_origin(served: ServeProcess) -> None:
 
 def test_a_forged_host_gets_no_token_back_and_nothing_is_cached(served: ServeProcess) -> None:
     token = served.token("listener")
-    r = httpx.get(f"{served.base_url}/view/main/", params={"token": token, "fixedDpr": "1"},
-                  headers={"Host": "evil.example"})
+    r = httpx.get(
+        f"{served.base_url}/view/main/",
+        params={"token": token, "fixedDpr": "1"},
+        headers={"Host": "evil.example"},
+    )
     assert r.status_code == 307 and r.headers["cache-control"] == "no-store"
     location = r.headers["location"]
     assert location.startswith("/view/main/?") and "evil" not in location
@@ -46,14 +44,14 @@ def test_a_forged_host_gets_no_token_back_and_nothing_is_cached(served: ServePro
     assert page.url.params["fixedDpr"] == "1"
 
 
-def test_the_engine_moves_the_scene_and_a_strike_flashes_its_bell(served: ServeProcess
-                                                                  ) -> None:
+def test_the_engine_moves_the_scene_and_a_strike_flashes_its_bell(served: ServeProcess) -> None:
     ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")
     performer = peer(served, "performer")
 
     async def go() -> None:
-        async with connect(ws_url, subprotocols=[VISER_SUBPROTOCOL],
-                           additional_headers={"Origin": served.origin}) as ws:
+        async with connect(
+            ws_url, subprotocols=[VISER_SUBPROTOCOL], additional_headers={"Origin": served.origin}
+        ) as ws:
             client = ViserClient(ws)
             for part in ("bells", "batons", "cranks", "clappers"):
                 await client.wait_for(made(f"/carillon/{part}"), 15.0)
@@ -66,9 +64,14 @@ def test_the_engine_moves_the_scene_and_a_strike_flashes_its_bell(served: ServeP
             assert (colours[11] > resting + 10).all()  # bell 12 lit, brighter by its velocity
             assert (np.delete(colours, 11, axis=0) == resting).all()
             moved = await client.wait_for(
-                lambda m: scene_update("/carillon/batons", "batched_wxyzs")(m)
-                and not np.allclose(m["updates"]["batched_wxyzs"],
-                                    first["updates"]["batched_wxyzs"]), 10.0)
+                lambda m: (
+                    scene_update("/carillon/batons", "batched_wxyzs")(m)
+                    and not np.allclose(
+                        m["updates"]["batched_wxyzs"], first["updates"]["batched_wxyzs"]
+                    )
+                ),
+                10.0,
+            )
             assert moved
 
     try:
@@ -83,13 +86,20 @@ def test_clicking_a_bell_in_the_view_selects_it_on_every_page(served: ServeProce
     teacher, editor = peer(served, "teacher"), peer(served, "editor")
 
     def click(index: int | None, name: str = "/carillon/bells") -> dict[str, object]:
-        return {"type": "SceneNodeClickMessage", "name": name, "instance_index": index,
-                "ray_origin": [0.0, -10.0, 5.0], "ray_direction": [0.0, 1.0, 0.0],
-                "screen_pos": [0.5, 0.5], "modifier": None}
+        return {
+            "type": "SceneNodeClickMessage",
+            "name": name,
+            "instance_index": index,
+            "ray_origin": [0.0, -10.0, 5.0],
+            "ray_direction": [0.0, 1.0, 0.0],
+            "screen_pos": [0.5, 0.5],
+            "modifier": None,
+        }
 
     async def go() -> None:
-        async with connect(ws_url, subprotocols=[VISER_SUBPROTOCOL],
-                           additional_headers={"Origin": served.origin}) as ws:
+        async with connect(
+            ws_url, subprotocols=[VISER_SUBPROTOCOL], additional_headers={"Origin": served.origin}
+        ) as ws:
             client = ViserClient(ws)
             await client.wait_for(made("/carillon/clappers"), 15.0)
             await ws.send(encode_viser(CAMERA))
@@ -114,12 +124,13 @@ def test_the_relay_refuses_a_bad_origin(served: ServeProcess) -> None:
     ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")
 
     async def go() -> int | None:
-        async with connect(ws_url, subprotocols=[VISER_SUBPROTOCOL],
-                           additional_headers={"Origin": "http://evil.example"}) as ws:
+        async with connect(
+            ws_url,
+            subprotocols=[VISER_SUBPROTOCOL],
+            additional_headers={"Origin": "http://evil.example"},
+        ) as ws:
             with contextlib.suppress(Exception):
                 await ws.recv()
             return ws.close_code
 
     assert asyncio.run(go()) == 4403
-
-

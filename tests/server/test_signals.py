@@ -2,7 +2,7 @@
 and a burst of SIGTERMs.
 
 An engine whose server was SIGKILLed once received two SIGTERMs and hung for good: its handler
-called ``Event.set`` inside another call of it (``server/signals.py``). Real processes, real
+called ``Event.set`` inside another call of it (``server/engine/signals.py``). Real processes, real
 signals, as many as the kernel will queue while the first is being handled.
 """
 
@@ -15,7 +15,7 @@ import threading
 
 import pytest
 
-from server.signals import stop_on_signals
+from server.engine.signals import stop_on_signals
 
 COMMANDS = {
     "engine": ["engine", "--profile", "canberra", "--no-realtime", "--seconds", "60"],
@@ -31,15 +31,19 @@ def until_ready(proc: subprocess.Popen[str], name: str) -> None:
     raise AssertionError(f"{name} exited ({proc.wait()}) before ready")
 
 
-@pytest.mark.parametrize(("name", "sig", "count"), [
-    ("device-sim", signal.SIGINT, 1),  # Ctrl-C
-    ("device-sim", signal.SIGTERM, 200),
-    ("engine", signal.SIGINT, 1),
-    ("engine", signal.SIGTERM, 200),
-])
+@pytest.mark.parametrize(
+    ("name", "sig", "count"),
+    [
+        ("device-sim", signal.SIGINT, 1),  # Ctrl-C
+        ("device-sim", signal.SIGTERM, 200),
+        ("engine", signal.SIGINT, 1),
+        ("engine", signal.SIGTERM, 200),
+    ],
+)
 def test_signals_stop_it_at_once_and_cleanly(name: str, sig: signal.Signals, count: int) -> None:
-    proc = subprocess.Popen([sys.executable, "-m", "server", *COMMANDS[name]],
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server", *COMMANDS[name]], stdout=subprocess.PIPE, text=True
+    )
     try:
         until_ready(proc, name)
         for _ in range(count):
@@ -48,8 +52,11 @@ def test_signals_stop_it_at_once_and_cleanly(name: str, sig: signal.Signals, cou
         rest, _ = proc.communicate(timeout=30.0)
         assert proc.returncode == 0, rest
         said = rest.strip().splitlines()
-        assert said and (said[-1].startswith('{"type": "summary"') if name == "engine"
-                         else said[-1].startswith("stopped: ")), rest
+        assert said and (
+            said[-1].startswith('{"type": "summary"')
+            if name == "engine"
+            else said[-1].startswith("stopped: ")
+        ), rest
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -59,8 +66,12 @@ def test_signals_stop_it_at_once_and_cleanly(name: str, sig: signal.Signals, cou
 
 
 def test_sigusr1_prints_the_engines_threads_and_it_plays_on() -> None:
-    proc = subprocess.Popen([sys.executable, "-m", "server", *COMMANDS["engine"]],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "server", *COMMANDS["engine"]],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         until_ready(proc, "engine")
         proc.send_signal(signal.SIGUSR1)  # what a stuck engine is doing: every thread's stack
@@ -72,12 +83,13 @@ def test_sigusr1_prints_the_engines_threads_and_it_plays_on() -> None:
                 break
         assert proc.poll() is None, "SIGUSR1 ended the engine"
         text = "".join(stacks)
-        assert "Current thread" in text and "cli_engine.py" in text, text
+        assert "Current thread" in text and "cli/engine.py" in text, text
         assert "in watch" in text, text  # the other threads too (here, the signal watcher)
         proc.send_signal(signal.SIGINT)
         rest, _ = proc.communicate(timeout=30.0)
         assert proc.returncode == 0 and rest.strip().splitlines()[-1].startswith(
-            '{"type": "summary"'), rest
+            '{"type": "summary"'
+        ), rest
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import profiles
-from server import sound
+from server.sound import model as sound
 
 SR = 48000
 
@@ -22,18 +22,35 @@ def inst() -> profiles.Instrument:
     return profiles.load("canberra")
 
 
-def strike(bell: int, t: float = 0.0, v: float = 0.5, contact: float = 0.0, seq: int = 1,
-           resting: bool = False) -> dict[str, Any]:
-    return {"type": "strike", "seq": seq, "bell": bell, "t": t, "velocity_m_s": v,
-            "contact_s": contact, "still_moving": False, "resting": resting}
+def strike(
+    bell: int,
+    t: float = 0.0,
+    v: float = 0.5,
+    contact: float = 0.0,
+    seq: int = 1,
+    resting: bool = False,
+) -> dict[str, Any]:
+    return {
+        "type": "strike",
+        "seq": seq,
+        "bell": bell,
+        "t": t,
+        "velocity_m_s": v,
+        "contact_s": contact,
+        "still_moving": False,
+        "resting": resting,
+    }
 
 
 def direct(modes: sound.Modes, n: int, start_s: float = 0.0) -> np.ndarray:
     """The modes' sum written out sample by sample: the renderer's reference."""
     t = np.arange(n) / SR - start_s
     on = t >= 0.0
-    y = modes.amp[:, None] * np.exp(-modes.decay_per_s[:, None] * t) * np.sin(
-        2 * np.pi * modes.freq_hz[:, None] * t + modes.phase[:, None])
+    y = (
+        modes.amp[:, None]
+        * np.exp(-modes.decay_per_s[:, None] * t)
+        * np.sin(2 * np.pi * modes.freq_hz[:, None] * t + modes.phase[:, None])
+    )
     return np.asarray((y * on).sum(axis=0))
 
 
@@ -101,7 +118,8 @@ def test_top_octave_uses_its_ratios(inst: profiles.Instrument) -> None:
     f_below = sound.strike_hz(inst, top - 12)
     mean = below.freq_hz[[below.names.index("superquint"), below.names.index("superquint+")]]
     assert mean.mean() / f_below == pytest.approx(
-        2.975 * 2 ** (-6.0 * math.log2(f_below / 440) / 1200))
+        2.975 * 2 ** (-6.0 * math.log2(f_below / 440) / 1200)
+    )
 
 
 def test_level_is_linear_in_velocity(inst: profiles.Instrument) -> None:
@@ -164,7 +182,8 @@ def test_t60_override_and_clip(inst: profiles.Instrument) -> None:
     bell = inst.bells[0]
     m = sound.modes_for(inst, bell.bell, 1.0, 0.0)
     assert m.decay_per_s[m.names.index("hum")] == pytest.approx(
-        math.log(1000) / min(bell.sound.t60_s["hum"], inst.acoustics.t60_max_s))
+        math.log(1000) / min(bell.sound.t60_s["hum"], inst.acoustics.t60_max_s)
+    )
     assert (math.log(1000) / m.decay_per_s <= inst.acoustics.t60_max_s + 1e-9).all()
 
 
@@ -208,8 +227,9 @@ def test_explicit_damping_interval(inst: profiles.Instrument) -> None:
     free = sound.render([s], inst, SR, duration_s=1.0)
     held = sound.render([s], inst, SR, duration_s=1.0, dampings=[(10, 5.5, 5.7)])
     assert np.abs(free[: int(0.5 * SR)] - held[: int(0.5 * SR)]).max() < 1e-7
-    assert np.sqrt(np.mean(held[int(0.7 * SR):] ** 2)) < 0.5 * np.sqrt(
-        np.mean(free[int(0.7 * SR):] ** 2))
+    assert np.sqrt(np.mean(held[int(0.7 * SR) :] ** 2)) < 0.5 * np.sqrt(
+        np.mean(free[int(0.7 * SR) :] ** 2)
+    )
 
 
 def test_later_strikes_add_to_the_ringing(inst: profiles.Instrument) -> None:
@@ -261,7 +281,8 @@ def test_splash_is_deterministic_and_at_its_level(inst: profiles.Instrument) -> 
     env = (1 - np.arange(a.size) / a.size) ** 2
     rms = np.sqrt(np.mean((a / env)[:-1] ** 2))
     assert 20 * np.log10(rms / (0.1 / math.sqrt(2))) == pytest.approx(
-        inst.acoustics.splash_db, abs=0.5)
+        inst.acoustics.splash_db, abs=0.5
+    )
     r1 = sound.render([strike(10, seq=3)], inst, SR, duration_s=0.5)
     r2 = sound.render([strike(10, seq=3)], inst, SR, duration_s=0.5)
     assert np.array_equal(r1, r2)
@@ -287,7 +308,7 @@ def test_a_shorter_contact_makes_a_shorter_brighter_strike(inst: profiles.Instru
 def test_default_duration_rings_out(inst: profiles.Instrument) -> None:
     y = sound.render([strike(40, t=100.0, v=1.0), strike(41, t=101.0, v=1.0, seq=2)], inst, SR)
     assert 2.0 < y.size / SR < 60.0
-    assert np.abs(y[-SR // 10:]).max() < 1e-3 * np.abs(y).max()
+    assert np.abs(y[-SR // 10 :]).max() < 1e-3 * np.abs(y).max()
 
 
 def test_write_wav(tmp_path: Path, inst: profiles.Instrument) -> None:

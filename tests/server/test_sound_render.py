@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 import profiles
-from server import sound, sound_survey
 from server.cli import main
+from server.sound import model as sound
+from server.sound import survey as sound_survey
 
 SR = 48000
 
@@ -27,8 +28,25 @@ def canberra() -> profiles.Instrument:
 
 def render(tmp_path: Path, bell: int, velocity: float, seconds: float = 2.0) -> np.ndarray:
     out = tmp_path / f"bell{bell}_{velocity:g}.wav"
-    assert main(["sound", "render", "--profile", "canberra", "--bell", str(bell), "--velocity",
-                 str(velocity), "--seconds", str(seconds), "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "sound",
+                "render",
+                "--profile",
+                "canberra",
+                "--bell",
+                str(bell),
+                "--velocity",
+                str(velocity),
+                "--seconds",
+                str(seconds),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     with wave.open(str(out), "rb") as w:
         assert (w.getnchannels(), w.getsampwidth(), w.getframerate()) == (1, 2, SR)
         pcm = np.frombuffer(w.readframes(w.getnframes()), dtype="<i2")
@@ -53,8 +71,7 @@ def test_a_treble_nominal_does_not_beat(tmp_path: Path, canberra: profiles.Instr
     assert fit[0] - fit[-1] > 10.0  # it does decay (C8: T60 about 1.8 s)
 
 
-def test_the_clang_sounds_in_the_first_40_ms(tmp_path: Path,
-                                             canberra: profiles.Instrument) -> None:
+def test_the_clang_sounds_in_the_first_40_ms(tmp_path: Path, canberra: profiles.Instrument) -> None:
     y = render(tmp_path, 6, 1.0)
     f_s = sound.strike_hz(canberra, 6)
     first = y[: int(0.04 * SR)] * np.hanning(int(0.04 * SR))
@@ -76,8 +93,11 @@ def test_a_middle_bell_starts_bright(tmp_path: Path, canberra: profiles.Instrume
 def test_a_loud_stroke_is_brighter(tmp_path: Path, canberra: profiles.Instrument) -> None:
     f = nominal_hz(canberra, 6)
     modes = sound.modes_for(canberra, 6, 1.0, 0.0)
-    octave = float(np.mean([modes.freq_hz[modes.names.index(n)]
-                            for n in ("octave_nominal", "octave_nominal+")]))
+    octave = float(
+        np.mean(
+            [modes.freq_hz[modes.names.index(n)] for n in ("octave_nominal", "octave_nominal+")]
+        )
+    )
 
     def octave_against_nominal(v: float) -> float:
         y = render(tmp_path, 6, v)
@@ -89,24 +109,45 @@ def test_a_loud_stroke_is_brighter(tmp_path: Path, canberra: profiles.Instrument
 
 def test_without_seconds_it_rings_out(tmp_path: Path) -> None:
     out = tmp_path / "a.wav"
-    assert main(["sound", "render", "--profile", "canberra", "--bell", "40", "--velocity",
-                 "0.5", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "sound",
+                "render",
+                "--profile",
+                "canberra",
+                "--bell",
+                "40",
+                "--velocity",
+                "0.5",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     with wave.open(str(out), "rb") as w:
         seconds = w.getnframes() / w.getframerate()
     assert 2.0 < seconds < 60.0
 
 
-@pytest.mark.parametrize(("args", "message"), [
-    (["--bell", "56", "--velocity", "1"],
-     "profile 'canberra' has no bell 56 (its bells are 1..55)"),
-    (["--bell", "0", "--velocity", "1"], "profile 'canberra' has no bell 0"),
-    (["--bell", "3", "--velocity", "5.5"], "--velocity 5.5 m/s is outside 0–5 m/s"),
-    (["--bell", "3", "--velocity", "-1"], "--velocity -1 m/s is outside 0–5 m/s"),
-    (["--bell", "3", "--velocity", "nan"], "--velocity nan m/s is outside 0–5 m/s"),
-    (["--bell", "3", "--velocity", "1", "--seconds", "0"], "--seconds 0 must be above 0"),
-])
-def test_refusals_name_what_is_wrong(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                     args: list[str], message: str) -> None:
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (
+            ["--bell", "56", "--velocity", "1"],
+            "profile 'canberra' has no bell 56 (its bells are 1..55)",
+        ),
+        (["--bell", "0", "--velocity", "1"], "profile 'canberra' has no bell 0"),
+        (["--bell", "3", "--velocity", "5.5"], "--velocity 5.5 m/s is outside 0–5 m/s"),
+        (["--bell", "3", "--velocity", "-1"], "--velocity -1 m/s is outside 0–5 m/s"),
+        (["--bell", "3", "--velocity", "nan"], "--velocity nan m/s is outside 0–5 m/s"),
+        (["--bell", "3", "--velocity", "1", "--seconds", "0"], "--seconds 0 must be above 0"),
+    ],
+)
+def test_refusals_name_what_is_wrong(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], message: str
+) -> None:
     out = tmp_path / "never.wav"
     assert main(["sound", "render", "--profile", "canberra", *args, "--out", str(out)]) == 2
     err = capsys.readouterr().err
@@ -117,19 +158,56 @@ def test_refusals_name_what_is_wrong(tmp_path: Path, capsys: pytest.CaptureFixtu
 def test_the_command_in_its_own_process(tmp_path: Path) -> None:
     out = tmp_path / "bell28.wav"
     done = subprocess.run(
-        [sys.executable, "-m", "server.cli", "sound", "render", "--profile", "loughborough",
-         "--bell", "28", "--velocity", "0.8", "--seconds", "1.5", "--out", str(out)],
-        capture_output=True, text=True, timeout=120, check=False)
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "sound",
+            "render",
+            "--profile",
+            "loughborough",
+            "--bell",
+            "28",
+            "--velocity",
+            "0.8",
+            "--seconds",
+            "1.5",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert done.returncode == 0, done.stderr
     note = profiles.load("loughborough").bells[27].note
     assert done.stdout == f"{out}: bell 28 ({note}) at 0.8 m/s, 1.500 s, 48000 Hz\n"
     with wave.open(str(out), "rb") as w:
         assert w.getnframes() == round(1.5 * SR)
     refused = subprocess.run(
-        [sys.executable, "-m", "server.cli", "sound", "render", "--profile", "loughborough",
-         "--bell", "48", "--velocity", "1", "--out", str(tmp_path / "no.wav")],
-        capture_output=True, text=True, timeout=120, check=False)
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "sound",
+            "render",
+            "--profile",
+            "loughborough",
+            "--bell",
+            "48",
+            "--velocity",
+            "1",
+            "--out",
+            str(tmp_path / "no.wav"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert refused.returncode == 2
-    assert refused.stderr == ("carillon: error: profile 'loughborough' has no bell 48 "
-                              "(its bells are 1..47)\n")
+    assert refused.stderr == (
+        "carillon: error: profile 'loughborough' has no bell 48 (its bells are 1..47)\n"
+    )
     assert not (tmp_path / "no.wav").exists()

@@ -24,14 +24,16 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
-from server import messages as M
-from server.auth import Authority
-from server.ratelimit import COSTLY, GENERAL
-from server.serve_process import ServeProcess
+from server.app import messages as M
+from server.app.auth import Authority
+from server.app.ratelimit import COSTLY, GENERAL
+from server.tools.serve_process import ServeProcess
 
+from .serving import SECRET
 from .test_scene import VISER_SUBPROTOCOL
-from .test_serve import SECRET
 from .wsclient import Peer
+
+pytestmark = pytest.mark.serve(viser=True)
 
 SIGNER = Authority(SECRET, 3600)  # the server's own secret: tokens it will take as its own
 PARAMS = {"room": "main", "name": "canberra", "n": "1", "kind": "static", "rec_id": "1"}
@@ -54,12 +56,6 @@ WRITERS = {
 }
 
 
-@pytest.fixture(scope="module")
-def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
-    with ServeProcess(tmp_path_factory.mktemp("trust"), "--no-realtime", secret=SECRET) as s:
-        yield s
-
-
 def bearer(token: str, origin: str | None = None) -> dict[str, str]:
     headers = {"Authorization": f"Bearer {token}"}
     if origin is not None:
@@ -78,15 +74,15 @@ def fill(template: str) -> str:
     return template.format(**PARAMS)
 
 
-def call(client: httpx.Client, method: str, template: str, headers: dict[str, str]
-         ) -> httpx.Response:
+def call(
+    client: httpx.Client, method: str, template: str, headers: dict[str, str]
+) -> httpx.Response:
     body: dict[str, object] | None = {} if method in ("POST", "PUT", "PATCH") else None
     return client.request(method, fill(template), json=body, headers=headers)
 
 
 def revoke(s: ServeProcess, by: str, **body: str) -> httpx.Response:
-    return httpx.post(f"{s.base_url}/api/rooms/main/invites/revoke", json=body,
-                      headers=bearer(by))
+    return httpx.post(f"{s.base_url}/api/rooms/main/invites/revoke", json=body, headers=bearer(by))
 
 
 class Stream:
@@ -94,8 +90,12 @@ class Stream:
 
     def __init__(self, url: str, origin: str | None, viser: bool = False) -> None:
         self.ws: ClientConnection = connect(
-            url, origin=origin, open_timeout=10, max_size=None,  # type: ignore[arg-type]
-            subprotocols=[VISER_SUBPROTOCOL] if viser else None)
+            url,
+            origin=origin,  # type: ignore[arg-type]
+            open_timeout=10,
+            max_size=None,
+            subprotocols=[VISER_SUBPROTOCOL] if viser else None,
+        )
         self.received = 0
 
     def closed(self, timeout_s: float = 10.0) -> tuple[int | None, str | None]:
@@ -129,11 +129,16 @@ def bad_tokens(s: ServeProcess) -> dict[str, tuple[str, int, str]]:
     revoked = SIGNER.issue("editor", "main")
     r = revoke(s, s.token("editor"), token=revoked)
     assert r.status_code == 200, r.text
-    return {"none": ("", 401, "no token"),
-            "forged": (Authority("not-this-servers-secret", 3600).issue("editor", "main"), 401,
-                       "not one this server signed"),
-            "expired": (SIGNER.issue("editor", "main", ttl_s=-1), 401, "expired"),
-            "revoked": (revoked, 401, "revoked")}
+    return {
+        "none": ("", 401, "no token"),
+        "forged": (
+            Authority("not-this-servers-secret", 3600).issue("editor", "main"),
+            401,
+            "not one this server signed",
+        ),
+        "expired": (SIGNER.issue("editor", "main", ttl_s=-1), 401, "expired"),
+        "revoked": (revoked, 401, "revoked"),
+    }
 
 
 def test_bad_tokens_are_refused_on_every_route(served: ServeProcess) -> None:
@@ -157,8 +162,7 @@ def test_bad_tokens_are_refused_on_every_route(served: ServeProcess) -> None:
     assert ok.status_code == 200
 
 
-def test_another_rooms_token_is_refused_on_every_route_of_this_room(served: ServeProcess
-                                                                     ) -> None:
+def test_another_rooms_token_is_refused_on_every_route_of_this_room(served: ServeProcess) -> None:
     scoped = [(m, p) for m, p in routes(served) if "{room}" in p]
     assert len(scoped) >= 12
     with httpx.Client(base_url=served.base_url) as client:
@@ -176,16 +180,20 @@ def test_another_rooms_token_is_refused_on_every_route_of_this_room(served: Serv
 
 @pytest.mark.parametrize("relay", [False, True], ids=["ws", "viser-relay"])
 @pytest.mark.parametrize("case", ["forged", "expired", "revoked", "other_room"])
-def test_bad_tokens_are_refused_by_the_streams(served: ServeProcess, case: str,
-                                               relay: bool) -> None:
+def test_bad_tokens_are_refused_by_the_streams(
+    served: ServeProcess, case: str, relay: bool
+) -> None:
     if case == "revoked":
         token = SIGNER.issue("listener", "main")
         assert revoke(served, served.token("performer"), token=token).status_code == 200
         code, why = 4401, "revoked"
     else:
         token, code, why = {
-            "forged": (Authority("not-this-servers-secret", 60).issue("listener", "main"), 4401,
-                       "not one this server signed"),
+            "forged": (
+                Authority("not-this-servers-secret", 60).issue("listener", "main"),
+                4401,
+                "not one this server signed",
+            ),
             "expired": (SIGNER.issue("listener", "main", ttl_s=-1), 4401, "expired"),
             "other_room": (SIGNER.issue("listener", "elsewhere"), 4403, "room 'elsewhere'"),
         }[case]
@@ -201,14 +209,19 @@ def test_bad_tokens_are_refused_by_the_streams(served: ServeProcess, case: str,
 # -- revocation ---------------------------------------------------------------------------------
 
 
-def test_revoking_an_invite_closes_its_streams_and_refuses_it_everywhere(served: ServeProcess
-                                                                         ) -> None:
-    link = httpx.get(f"{served.base_url}/api/rooms/main/invites/listener",
-                     headers=bearer(served.token("teacher"))).json()["listener"]
+def test_revoking_an_invite_closes_its_streams_and_refuses_it_everywhere(
+    served: ServeProcess,
+) -> None:
+    link = httpx.get(
+        f"{served.base_url}/api/rooms/main/invites/listener",
+        headers=bearer(served.token("teacher")),
+    ).json()["listener"]
     token = link.split("token=")[1]
     other = SIGNER.issue("listener", "main")  # another invite of the same room: untouched
-    listener, bystander = Peer(ws_url(served, token), served.origin), \
-        Peer(ws_url(served, other), served.origin)
+    listener, bystander = (
+        Peer(ws_url(served, token), served.origin),
+        Peer(ws_url(served, other), served.origin),
+    )
     view = Stream(ws_url(served, token, relay=True), served.origin, viser=True)
     try:
         listener.wait_for("welcome")
@@ -223,8 +236,10 @@ def test_revoking_an_invite_closes_its_streams_and_refuses_it_everywhere(served:
         assert view.closed(15.0) == (4401, "the token has been revoked")
         bystander.round_trip()  # the other invite plays on
         assert httpx.get(link).status_code == 401
-        assert httpx.get(f"{served.base_url}/api/rooms/main",
-                         headers=bearer(token)).json()["detail"] == "the token has been revoked"
+        assert (
+            httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(token)).json()["detail"]
+            == "the token has been revoked"
+        )
         again = Peer(ws_url(served, token), served.origin)
         assert again.wait_closed() == 4401 and again.messages == []
         again.close()
@@ -245,11 +260,19 @@ def test_who_may_revoke_what(served: ServeProcess, tmp_path: Path) -> None:
     refused = [
         (served.token("listener"), {"token": victim}, 403, "a listener may not"),
         (served.token("teacher"), {"token": victim}, 403, "a teacher may not"),
-        (served.token("performer"), {"token": SIGNER.issue("editor", "main")}, 403,
-         "may not revoke an editor's"),
+        (
+            served.token("performer"),
+            {"token": SIGNER.issue("editor", "main")},
+            403,
+            "may not revoke an editor's",
+        ),
         (served.token("performer"), {"id": "abc"}, 403, "only an editor may revoke by id"),
-        (served.token("editor"), {"token": SIGNER.issue("listener", "elsewhere")}, 403,
-         "for room 'elsewhere'"),
+        (
+            served.token("editor"),
+            {"token": SIGNER.issue("listener", "elsewhere")},
+            403,
+            "for room 'elsewhere'",
+        ),
         (served.token("editor"), {"token": "not.a.token"}, 422, "token: the token is not one"),
         (served.token("editor"), {"token": victim, "id": "abc"}, 422, "one of them"),
         (served.token("editor"), {}, 422, "one of them"),
@@ -265,18 +288,22 @@ def test_who_may_revoke_what(served: ServeProcess, tmp_path: Path) -> None:
     assert httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(victim)).is_success
     victim_id = SIGNER.claims(victim).token_id
     r = revoke(served, served.token("editor"), id=victim_id)
-    assert r.status_code == 200 and r.json() == {"revoked": victim_id, "role": None,
-                                                 "room": "main", "already": False,
-                                                 "closed": 0}
-    assert httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(victim)
-                     ).status_code == 401
+    assert r.status_code == 200 and r.json() == {
+        "revoked": victim_id,
+        "role": None,
+        "room": "main",
+        "already": False,
+        "closed": 0,
+    }
+    assert httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(victim)).status_code == 401
     assert SIGNER.claims(victim).key in json.loads(kept.read_text())["revoked"]
     assert not [p for p in data.iterdir() if p.name.endswith(".tmp")]
 
 
 @pytest.fixture(scope="module")
-def restarted(tmp_path_factory: pytest.TempPathFactory
-              ) -> Iterator[tuple[ServeProcess, str, str, Path]]:
+def restarted(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[tuple[ServeProcess, str, str, Path]]:
     """A server that revoked one of two invites and stopped, then the same data directory and
     secret served again, this time asked for all interfaces (``--host 0.0.0.0``, viser on):
     the server, the revoked token, the other one, the data directory."""
@@ -289,7 +316,8 @@ def restarted(tmp_path_factory: pytest.TempPathFactory
 
 
 def test_revocations_survive_a_restart_with_the_same_secret(
-        restarted: tuple[ServeProcess, str, str, Path]) -> None:
+    restarted: tuple[ServeProcess, str, str, Path],
+) -> None:
     s, revoked, kept, data = restarted
     doc = json.loads((data / "revoked.json").read_text())
     assert doc["version"] == 1 and SIGNER.claims(revoked).key in doc["revoked"]
@@ -306,10 +334,24 @@ def test_revocations_survive_a_restart_with_the_same_secret(
 
 def test_a_damaged_revocation_list_stops_the_server_saying_which_file(tmp_path: Path) -> None:
     """Failing to start beats silently forgetting revocations."""
-    (tmp_path / "revoked.json").write_text("{\"version\": 1, \"revoked\": [")
-    done = subprocess.run([sys.executable, "-m", "server", "serve", "--port", "0", "--no-viser",
-                           "--data-dir", str(tmp_path)], capture_output=True, text=True,
-                          timeout=60, env={**os.environ, "CARILLON_SECRET": SECRET})
+    (tmp_path / "revoked.json").write_text('{"version": 1, "revoked": [')
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "server",
+            "serve",
+            "--port",
+            "0",
+            "--no-viser",
+            "--data-dir",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "CARILLON_SECRET": SECRET},
+    )
     assert done.returncode == 2, done.stderr
     assert "revoked.json: cannot read the revoked tokens" in done.stderr
     assert "Traceback" not in done.stderr and done.stdout == ""
@@ -323,8 +365,9 @@ def replying_to(kind: str) -> Callable[[dict[str, Any]], bool]:
 
 
 def test_no_role_may_send_a_message_outside_its_permissions(served: ServeProcess) -> None:
-    before = httpx.get(f"{served.base_url}/api/rooms/main",
-                       headers=bearer(served.token("listener"))).json()
+    before = httpx.get(
+        f"{served.base_url}/api/rooms/main", headers=bearer(served.token("listener"))
+    ).json()
     tried = 0
     for role in M.ROLES:
         p = Peer(served.ws_url(role), served.origin)
@@ -334,9 +377,19 @@ def test_no_role_may_send_a_message_outside_its_permissions(served: ServeProcess
                 if kind in M.PERMISSIONS[role]:
                     continue
                 # a well-formed message of the kind: refused for the role, not the shape
-                p.send({"type": kind, "bell": 4, "action": "start", "force_n": 50.0,
-                        "peak_n": 40.0, "press_s": 0.1, "key": 60, "velocity": 100,
-                        "kind": "tick"})
+                p.send(
+                    {
+                        "type": kind,
+                        "bell": 4,
+                        "action": "start",
+                        "force_n": 50.0,
+                        "peak_n": 40.0,
+                        "press_s": 0.1,
+                        "key": 60,
+                        "velocity": 100,
+                        "kind": "tick",
+                    }
+                )
                 err = p.wait_for("error", replying_to(kind))
                 assert f"a {role} may not send '{kind}'" in err["message"]
                 tried += 1
@@ -344,8 +397,9 @@ def test_no_role_may_send_a_message_outside_its_permissions(served: ServeProcess
         finally:
             p.close()
     assert tried == sum(len(M.CLIENT_TYPES) - len(M.PERMISSIONS[r]) for r in M.ROLES) >= 14
-    after = httpx.get(f"{served.base_url}/api/rooms/main",
-                      headers=bearer(served.token("listener"))).json()
+    after = httpx.get(
+        f"{served.base_url}/api/rooms/main", headers=bearer(served.token("listener"))
+    ).json()
     assert after["strikes"] == before["strikes"] and after["recording"] is None
 
 
@@ -363,12 +417,14 @@ def test_roles_without_a_write_are_refused_it(served: ServeProcess) -> None:
         assert tried == sum(len(M.ROLES) - len(a) for a in WRITERS.values()) >= 25
         # a listener gets no invites at all; a teacher only a listener's
         for role, status in (("listener", 403), ("teacher", 200)):
-            r = client.get("/api/rooms/main/invites/listener",
-                           headers=bearer(served.token(role)))
+            r = client.get("/api/rooms/main/invites/listener", headers=bearer(served.token(role)))
             assert r.status_code == status
         assert set(r.json()) == {"listener"}
-        r = client.post("/api/rooms", json={"id": "climb", "profile": "canberra"},
-                        headers=bearer(served.token("listener")))
+        r = client.post(
+            "/api/rooms",
+            json={"id": "climb", "profile": "canberra"},
+            headers=bearer(served.token("listener")),
+        )
         assert r.status_code == 403
         rooms = client.get("/api/rooms", headers=bearer(served.token("listener"))).json()
         assert "climb" not in {room["id"] for room in rooms}
@@ -377,10 +433,19 @@ def test_roles_without_a_write_are_refused_it(served: ServeProcess) -> None:
 # -- other origins ------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("origin", ["http://evil.example", "null", "http://127.0.0.1.evil.example",
-                                    "https://127.0.0.1:{port}", "http://127.0.0.1:1"])
-def test_pages_of_other_origins_cannot_open_the_streams_nor_write(served: ServeProcess,
-                                                                 origin: str) -> None:
+@pytest.mark.parametrize(
+    "origin",
+    [
+        "http://evil.example",
+        "null",
+        "http://127.0.0.1.evil.example",
+        "https://127.0.0.1:{port}",
+        "http://127.0.0.1:1",
+    ],
+)
+def test_pages_of_other_origins_cannot_open_the_streams_nor_write(
+    served: ServeProcess, origin: str
+) -> None:
     origin = origin.format(port=served.base_url.rsplit(":", 1)[1])
     for relay in (False, True):
         stream = Stream(ws_url(served, served.token("performer"), relay), origin, viser=relay)
@@ -398,15 +463,23 @@ def test_pages_of_other_origins_cannot_open_the_streams_nor_write(served: ServeP
             assert f"origin {origin!r} may not use this server" == r.json()["detail"]
             assert "access-control-allow-origin" not in r.headers
         # nothing happened: no recording, no new room
-        r = client.post("/api/rooms/main/recording", json={"action": "start"},
-                        headers=bearer(served.token("performer"), origin))
+        r = client.post(
+            "/api/rooms/main/recording",
+            json={"action": "start"},
+            headers=bearer(served.token("performer"), origin),
+        )
         assert r.status_code == 403
         room = client.get("/api/rooms/main", headers=bearer(served.token("listener"))).json()
         assert room["recording"] is None
         # a CORS preflight is granted nothing
-        pre = client.options("/api/rooms", headers={
-            "Origin": origin, "Access-Control-Request-Method": "POST",
-            "Access-Control-Request-Headers": "authorization,content-type"})
+        pre = client.options(
+            "/api/rooms",
+            headers={
+                "Origin": origin,
+                "Access-Control-Request-Method": "POST",
+                "Access-Control-Request-Headers": "authorization,content-type",
+            },
+        )
         assert not any(h.startswith("access-control-allow") for h in pre.headers), pre.headers
         assert pre.status_code >= 400
 
@@ -419,19 +492,23 @@ def test_this_servers_own_origins_may(served: ServeProcess) -> None:
             p.wait_for("welcome")
         finally:
             p.close()
-        r = httpx.get(f"{served.base_url}/api/rooms/main",
-                      headers=bearer(served.token("listener"), origin))
+        r = httpx.get(
+            f"{served.base_url}/api/rooms/main", headers=bearer(served.token("listener"), origin)
+        )
         assert r.status_code == 200
 
 
 # -- rate limits --------------------------------------------------------------------------------
 
 
-def _hammer(client: httpx.Client, method: str, path: str, token: str, n: int
-            ) -> tuple[list[httpx.Response], float]:
+def _hammer(
+    client: httpx.Client, method: str, path: str, token: str, n: int
+) -> tuple[list[httpx.Response], float]:
     t0 = time.monotonic()
-    answers = [client.request(method, path, headers=bearer(token),
-                              json={} if method == "POST" else None) for _ in range(n)]
+    answers = [
+        client.request(method, path, headers=bearer(token), json={} if method == "POST" else None)
+        for _ in range(n)
+    ]
     return answers, time.monotonic() - t0
 
 
@@ -458,8 +535,9 @@ def test_costly_routes_have_a_tighter_bucket(served: ServeProcess) -> None:
     token = SIGNER.issue("editor", "main")
     with httpx.Client(base_url=served.base_url) as client:
         # an unknown kind is refused quickly (404) after the bucket: the bucket is what is tested
-        answers, took = _hammer(client, "POST", "/api/profiles/canberra/simulate/nonsense",
-                                token, burst + 20)
+        answers, took = _hammer(
+            client, "POST", "/api/profiles/canberra/simulate/nonsense", token, burst + 20
+        )
         codes = [r.status_code for r in answers]
         assert set(codes) <= {404, 422, 429}, codes
         assert burst <= codes.count(404) + codes.count(422) <= burst + rate * took + 1
@@ -473,17 +551,26 @@ def test_a_page_load_at_browser_pace_is_never_limited(served: ServeProcess) -> N
     """What an editor's page does on opening and through a few edits (editor.js): nowhere
     near a limit."""
     token = SIGNER.issue("editor", "main")
-    session = ["/edit/main", "/api/rooms/main", "/api/rooms/main/sound", "/api/profiles",
-               "/api/profiles/schema", "/api/profiles/canberra", "/api/recordings",
-               "/api/profiles/canberra/versions"] * 3
+    session = [
+        "/edit/main",
+        "/api/rooms/main",
+        "/api/rooms/main/sound",
+        "/api/profiles",
+        "/api/profiles/schema",
+        "/api/profiles/canberra",
+        "/api/recordings",
+        "/api/profiles/canberra/versions",
+    ] * 3
     with httpx.Client(base_url=served.base_url, timeout=60) as client:
         for path in session:
             assert client.get(path, headers=bearer(token)).status_code == 200, path
         for _ in range(3):  # each edit: two curves and a strike
             for kind in ("static", "free", "strike"):
-                r = client.post(f"/api/profiles/canberra/simulate/{kind}",
-                                json={"bell": 4, "changes": {}, "compare": True},
-                                headers=bearer(token))
+                r = client.post(
+                    f"/api/profiles/canberra/simulate/{kind}",
+                    json={"bell": 4, "changes": {}, "compare": True},
+                    headers=bearer(token),
+                )
                 assert r.status_code == 200, r.text
 
 
@@ -514,8 +601,9 @@ def _decode(hex_addr: str) -> str:
     if len(raw) == 4:
         ip = ".".join(str(b) for b in reversed(raw))
     else:  # four little-endian 32-bit words
-        words = [raw[i:i + 4][::-1] for i in range(0, 16, 4)]
+        words = [raw[i : i + 4][::-1] for i in range(0, 16, 4)]
         import ipaddress
+
         ip = str(ipaddress.IPv6Address(b"".join(words)))
     return f"{ip}:{int(port, 16)}"
 
@@ -559,7 +647,8 @@ def test_nothing_listens_beyond_loopback(served: ServeProcess) -> None:
 
 
 def test_asked_for_all_interfaces_only_the_app_binds_there_with_a_warning(
-        restarted: tuple[ServeProcess, str, str, Path]) -> None:
+    restarted: tuple[ServeProcess, str, str, Path],
+) -> None:
     s = restarted[0]
     port = int(s.base_url.rsplit(":", 1)[1])
     sockets = listening(s.proc.pid)

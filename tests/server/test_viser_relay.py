@@ -23,11 +23,11 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
 import profiles
-from server import viser_relay
-from server.auth import Authority
-from server.scene import RoomScene, action_quaternions
-from server.settings import Settings
-from server.viser_relay import router
+from server.app import viser_relay
+from server.app.auth import Authority
+from server.app.scene import RoomScene, action_quaternions
+from server.app.settings import Settings
+from server.app.viser_relay import router
 from tests.server.test_scene import (
     CAMERA,
     VISER_SUBPROTOCOL,
@@ -70,8 +70,7 @@ def site() -> Iterator[Site]:
     thread.start()
     assert server.ready.wait(10.0)
     try:
-        yield Site(settings.base_url, f"ws://127.0.0.1:{port}", settings.base_url, authority,
-                   scene)
+        yield Site(settings.base_url, f"ws://127.0.0.1:{port}", settings.base_url, authority, scene)
     finally:
         server.should_exit = True
         thread.join(10.0)
@@ -88,6 +87,7 @@ def run(coro: object) -> object:
 
 
 # -- the page --------------------------------------------------------------------------------
+
 
 def test_the_page_is_vised_client_at_its_canonical_address(site: Site) -> None:
     token = site.token()
@@ -106,8 +106,9 @@ def test_the_page_is_vised_client_at_its_canonical_address(site: Site) -> None:
 def test_the_redirect_gives_the_token_to_no_host_the_request_named(site: Site) -> None:
     token = site.token()
     with httpx.Client(base_url=site.base) as http:
-        forged = http.get("/view/main/", params={"token": token},
-                          headers={"Host": "evil.example:8000"})
+        forged = http.get(
+            "/view/main/", params={"token": token}, headers={"Host": "evil.example:8000"}
+        )
         assert forged.status_code == 307
         location = forged.headers["location"]
         assert location.startswith("/view/main/?") and "evil" not in location
@@ -116,8 +117,9 @@ def test_the_redirect_gives_the_token_to_no_host_the_request_named(site: Site) -
         assert forged.headers["cache-control"] == "no-store"
         # the server's other name for itself is kept: the page and its stream stay one origin
         port = urlsplit(site.base).port
-        other = http.get("/view/main/", params={"token": token},
-                         headers={"Host": f"localhost:{port}"})
+        other = http.get(
+            "/view/main/", params={"token": token}, headers={"Host": f"localhost:{port}"}
+        )
         websocket = parse_qs(urlsplit(other.headers["location"]).query)["websocket"][0]
         assert websocket.startswith(f"ws://localhost:{port}/view/main/ws?")
         page = http.get(location)
@@ -149,14 +151,18 @@ def test_a_page_that_would_load_a_scene_from_elsewhere_is_redirected(site: Site)
 def test_the_page_wants_a_token_for_its_room(site: Site) -> None:
     with httpx.Client(base_url=site.base) as http:
         assert http.get("/view/main/").status_code == 401
-        assert http.get("/view/main/", params={"token": site.token(room="other")}
-                        ).status_code == 403
-        assert http.get("/view/nowhere/", params={"token": site.token(room="nowhere")}
-                        ).status_code == 404
+        assert (
+            http.get("/view/main/", params={"token": site.token(room="other")}).status_code == 403
+        )
+        assert (
+            http.get("/view/nowhere/", params={"token": site.token(room="nowhere")}).status_code
+            == 404
+        )
 
 
 def test_the_build_needs_no_other_file_and_assets_are_served_from_it(
-        site: Site, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    site: Site, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     html = (viser_relay.CLIENT_BUILD_DIR / "index.html").read_text()
     refs = re.findall(r"""(?:src|href)=["']([^"']+)""", html)
     assert all(r.startswith(("data:", "http://www.w3.org")) for r in refs), refs
@@ -176,6 +182,7 @@ def test_the_build_needs_no_other_file_and_assets_are_served_from_it(
 
 # -- the stream ------------------------------------------------------------------------------
 
+
 async def _closed_with(url: str, origin: str | None = None) -> int | None:
     headers = {"Origin": origin} if origin else {}
     async with connect(url, subprotocols=[VISER_SUBPROTOCOL], additional_headers=headers) as ws:
@@ -184,9 +191,16 @@ async def _closed_with(url: str, origin: str | None = None) -> int | None:
         return ws.close_code
 
 
-@pytest.mark.parametrize(("who", "code"), [
-    ("none", 4401), ("forged", 4401), ("other room", 4403), ("bad origin", 4403),
-    ("no scene", 4404)])
+@pytest.mark.parametrize(
+    ("who", "code"),
+    [
+        ("none", 4401),
+        ("forged", 4401),
+        ("other room", 4403),
+        ("bad origin", 4403),
+        ("no scene", 4404),
+    ],
+)
 def test_refused_streams_are_closed_with_the_reason(site: Site, who: str, code: int) -> None:
     good = site.token()
     forged = Authority("not-the-secret", 3600).issue("listener", "main")
@@ -205,8 +219,11 @@ def test_the_scene_updates_and_strikes_come_through_the_relay(site: Site) -> Non
     scene = site.scene
 
     async def go() -> None:
-        async with connect(view(site, site.token()), subprotocols=[VISER_SUBPROTOCOL],
-                           additional_headers={"Origin": site.origin}) as ws:
+        async with connect(
+            view(site, site.token()),
+            subprotocols=[VISER_SUBPROTOCOL],
+            additional_headers={"Origin": site.origin},
+        ) as ws:
             assert ws.subprotocol == VISER_SUBPROTOCOL
             client = ViserClient(ws)
             for part in ("bells", "batons", "cranks", "clappers"):
@@ -216,29 +233,42 @@ def test_the_scene_updates_and_strikes_come_through_the_relay(site: Site) -> Non
 
             scene.update(frame(n, scene.drawn_seq + 1, baton=0.15, crank=0.12, clapper=0.03))
             got = await client.wait_for(scene_update("/carillon/cranks", "batched_wxyzs"))
-            expect = action_quaternions(np.full(n, 0.15), np.full(n, 0.12), np.full(n, 0.03),
-                                        scene._layout.baton_tilt_rad,
-                                        scene._layout.clapper_rest_rad)
-            np.testing.assert_allclose(got["updates"]["batched_wxyzs"].reshape(n, 4), expect[1],
-                                       atol=1e-6)
+            expect = action_quaternions(
+                np.full(n, 0.15),
+                np.full(n, 0.12),
+                np.full(n, 0.03),
+                scene._layout.baton_tilt_rad,
+                scene._layout.clapper_rest_rad,
+            )
+            np.testing.assert_allclose(
+                got["updates"]["batched_wxyzs"].reshape(n, 4), expect[1], atol=1e-6
+            )
 
             scene.strike(4, 1.0)
             lit = await client.wait_for(scene_update("/carillon/bells", "batched_colors"))
             colours = lit["updates"]["batched_colors"].reshape(n, 3).astype(int)
             assert (colours[3] > colours[4] + 20).all()
+
     run(go())
 
 
 def test_a_share_request_through_the_relay_gets_nowhere(
-        site: Site, monkeypatch: pytest.MonkeyPatch) -> None:
+    site: Site, monkeypatch: pytest.MonkeyPatch
+) -> None:
     ask_for_a_share_url(site.scene, view(site, site.token()), {}, monkeypatch)
 
 
-@pytest.mark.parametrize(("message", "code"), [
-    ("text", 1003), (b"\xc1 not msgpack", 1003),
-    (encode_viser({"type": "ViewerCameraMessage", "pad": "x" * (1 << 20)}), 1009)])
+@pytest.mark.parametrize(
+    ("message", "code"),
+    [
+        ("text", 1003),
+        (b"\xc1 not msgpack", 1003),
+        (encode_viser({"type": "ViewerCameraMessage", "pad": "x" * (1 << 20)}), 1009),
+    ],
+)
 def test_a_malformed_or_oversized_message_closes_the_stream(
-        site: Site, message: str | bytes, code: int) -> None:
+    site: Site, message: str | bytes, code: int
+) -> None:
     async def go() -> int | None:
         async with connect(view(site, site.token()), subprotocols=[VISER_SUBPROTOCOL]) as ws:
             await ws.send(message)
@@ -246,6 +276,7 @@ def test_a_malformed_or_oversized_message_closes_the_stream(
                 while True:
                     await asyncio.wait_for(ws.recv(), 5.0)
             return ws.close_code
+
     assert run(go()) == code
 
 
@@ -268,5 +299,6 @@ def test_closing_the_viewer_closes_its_viser_connection(site: Site) -> None:
         async with connect(view(site, site.token()), subprotocols=[VISER_SUBPROTOCOL]) as ws:
             await ViserClient(ws).wait_for(lambda m: m["type"] == "ReplayDoneMessage")
             assert len(mine) == 1 and not gone.is_set()
+
     run(go())
     assert gone.wait(5.0)

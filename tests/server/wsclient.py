@@ -15,8 +15,13 @@ from websockets.sync.client import ClientConnection, connect
 
 class Peer:
     def __init__(self, url: str, origin: str | None) -> None:
-        self.ws: ClientConnection = connect(url, origin=origin, compression=None,  # type: ignore[arg-type]
-                                            open_timeout=10, max_size=2**22)
+        self.ws: ClientConnection = connect(
+            url,
+            origin=origin,  # type: ignore[arg-type]
+            compression=None,
+            open_timeout=10,
+            max_size=2**22,
+        )
         self.messages: list[dict[str, Any]] = []
         self.frames: list[bytes] = []
         self.close_code: int | None = None
@@ -56,8 +61,12 @@ class Peer:
         with self.changed:
             return self.changed.wait_for(predicate, timeout_s)
 
-    def wait_for(self, kind: str, where: Callable[[dict[str, Any]], bool] = lambda m: True,
-                 timeout_s: float = 10.0) -> dict[str, Any]:
+    def wait_for(
+        self,
+        kind: str,
+        where: Callable[[dict[str, Any]], bool] = lambda m: True,
+        timeout_s: float = 10.0,
+    ) -> dict[str, Any]:
         found: list[dict[str, Any]] = []
 
         def seen() -> bool:
@@ -67,9 +76,11 @@ class Peer:
         with self.changed:
             self.changed.wait_for(seen, timeout_s)
         if not found:
-            raise AssertionError(f"no {kind!r} within {timeout_s} s; got "
-                                 f"{[m['type'] for m in self.messages][-20:]}, "
-                                 f"closed {self.close_code} {self.close_reason}")
+            raise AssertionError(
+                f"no {kind!r} within {timeout_s} s; got "
+                f"{[m['type'] for m in self.messages][-20:]}, "
+                f"closed {self.close_code} {self.close_reason}"
+            )
         return found[0]
 
     def round_trip(self, timeout_s: float = 10.0) -> dict[str, Any]:

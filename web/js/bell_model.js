@@ -1,6 +1,6 @@
-// The bell sound model (server/sound.py's module docstring writes out every formula): the modes
+// The bell sound model (server/sound/model.py's module docstring writes out every formula): the modes
 // of one strike and its splash, computed from the room's voices (GET /api/rooms/{room}/sound,
-// server.sound.voices). Pure functions: no DOM, no audio nodes; imported by the AudioWorklet
+// server.sound.model.voices). Pure functions: no DOM, no audio nodes; imported by the AudioWorklet
 // (bell_worklet.js) and by pages. Each function follows its Python namesake line for line
 // (_bell_table, contact_spectrum, _strike_amps, modes_for, splash), in float64 like numpy, so
 // the two agree to rounding. What the model draws from each bell's seed (its doublets and
@@ -61,7 +61,7 @@ function nominalPartial(partials) {
   return nominal;
 }
 
-// Every candidate mode of one bell (server.sound._bell_table): {bell, freq, decay, level (linear,
+// Every candidate mode of one bell (server.sound.model._bell_table): {bell, freq, decay, level (linear,
 // against the nominal, reference strike), names, nominalLevel, nominalHz, contactRef}.
 export function bellTable(voices, bellNumber, sampleRate) {
   const voice = voiceOf(voices, bellNumber);
@@ -117,7 +117,7 @@ export function bellTable(voices, bellNumber, sampleRate) {
   };
 }
 
-// The Hertzian contact's spectrum E(f tau) (server.sound.contact_spectrum): the half-sine's
+// The Hertzian contact's spectrum E(f tau) (server.sound.model.contact_spectrum): the half-sine's
 // cos(pi x) / (1 - 4x^2) up to x = f tau = 1, written (pi/2) sinc(1/2 - x) / (1 + 2x) as numpy's
 // sinc computes it; its lobes' envelope 1 / (4x^2 - 1) above.
 export function contactSpectrum(f, contactS) {
@@ -138,7 +138,7 @@ export function strikeContact(table, velocity, contactS, resting) {
 }
 
 // Amplitudes of every candidate mode of a table (0 where dropped), the nominal's amplitude and
-// the contact time used (server.sound._strike_amps).
+// the contact time used (server.sound.model._strike_amps).
 export function strikeAmps(table, velocity, contactS, resting, model) {
   const v = Math.max(velocity, 0.0);
   const tauRef = table.contactRef;
@@ -161,7 +161,7 @@ export function strikeAmps(table, velocity, contactS, resting, model) {
   return { amps, nominalAmp, contact: tau };
 }
 
-// The modes of one strike (server.sound.modes_for): {freq, amp, decay, phase, names}; typed
+// The modes of one strike (server.sound.model.modes_for): {freq, amp, decay, phase, names}; typed
 // arrays in Hz, full scale 1, 1/s, rad.
 export function modesFor(voices, bellNumber, velocity, contactS, sampleRate = 48000,
   resting = false) {
@@ -202,7 +202,7 @@ export function splashLength(voices, bellNumber, contactS, sampleRate) {
   return Math.max(1, roundHalfEven(d * sampleRate));
 }
 
-// The strike transient of one strike whose contact lasted `contactS` (server.sound.splash):
+// The strike transient of one strike whose contact lasted `contactS` (server.sound.model.splash):
 // Float64Array, full scale 1, deterministic in bell and seq; its RMS before the envelope is
 // splash_db under a sine of `nominalAmp`.
 export function splash(voices, bellNumber, seq, nominalAmp, contactS, sampleRate = 48000) {

@@ -12,7 +12,7 @@
 // the bell's next strike. A resonator is culled once 80 dB (CULL_DB) under its level just after
 // the last strike that fed it. Each strike also adds its splash (bell_model.splash) from its
 // onset sample. Modes, splash and every number come from bell_model.js: the formulas of
-// server/sound.py.
+// server/sound/model.py.
 //
 // Port messages in: {type: "voices", voices} (a new table: later strikes use it, the ringing
 // keep theirs), {type: "strike", strike, when} (strike: {bell, seq, velocity_m_s, contact_s,

@@ -1,6 +1,6 @@
 // The room's stream: one WebSocket per page, JSON events by `type`, binary state frames, and the
 // engine clock as this page sees it (ping/pong every second).
-import { CLOSE_CODES, STATE_FRAME } from "./protocol.js";
+import { CLOSE_CODES, SERVER_TYPES, STATE_FRAME } from "./protocol.js";
 import { NetworkPath } from "./network.js";
 
 export function token() {
@@ -10,6 +10,11 @@ export function token() {
 export function roomOf() {
   return location.pathname.split("/").filter(Boolean)[1] || "main";
 }
+
+// The message types the server may send (protocol.js, generated from the schema): a known type
+// the page has no handler for is ignored on purpose; any other type is reported, never dropped
+// silently (a server newer than this page, or a bug).
+const KNOWN_TYPES = new Set(SERVER_TYPES);
 
 // fetch() of the app's REST API with this page's token; throws an Error with the server's detail.
 export async function api(path, options = {}) {
@@ -141,6 +146,11 @@ export function connect(handlers, { pingEveryMs = 1000 } = {}) {
     ws.onmessage = (event) => {
       if (typeof event.data !== "string") { handlers.state?.(decodeState(event.data)); return; }
       let msg = JSON.parse(event.data);
+      if (!KNOWN_TYPES.has(msg?.type)) {
+        console.error(`connection: unknown message type ${JSON.stringify(msg?.type)} from the ` +
+                      `server (protocol.js knows ${SERVER_TYPES.join(", ")})`);
+        return;
+      }
       if (msg.type === "welcome") {
         if (!contiguous && !above.size) contiguous = msg.last_seq;  // first visit: no history
         else if (msg.last_seq > contiguous) resync();

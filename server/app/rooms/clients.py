@@ -1,0 +1,122 @@
+"""A room's clients and the fan-out to them.
+
+A strike is numbered by the room (``seq`` runs on across engine restarts and replays, so a gap
+seen by a client always means a missed strike), serialised once, framed once and appended to
+every client's outbox; a state frame is offered to every client that wants it (the newest
+replaces an unsent older one). Nothing here awaits a client's socket.
+"""
+
+from __future__ import annotations
+
+import collections
+import itertools
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from server.app import messages as M
+from server.app import wire
+from server.app.auth import Principal
+from server.app.fanout import Outbox
+from server.link import protocol as link
+
+
+@dataclass(eq=False)  # by identity: a set of connections
+class Client:
+    who: Principal
+    outbox: Outbox
+    joined: float = field(default_factory=time.monotonic)
+
+
+class Clients:
+    """The room's connections, its strike numbering and the strikes still held for resync."""
+
+    def __init__(self, room_id: str, outbox_events: int, outbox_bytes: int) -> None:
+        self.room_id = room_id
+        self.outbox_events = outbox_events
+        self.outbox_bytes = outbox_bytes
+        self.members: set[Client] = set()
+        self.seq = 0
+        # the texts of the latest strikes, numbered self.seq - len + 1 … self.seq
+        self.recent: collections.deque[str] = collections.deque(maxlen=M.RESYNC_KEPT)
+        self.latest_state: bytes | None = None
+        self.events_sent = 0  # to clients that have left, and of those as shared frames
+        self.events_sent_raw = 0
+
+    def join(self, who: Principal, outbox: Outbox, welcome: M.Welcome) -> Client:
+        """Add a client: its welcome first, then the current state (a late joiner sees the
+        batons where they are at once)."""
+        client = Client(who, outbox)
+        outbox.event(M.dumps(welcome))
+        if self.latest_state is not None:
+            outbox.state(self.latest_state)
+        self.members.add(client)
+        return client
+
+    def leave(self, client: Client) -> None:
+        self.members.discard(client)
+        client.outbox.close()
+        self.events_sent += client.outbox.sent_events
+        self.events_sent_raw += client.outbox.sent_raw
+
+    def close(self) -> None:
+        for c in list(self.members):
+            c.outbox.close()
+
+    def strike(self, engine_msg: link.Strike | Mapping[str, Any], source: str) -> M.Strike:
+        """Number a strike, fan it out (framed once, the same bytes for every client) and keep
+        its text for resync; the message sent."""
+        self.seq += 1
+        out = M.strike(self.room_id, self.seq, engine_msg, time.monotonic(), source)
+        text = M.dumps(out)
+        frame = wire.text_frame(text)
+        self.recent.append(text)
+        for c in self.members:
+            c.outbox.event(text, frame)
+        return out
+
+    def state(self, raw: bytes) -> None:
+        self.latest_state = raw
+        for c in self.members:
+            c.outbox.state(raw)
+
+    def broadcast(self, msg: link.Message, roles: tuple[str, ...] | None = None) -> None:
+        text = M.dumps(msg)
+        for c in self.members:
+            if roles is None or c.who.role in roles:
+                c.outbox.event(text)
+
+    def resync(self, from_seq: int) -> tuple[str, int]:
+        """One page of the strikes from ``from_seq`` still held, as a ``strikes`` message
+        (its text, and how many strikes it holds): at most ``M.RESYNC_PAGE`` strikes, made of
+        the texts the fan-out sent (nothing is encoded again), continued from ``next_seq``."""
+        first = self.seq - len(self.recent) + 1
+        start = max(from_seq, first)
+        stop = min(start + M.RESYNC_PAGE, self.seq + 1)
+        texts = (
+            list(itertools.islice(self.recent, start - first, stop - first))
+            if start <= self.seq
+            else []
+        )
+        next_seq = stop if stop <= self.seq else None
+        return M.strikes_page(from_seq, first, next_seq, self.seq, texts), len(texts)
+
+    def limits(self) -> dict[str, Any]:
+        return {
+            "max_message_bytes": M.MAX_MESSAGE_BYTES,
+            "outbox_events": self.outbox_events,
+            "outbox_bytes": self.outbox_bytes,
+            "resync_kept": M.RESYNC_KEPT,
+            "resync_page": M.RESYNC_PAGE,
+        }
+
+    def roles(self) -> dict[str, int]:
+        return dict(collections.Counter(c.who.role for c in self.members))
+
+    def sent(self) -> tuple[int, int]:
+        """Events sent, and of those as shared frames, by clients present and gone."""
+        return (
+            self.events_sent + sum(c.outbox.sent_events for c in self.members),
+            self.events_sent_raw + sum(c.outbox.sent_raw for c in self.members),
+        )

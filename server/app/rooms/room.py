@@ -1,0 +1,283 @@
+"""``Room``: one instrument, its engine, its clients, its recording and its 3D view, each a
+part of its own (``clients``, ``engine_link``, ``recording``, ``profile``, ``view``); the room
+wires what arrives from the engine and from the clients to them."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import profiles
+from server.app import messages as M
+from server.app.auth import Principal
+from server.app.fanout import Outbox
+from server.app.link_server import LinkServer, LinkSink
+from server.app.rooms.clients import Client, Clients
+from server.app.rooms.engine_link import EngineClock, EngineLink
+from server.app.rooms.profile import Profile
+from server.app.rooms.recording import Recorder
+from server.app.rooms.view import RoomView
+from server.link.protocol import EngineMessage, Health, Hello, Message, StateFrame, Strike
+
+if TYPE_CHECKING:
+    import collections
+
+    from server.app.recordings import RecordingStore
+    from server.app.scene import RoomScene
+
+PLAYERS = ("performer", "teacher")
+
+
+class Room:
+    """Its parts: ``fanout`` (``Clients``), ``engine_link`` (``EngineLink``), ``profile``
+    (``Profile``), ``recorder`` (``Recorder``) and ``view`` (``RoomView``). What the rest of
+    the server reads of them is here too (``clients``, ``clock``, ``recording`` ...)."""
+
+    def __init__(
+        self,
+        room_id: str,
+        instrument: profiles.Instrument,
+        data_dir: Path,
+        outbox_events: int = 4096,
+        recordings: RecordingStore | None = None,
+        scene_factory: Callable[[profiles.Instrument], RoomScene] | None = None,
+        device: str | None = None,
+        device_bells: str = "1,4,28,55",
+        realtime: bool = True,
+        spawn_engine: bool = True,
+        outbox_bytes: int = 2 * 1024 * 1024,
+    ) -> None:
+        self.id = room_id
+        self.instance = ""  # the Authority's instance of this name (RoomManager.create)
+        self.fanout = Clients(room_id, outbox_events, outbox_bytes)
+        self.engine_link = EngineLink(
+            room_id,
+            LinkSink(
+                strike=self._on_strike,
+                state=self._on_state,
+                message=self._on_message,
+                connected=self._on_connected,
+                disconnected=self._on_disconnected,
+                raw_state=self._on_raw_state,
+            ),
+            spawn_engine,
+            device,
+            device_bells,
+            realtime,
+        )
+        self.profile = Profile(room_id, instrument, data_dir)
+        self.recorder = Recorder(
+            room_id, recordings, self.engine_link, self.fanout.broadcast, self.publish_strike
+        )
+        self.view = RoomView(scene_factory)
+
+    # -- what the rest of the server reads ------------------------------------------------------
+    @property
+    def instrument(self) -> profiles.Instrument:
+        return self.profile.instrument
+
+    @property
+    def clients(self) -> set[Client]:
+        return self.fanout.members
+
+    @property
+    def recent(self) -> collections.deque[str]:
+        return self.fanout.recent
+
+    @property
+    def latest_state(self) -> bytes | None:
+        return self.fanout.latest_state
+
+    @property
+    def recording(self) -> dict[str, Any] | None:
+        return self.recorder.current
+
+    @property
+    def link(self) -> LinkServer:
+        return self.engine_link.link
+
+    @property
+    def clock(self) -> EngineClock:
+        return self.engine_link.clock
+
+    @property
+    def latest_frame_t(self) -> float | None:
+        return self.engine_link.latest_frame_t
+
+    @property
+    def health(self) -> Health | None:
+        return self.engine_link.health
+
+    @property
+    def scene(self) -> RoomScene | None:
+        return self.view.scene
+
+    # -- life ---------------------------------------------------------------------------------
+    async def start(self) -> None:
+        await self.engine_link.listen()
+        await self.profile.start()
+        await self.view.start(self.instrument, self.select)
+        if self.engine_link.spawns:
+            await self.profile.save()
+        self.engine_link.start(self.profile.path)
+
+    async def wait_ready(self, timeout_s: float) -> None:
+        """Until the engine is connected over the link (and so answers)."""
+        await self.engine_link.wait_ready(timeout_s)
+
+    async def stop(self) -> None:
+        self.recorder.shutdown()
+        await self.engine_link.stop()
+        self.fanout.close()
+        await self.engine_link.close()
+        await self.view.close()
+
+    # -- from the engine ------------------------------------------------------------------------
+    def _on_connected(self, hello: Hello) -> None:
+        self.engine_link.on_connected(hello)
+        self.fanout.broadcast(M.EngineChanged(connected=True, sched=hello.get("sched")))
+
+    def _on_disconnected(self) -> None:
+        self.engine_link.on_disconnected()
+        self.fanout.broadcast(M.EngineChanged(connected=False, sched=None))
+
+    def _on_strike(self, msg: Strike, now: float) -> None:
+        self.publish_strike(msg, "engine")
+
+    def publish_strike(self, engine_msg: Strike | Mapping[str, Any], source: str) -> None:
+        out = self.fanout.strike(engine_msg, source)
+        if source == "engine":
+            self.recorder.strike(out)
+        self.view.strike(out)
+
+    def _on_raw_state(self, raw: bytes, now: float) -> None:
+        self.fanout.state(raw)
+
+    def _on_state(self, frame: StateFrame, now: float) -> None:
+        self.engine_link.on_frame(frame.time_s, now)
+        self.view.update(frame)
+        self.recorder.state(frame)
+
+    def _on_message(self, msg: EngineMessage, now: float) -> None:
+        # by type name, not class: a message read as its fields (tests hand over dicts too)
+        kind = msg["type"]
+        if kind == "pong":
+            self.clock.pong(msg, now)  # type: ignore[arg-type]
+        elif kind == "health":
+            self.engine_link.on_health(msg)  # type: ignore[arg-type]
+            self.fanout.broadcast(msg, roles=PLAYERS)
+        elif kind in ("fault", "cue"):
+            self.fanout.broadcast(msg, roles=PLAYERS if kind == "fault" else None)
+            if kind == "cue":
+                self.recorder.beat(msg)  # type: ignore[arg-type]
+        elif kind in ("profile_applied", "error"):
+            if kind == "error":
+                self.fanout.broadcast(
+                    M.error(f"engine: {msg.get('message')}", msg.get("command")),
+                    roles=(*PLAYERS, "editor"),
+                )
+            self.profile.engine_reply(msg)  # type: ignore[arg-type]
+            if kind == "profile_applied":
+                self.fanout.broadcast(msg)
+
+    def select(self, bell: int) -> None:
+        """A bell clicked in the 3D view: every page of the room selects it."""
+        self.fanout.broadcast(M.select(bell, self.clock.now()))
+
+    # -- clients --------------------------------------------------------------------------------
+    def join(self, who: Principal, outbox: Outbox) -> Client:
+        """Add a client: its welcome first, then the current state."""
+        return self.fanout.join(
+            who,
+            outbox,
+            M.welcome(
+                who.role,
+                self.id,
+                self.describe(),
+                self.fanout.seq,
+                self.engine_status(),
+                self.recording,
+                outbox.wants_state,
+                self.fanout.limits(),
+            ),
+        )
+
+    def leave(self, client: Client) -> None:
+        self.fanout.leave(client)
+
+    def describe(self) -> dict[str, Any]:
+        return self.profile.describe()
+
+    def engine_status(self) -> dict[str, Any]:
+        return self.engine_link.status()
+
+    def resync(self, from_seq: int) -> tuple[str, int]:
+        """One page of the strikes from ``from_seq`` still held (``Clients.resync``)."""
+        return self.fanout.resync(from_seq)
+
+    async def command(self, who: Principal, msg: Any) -> Message | None:
+        """A validated client message; returns a reply for the sender, if any."""
+        kind = msg.type
+        if kind == "ping":
+            return M.pong(msg.id, msg.client_t, time.monotonic(), self.clock.now())
+        if kind == "recording":
+            if msg.action == "start":
+                return self.start_recording(who.role, msg.title)
+            return self.stop_recording(who.role)
+        refused = self.profile.refusal(msg)
+        if refused is not None:
+            return refused
+        if not self.engine_link.connected:
+            return M.error(f"{kind}: the engine is not connected (it is starting)", kind)
+        await self.engine_link.send(M.to_engine(msg))
+        if kind == "cue":
+            self.fanout.broadcast(
+                M.CueAnnounce(kind=msg.kind, bpm=msg.bpm, t=self.clock.now(), by=who.role),
+                roles=PLAYERS,
+            )
+        self.recorder.input(self.clock.now() or 0.0, kind, msg.model_dump())
+        return None
+
+    # -- recording --------------------------------------------------------------------------------
+    def start_recording(self, by: str, title: str | None = None) -> M.Error | None:
+        return self.recorder.start(by, title, self.instrument)
+
+    def recording_start_t(self) -> float:
+        """Engine time (s) a recording started now begins at (``Recorder.start_t``)."""
+        return self.recorder.start_t()
+
+    def stop_recording(self, by: str) -> M.Error | None:
+        return self.recorder.stop(by)
+
+    def replay(self, strikes: list[Strike]) -> None:
+        """Play recorded strikes to this room's clients at their recorded rhythm."""
+        self.recorder.replay(strikes)
+
+    # -- profiles ----------------------------------------------------------------------------------
+    async def apply_profile(self, instrument: profiles.Instrument) -> dict[str, Any]:
+        """Give the running engine a new profile (``Profile.apply``), then the 3D view and
+        every page."""
+        how = await self.profile.apply(instrument, self.engine_link)
+        await self.view.set_instrument(instrument)
+        self.fanout.broadcast(
+            M.ProfileApplied(
+                t=self.clock.now(), profile=instrument.id, how=how, instrument=self.describe()
+            )
+        )
+        return {"room": self.id, "profile": instrument.id, "how": how}
+
+    def summary(self) -> dict[str, Any]:
+        sent, shared = self.fanout.sent()
+        return {
+            "id": self.id,
+            "profile": self.instrument.id,
+            "clients": len(self.clients),
+            "roles": self.fanout.roles(),
+            "strikes": self.fanout.seq,
+            "engine": self.engine_status(),
+            "events_sent": sent,
+            "events_sent_shared": shared,
+            "recording": self.recording,
+        }

@@ -1,0 +1,489 @@
+"""The engine: the action model of one instrument played in real time.
+
+One OS process per instrument. It joins ``dynamics`` (which knows nothing of devices) and
+``hw_bridge`` (which knows nothing of carillons). Each 1 ms tick it gathers the player's force on
+every baton from every input at once (the haptic device's measured force, the server's force
+commands, MIDI strokes, a scripted performance, cue pulses), advances the model 50 sub-steps,
+numbers the strikes and sends them on at once, commands the device's batons to where the model
+says they are, and every ~16 ticks publishes a state frame; every 0.5 s its health.
+
+Nothing compiles inside the loop (``warm_up`` runs the kernels first; Numba's cache makes the
+next start fast) and the tick itself allocates no arrays.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+import profiles
+from dynamics import Action
+from dynamics import layout as L
+from dynamics.analysis import equilibrium, static_curve, tip_mass_kg
+from hw_bridge.messages import BatonLimits
+from hw_bridge.messages import Fault as DeviceFault
+from server.engine.inputs import HeldForces, Performance, Pulses
+from server.engine.rtloop import FixedRateLoop, Summary
+from server.link.protocol import (
+    LINK_VERSION,
+    STATE_FLAG_CONTACT,
+    STATE_FLAG_RESTING,
+    CueCommand,
+    CueEvent,
+    Error,
+    Fault,
+    ForceCommand,
+    Health,
+    Hello,
+    LinkError,
+    Message,
+    NoteCommand,
+    Ping,
+    Pong,
+    Profile,
+    ProfileApplied,
+    Strike,
+    StrokeCommand,
+    decode_command,
+    encode_state,
+)
+
+if TYPE_CHECKING:
+    from hw_bridge.host import DeviceHost
+
+log = logging.getLogger("carillon.engine")
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    tick_s: float = 1e-3
+    substeps: int = 50  # 20 µs physics steps
+    state_hz: float = 60.0
+    health_s: float = 0.5
+    realtime: bool = True
+    inbox_per_tick: int = 64  # commands taken per tick, at most (a flood waits its turn)
+    cue_pulse_n: float = 0.6  # the haptic tick a cue renders on the device's batons
+    cue_pulse_s: float = 0.03
+
+
+@dataclass(frozen=True)
+class MidiMapping:
+    """How a MIDI note-on becomes a stroke: a half-sine press lasting ``press_s`` whose peak is
+    the bell's full-stroke holding force × (``min_factor`` + (``max_factor`` − ``min_factor``)
+    · (velocity / 127) ^ ``gamma``). The factors are chosen so that velocity 1 still sounds every
+    Canberra bell (its sounding threshold for a 0.2 s press is 1.9–2.1 × its holding force).
+    The press stops at the strike, as a carillonneur's stroke does (pressing on into the
+    clapper's kick-back would strike twice), and the hand follows the baton back up, as every
+    stroke's does (``server.engine.inputs.Pulses``: a light damped finger for 0.25 s that takes the
+    rebound, so that the clapper does not come back to the bell). With ``hold`` the key kept
+    down instead holds the baton at full stroke as a hand does, a stiff, well-damped finger that
+    pushes but never pulls (a held force would let the kick-back lift the baton and strike
+    again), until the note-off releases it; without it a note-off has nothing left to release.
+    Held so, the clapper rebounding onto the taut cable can touch the bell again, softly (a
+    fifth of the stroke's speed on Canberra's middle bells)."""
+
+    press_s: float = 0.2
+    hold: bool = False
+    hold_stiffness_n_m: float = 3.0e4
+    min_factor: float = 2.5
+    max_factor: float = 6.0
+    gamma: float = 1.0
+
+    def peak_n(self, velocity: int, hold_force_n: float) -> float:
+        v = min(max(velocity, 1), 127) / 127.0
+        return float(
+            hold_force_n * (self.min_factor + (self.max_factor - self.min_factor) * v**self.gamma)
+        )
+
+
+class Engine:
+    """The real-time composition. ``strike_listeners`` hear each strike message (in-process
+    uses: tests, recorders); ``link`` (a ``LinkClient``) carries everything to the server."""
+
+    def __init__(
+        self,
+        instrument: profiles.Instrument,
+        config: EngineConfig = EngineConfig(),
+        device: DeviceHost | None = None,
+        device_bells: list[int] | None = None,
+        midi: MidiMapping = MidiMapping(),
+    ) -> None:
+        self.instrument = instrument
+        self.config = config
+        params = instrument.params()
+        self.action = Action(params, config.tick_s / config.substeps)
+        self.n = self.action.n_bells
+        self.bells = [b.bell for b in instrument.bells]
+        self.column = {b: i for i, b in enumerate(self.bells)}
+        keys = profiles.keyboard(instrument)
+        self.column_of_key = {k["key_midi"]: i for i, k in enumerate(keys)}
+        self.hold_force_n = np.array(
+            [static_curve(params, b, n_points=2).hold_force_n for b in range(self.n)]
+        )
+        self.midi = midi
+        self._hold_keys = [False] * self.n
+        self._tip_mass_kg = [tip_mass_kg(params, b) for b in range(self.n)]
+        self.pulses = Pulses(self.n, np.array(self._tip_mass_kg), self.action.inputs)
+        self._gripped = [False] * self.n
+        self.held = HeldForces(self.n)
+        self.performance: Performance | None = None
+        self.force = np.zeros(self.n)
+        self.device = device
+        self.device_columns = np.array(
+            [self.column[b] for b in (device_bells or [])], dtype=np.int64
+        )
+        self._device_cols = [int(c) for c in self.device_columns]
+        self._device_tips = [float(params[L.P_BATON_TIP_ARM, c]) for c in self._device_cols]
+        self._dev_pos = np.zeros(self.device_columns.size)
+        self._dev_vel = np.zeros(self.device_columns.size)
+        self._cue_until = -1.0
+        self._metronome_s = 0.0
+        self._metronome_next = math.inf
+        self.inbox: queue.SimpleQueue[Message | dict[str, Any] | tuple[str, int, int]] = (
+            queue.SimpleQueue()
+        )
+        self.strike_listeners: list[Callable[[Strike], None]] = []
+        self.event_listeners: list[Callable[[Message], None]] = []
+        self.link: Any = None  # a LinkClient, or anything with publish_* methods
+        self.tick_count = 0
+        self.strike_seq = 0
+        self.errors = 0
+        self._frame_seq = 0
+        self._state_every = max(1, round(1.0 / (config.state_hz * config.tick_s)))
+        self._health_every = max(1, round(config.health_s / config.tick_s))
+        self._faults_seen = 0
+        self._missed_reported = 0
+        self.loop = FixedRateLoop(config.tick_s, realtime=config.realtime)
+        self.summary: Summary | None = None
+        self.wall_start = 0.0
+        self._stop = threading.Event()
+        self._warm = False
+        self._rest()
+
+    # -- set-up ------------------------------------------------------------------------------
+    def _rest(self) -> None:
+        for b in range(self.n):
+            self.action.place(b, equilibrium(self.action.params, b, 0.0).crank_rad, 0.0)
+
+    @staticmethod
+    def limits_for(
+        instrument: profiles.Instrument,
+        bells: list[int],
+        max_force_n: float,
+        max_velocity_m_s: float,
+    ) -> list[BatonLimits]:
+        """Per-baton limits from the profile (travel: détente to a little past full stroke)
+        and the device's declared capabilities."""
+        out = []
+        for i, number in enumerate(bells):
+            bell = instrument.bells[instrument.bell_index(number)]
+            stroke = bell.baton.tip_arm_m * bell.baton.full_stroke_rad
+            out.append(BatonLimits(i, max_force_n, max_velocity_m_s, -0.003, stroke + 0.005))
+        return out
+
+    def warm_up(self) -> None:
+        """Compile (or load from cache) every kernel and take one tick's path once; then a
+        full garbage collection. Done once: ``run`` calls it if nobody has."""
+        if self._warm:
+            return
+        self._warm = True
+        saved = self.action.state.copy()
+        self.action.step_into(1)
+        self.action.observe()
+        self._publish_state()
+        self.action.state[...] = saved
+        self.strike_seq = 0
+        self._frame_seq = 0
+        gc.collect()  # now, not inside the loop
+
+    @property
+    def time_s(self) -> float:
+        """Engine time (s): ticks since the start."""
+        return self.tick_count * self.config.tick_s
+
+    # -- running -----------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None) -> Summary:
+        """Run the fixed-rate loop on this thread until ``stop()`` or ``duration_s``."""
+        self.warm_up()
+        self.wall_start = time.monotonic()
+        self.summary = self.loop.run(self._tick, self._stop, duration_s)
+        return self.summary
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def _tick(self, due: int) -> None:
+        for _ in range(due):
+            self.tick()
+
+    def tick(self) -> None:
+        """One control tick: inputs, model, strikes, device, state, health."""
+        cfg = self.config
+        t = self.time_s
+        self._drain()
+        if self.performance is not None:
+            self.performance.due(t, self.pulses)
+        if t >= self._metronome_next:
+            self._cue(t)
+            self._metronome_next += self._metronome_s
+        f = self.force
+        f[:] = 0.0
+        self.pulses.follow(t)
+        self.pulses.value(t, f)
+        self.held.value(cfg.tick_s, f)
+        dev = self.device
+        cols = self._device_cols
+        if dev is not None:
+            dev.poll()
+            measured = dev.forces()
+            for i, c in enumerate(cols):
+                f[c] += measured[i]
+        a = self.action
+        a.inputs[L.U_FORCE] = f
+        n = a.step_into(cfg.substeps)
+        for k in range(n):
+            self._strike(k)
+        if n and self.link is not None:
+            time.sleep(0)  # hand the interpreter to the link's thread: the strike goes out now
+        if dev is not None:
+            s, tips = a.state, self._device_tips
+            nudge = 0.0015 if t < self._cue_until else 0.0  # the teacher's tick on the batons
+            for i, c in enumerate(cols):
+                self._dev_pos[i] = s[L.S_BATON_ANGLE, c] * tips[i] + nudge
+                self._dev_vel[i] = s[L.S_BATON_RATE, c] * tips[i]
+            dev.command(self._dev_pos, self._dev_vel)
+            if dev.health.faults != self._faults_seen:
+                self._report_faults(dev.health.faults)
+        self.tick_count += 1
+        if self.tick_count % self._state_every == 0:
+            self._publish_state()
+        if self.tick_count % self._health_every == 0:
+            missed = self.loop.stats.missed
+            if missed != self._missed_reported:  # the loop itself overran: a timer fault
+                self._publish(
+                    Fault(
+                        t=t,
+                        raised=["TIMER"],
+                        cleared=[],
+                        missed_ticks=missed - self._missed_reported,
+                    )
+                )
+                self._missed_reported = missed
+            self._publish(self.health())
+
+    def _strike(self, k: int) -> None:
+        a = self.action
+        self.strike_seq += 1
+        col = int(a.events_i[k, L.EV_BELL])
+        flags = int(a.events_i[k, L.EV_FLAGS])
+        t_strike = float(a.events_f[k, L.EV_TIME])
+        if (
+            self._hold_keys[col]
+            and self.pulses.until_strike[col]
+            and self.pulses.stroking(col, t_strike)
+        ):
+            self.pulses.struck(col, t_strike, follow=False)
+            self._grip(col)  # the key kept down holds the baton
+        else:
+            self.pulses.struck(col, t_strike)  # the hand follows the baton up
+        msg = Strike(
+            seq=self.strike_seq,
+            bell=self.bells[col],
+            t=t_strike,
+            velocity_m_s=float(a.events_f[k, L.EV_VELOCITY]),
+            contact_s=float(a.events_f[k, L.EV_DURATION]),
+            still_moving=bool(flags & L.FLAG_STILL_MOVING),
+            resting=bool(flags & L.FLAG_RESTING),
+        )
+        if self.link is not None:
+            self.link.publish_strike(msg)
+        for listener in self.strike_listeners:
+            listener(msg)
+
+    def _publish(self, msg: Message) -> None:
+        if self.link is not None:
+            self.link.publish(msg)
+        for listener in self.event_listeners:
+            listener(msg)
+
+    def _publish_state(self) -> None:
+        if self.link is None:
+            return
+        o = self.action.observe()
+        self._frame_seq += 1
+        flags = (
+            (o[L.O_RESTING] != 0.0) * STATE_FLAG_RESTING
+            + (o[L.O_BELL_FORCE] > 0.0) * STATE_FLAG_CONTACT
+        ).astype(np.uint8)
+        self.link.publish_state(
+            encode_state(
+                self._frame_seq,
+                self.time_s,
+                o[L.O_BATON_ANGLE],
+                o[L.O_CRANK_ANGLE],
+                o[L.O_CLAPPER_ANGLE],
+                o[L.O_PLAYER_FORCE],
+                flags,
+            )
+        )
+
+    def _report_faults(self, faults: int) -> None:
+        new = DeviceFault(faults & ~self._faults_seen)
+        cleared = DeviceFault(self._faults_seen & ~faults)
+        self._faults_seen = faults
+        self._publish(
+            Fault(
+                t=self.time_s,
+                raised=[f.name for f in DeviceFault if f & new and f.name],
+                cleared=[f.name for f in DeviceFault if f & cleared and f.name],
+                device=self.device.health.as_dict() if self.device else None,
+            )
+        )
+
+    def health(self) -> Health:
+        st = self.loop.stats.live(self.loop.sched)
+        return Health(
+            t=self.time_s,
+            loop=st.as_dict(),
+            strikes=self.strike_seq,
+            errors=self.errors,
+            overflows=self.action.overflows,
+            device=self.device.health.as_dict() if self.device else None,
+        )
+
+    # -- commands ----------------------------------------------------------------------------
+    def submit(self, msg: Message | dict[str, Any]) -> None:
+        """Queue a server command (thread-safe): a link message (``ForceCommand`` ...) or its
+        dict, validated when it is taken; it takes effect at the next tick."""
+        self.inbox.put(msg)
+
+    def note_on(self, key: int, velocity: int) -> None:
+        """A MIDI note-on (thread-safe): the key is the written key of the clavier."""
+        self.inbox.put(("note_on", key, velocity))
+
+    def note_off(self, key: int) -> None:
+        self.inbox.put(("note_off", key, 0))
+
+    def _drain(self) -> None:
+        for _ in range(self.config.inbox_per_tick):
+            try:
+                item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                if isinstance(item, tuple):
+                    self._midi(*item)
+                else:
+                    self._command(item)
+            except (LinkError, profiles.ProfileError, ValueError) as e:
+                self.errors += 1
+                kind = item[0] if isinstance(item, tuple) else item.get("type")
+                self._publish(
+                    Error(message=str(e), command=kind if isinstance(kind, str) else None)
+                )
+
+    def _midi(self, kind: str, key: int, velocity: int) -> None:
+        col = self.column_of_key.get(key)
+        if col is None:
+            raise ValueError(f"MIDI key {key} is not on this clavier")
+        if kind == "note_on" and velocity > 0:
+            self._let_go(col)
+            self._hold_keys[col] = self.midi.hold
+            self.pulses.stroke(
+                col,
+                self.midi.peak_n(velocity, float(self.hold_force_n[col])),
+                self.midi.press_s,
+                self.time_s,
+                until_strike=True,
+            )
+        else:
+            self._hold_keys[col] = False
+            self._let_go(col)  # a gripping hand lets go; a following one goes on following
+
+    def _let_go(self, col: int) -> None:
+        if self._gripped[col]:
+            self._gripped[col] = False
+            self.action.inputs[L.U_FINGER_STIFFNESS, col] = 0.0
+
+    def _grip(self, col: int) -> None:
+        """Hold bell ``col``'s baton at full stroke with a hand-like finger."""
+        p, u = self.action.params, self.action.inputs
+        u[L.U_FINGER_TARGET, col] = p[L.P_BATON_FULL_STROKE, col] * p[L.P_BATON_TIP_ARM, col]
+        u[L.U_FINGER_SPEED, col] = 0.0
+        u[L.U_FINGER_STIFFNESS, col] = self.midi.hold_stiffness_n_m
+        u[L.U_FINGER_DAMPING, col] = 2.0 * math.sqrt(
+            self.midi.hold_stiffness_n_m * self._tip_mass_kg[col]
+        )
+        self._gripped[col] = True
+
+    def _command(self, msg: Message | dict[str, Any]) -> None:
+        cmd = decode_command(msg)
+        if isinstance(cmd, Ping):
+            self._publish(Pong(id=cmd.id, t=self.time_s))
+        elif isinstance(cmd, Profile):
+            self._apply_profile(cmd.profile)
+        elif isinstance(cmd, ForceCommand):
+            col = self._column(cmd.bell)
+            self.pulses.lift(col)  # a force command takes the baton from a following hand
+            getattr(self.held, cmd.action)(
+                col, *((cmd.force_n,) if cmd.action in ("press", "drag") else ())
+            )
+        elif isinstance(cmd, StrokeCommand):  # pressed until the strike, then followed up
+            col = self._column(cmd.bell)
+            self._let_go(col)
+            self.pulses.stroke(col, cmd.peak_n, cmd.press_s, self.time_s)
+        elif isinstance(cmd, NoteCommand):
+            self._midi("note_on" if cmd.velocity else "note_off", cmd.key, cmd.velocity)
+        elif isinstance(cmd, CueCommand):
+            if cmd.kind == "tick":
+                self._cue(self.time_s)
+            elif cmd.kind == "metronome":
+                self._metronome_s = 60.0 / cmd.bpm
+                self._metronome_next = self.time_s
+            else:
+                self._metronome_next = math.inf
+        else:  # welcome, ack and error are the link client's, not commands
+            raise LinkError(f"{cmd.type}: not a command for the engine")
+
+    def _cue(self, t: float) -> None:
+        self._cue_until = t + self.config.cue_pulse_s
+        self._publish(CueEvent(t=t))
+
+    def _column(self, bell: int) -> int:
+        col = self.column.get(bell)
+        if col is None:
+            raise ValueError(f"there is no bell {bell} on {self.instrument.id}")
+        return col
+
+    def _apply_profile(self, document: Any) -> None:
+        inst = profiles.resolve(document, source="link")
+        if [b.bell for b in inst.bells] != self.bells:
+            raise ValueError("a new profile must keep the instrument's bells")
+        self.action.set_params(inst.params())
+        self.instrument = inst
+        self._publish(ProfileApplied(t=self.time_s, profile=inst.id))
+
+
+def make_hello(engine: Engine, token: str, engine_id: str) -> Hello:
+    """The engine's hello. Its ``sched`` is the loop's as it stands: None before the loop has
+    run and asked for SCHED_FIFO (an engine dials the server before its warm-up), after which
+    every ``health`` says what the loop got (``loop.sched``), and the server reports that."""
+    return Hello(
+        version=LINK_VERSION,
+        token=token,
+        engine=engine_id,
+        profile=engine.instrument.id,
+        bells=engine.bells,
+        tick_s=engine.config.tick_s,
+        dt_s=engine.action.dt_s,
+        sched=engine.loop.sched,
+    )

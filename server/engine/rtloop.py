@@ -1,0 +1,267 @@
+"""The fixed-rate control loop: absolute deadlines, real-time priority where allowed, counters.
+
+Like a sound card's callback contract: the loop calls ``tick()`` once per period, at deadlines
+``t0 + k·period`` on the monotonic clock. It sleeps to ``spin_s`` before each deadline and spins
+only that last fraction (a sleep alone wakes tens to hundreds of µs late). A tick that starts more
+than a period late is a missed tick: the loop counts it and calls ``tick(n_due)`` with the number
+of periods that have elapsed, so simulated time stays locked to the wall clock. Lateness (wake-up
+minus deadline) and step time go into preallocated rings; ``summary()`` gives p50/p99/p99.9/max.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import gc
+import logging
+import math
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+log = logging.getLogger("carillon.engine")
+
+RING = 65536  # ticks of history for percentiles (about a minute at 1 kHz)
+
+
+def request_fifo(priority: int = 50) -> str:
+    """Ask for SCHED_FIFO for the calling thread. Returns ``"fifo"`` or ``"other"``; says once,
+    in the log, why it was refused."""
+    if not hasattr(os, "sched_setscheduler"):
+        log.warning("SCHED_FIFO unavailable on this OS: running under the normal scheduler")
+        return "other"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError) as e:
+        log.warning("SCHED_FIFO refused (%s): running under the normal scheduler", e)
+        return "other"
+    return "fifo"
+
+
+def drop_fifo() -> None:
+    """Back to the normal scheduler (the thread is leaving real-time work)."""
+    if hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+@dataclass
+class Summary:
+    """Loop figures: lateness in µs, counts, step time in µs."""
+
+    ticks: int
+    missed_ticks: int
+    lateness_us: dict[str, float]
+    step_us: dict[str, float]
+    sched: str | None  # "fifo" or "other"; None: the loop has not asked yet (not run)
+    recent: dict[str, object] | None = None  # ``live``: the ticks since the previous ``live``
+
+    def as_dict(self) -> dict[str, object]:
+        out: dict[str, object] = {
+            "ticks": self.ticks,
+            "missed_ticks": self.missed_ticks,
+            "lateness_us": self.lateness_us,
+            "step_us": self.step_us,
+            "sched": self.sched,
+        }
+        if self.recent is not None:
+            out["recent"] = self.recent
+        return out
+
+
+def _hist_percentiles(hist: np.ndarray, top: float) -> dict[str, float]:
+    total = int(hist.sum())
+    if total == 0:
+        return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
+    cum = np.cumsum(hist)
+    out = {}
+    for name, q in (("p50", 0.5), ("p99", 0.99), ("p999", 0.999)):
+        out[name] = min(_bin_value(int(np.searchsorted(cum, q * total))), top)
+    out["max"] = top
+    return out
+
+
+def _percentiles(values: np.ndarray) -> dict[str, float]:
+    if values.size == 0:
+        return {"p50": 0.0, "p99": 0.0, "p999": 0.0, "max": 0.0}
+    p50, p99, p999 = np.percentile(values, [50.0, 99.0, 99.9])
+    return {"p50": float(p50), "p99": float(p99), "p999": float(p999), "max": float(values.max())}
+
+
+_BINS_PER_DECADE = 40
+_BINS = 7 * _BINS_PER_DECADE  # 0.1 µs .. 1 s
+
+
+def _bin(us: float) -> int:
+    if us <= 0.1:
+        return 0
+    return min(_BINS - 1, int(math.log10(us * 10.0) * _BINS_PER_DECADE))
+
+
+def _bin_value(k: int) -> float:
+    """The upper edge (µs) of histogram bin ``k``."""
+    return float(10.0 ** ((k + 1) / _BINS_PER_DECADE) / 10.0)
+
+
+class TickStats:
+    """Preallocated rings of lateness and step time (µs), log-spaced histograms of every tick
+    since the start (cheap percentiles while running: ``live``), and counters."""
+
+    def __init__(self, ring: int = RING) -> None:
+        self.lateness_us = np.zeros(ring)
+        self.step_us = np.zeros(ring)
+        self.late_hist = np.zeros(_BINS, dtype=np.int64)
+        self.step_hist = np.zeros(_BINS, dtype=np.int64)
+        self.ticks = 0
+        self.missed = 0
+        self.max_lateness_us = 0.0
+        self.max_step_us = 0.0
+        self.recent_hist = np.zeros(_BINS, dtype=np.int64)  # since the previous ``live``
+        self.recent_max_us = 0.0
+        self.recent_missed = 0
+
+    def record(self, lateness_us: float, step_us: float) -> None:
+        k = self.ticks % self.lateness_us.size
+        self.lateness_us[k] = lateness_us
+        self.step_us[k] = step_us
+        b = _bin(lateness_us)
+        self.late_hist[b] += 1
+        self.recent_hist[b] += 1
+        self.step_hist[_bin(step_us)] += 1
+        self.ticks += 1
+        if lateness_us > self.max_lateness_us:
+            self.max_lateness_us = lateness_us
+        if lateness_us > self.recent_max_us:
+            self.recent_max_us = lateness_us
+        if step_us > self.max_step_us:
+            self.max_step_us = step_us
+
+    def live(self, sched: str | None) -> Summary:
+        """The summary from the histograms (percentiles to the bin: about 6 %), cheap enough to
+        compute on the loop's own thread. Its ``recent``: the ticks since the previous call
+        (their count, the missed ones, their lateness), so a change shows however long the run."""
+        recent = {
+            "ticks": int(self.recent_hist.sum()),
+            "missed_ticks": self.missed - self.recent_missed,
+            "lateness_us": _hist_percentiles(self.recent_hist, self.recent_max_us),
+        }
+        self.recent_hist[:] = 0
+        self.recent_max_us = 0.0
+        self.recent_missed = self.missed
+        return Summary(
+            self.ticks,
+            self.missed,
+            _hist_percentiles(self.late_hist, self.max_lateness_us),
+            _hist_percentiles(self.step_hist, self.max_step_us),
+            sched,
+            recent,
+        )
+
+    def summary(self, sched: str | None) -> Summary:
+        n = min(self.ticks, self.lateness_us.size)
+        late = _percentiles(self.lateness_us[:n])
+        late["max"] = max(late["max"], self.max_lateness_us)
+        return Summary(self.ticks, self.missed, late, _percentiles(self.step_us[:n]), sched)
+
+
+class _ProcessSettings:
+    """What a running loop sets for the whole interpreter (a short switch interval, the cyclic
+    collector off, the heap frozen out of it), held while any loop of the process runs: the
+    first to start saves and sets them, the last to end restores them. (Two loops restoring
+    each its own saved copy, in the wrong order, would leave the collector off for good.)"""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._running = 0
+        self._saved: tuple[float, bool] = (0.005, True)
+
+    def enter(self) -> None:
+        with self._lock:
+            self._running += 1
+            if self._running == 1:
+                self._saved = (sys.getswitchinterval(), gc.isenabled())
+                sys.setswitchinterval(1e-4)  # a loop gets the GIL back within 0.1 ms of waking
+                gc.freeze()  # (the caller's warm-up did the full collection, outside real time)
+                gc.disable()
+
+    def leave(self) -> None:
+        with self._lock:
+            self._running -= 1
+            if self._running == 0:
+                switch, enabled = self._saved
+                sys.setswitchinterval(switch)
+                gc.unfreeze()
+                if enabled:
+                    gc.enable()
+
+
+_settings = _ProcessSettings()
+
+
+class FixedRateLoop:
+    """Calls ``tick(n_due)`` every ``period_s`` until ``stop`` is set (or ``duration_s``).
+
+    ``realtime`` asks for SCHED_FIFO for the loop's thread (and drops it at the end): ``sched``
+    says what it got (``"fifo"`` or ``"other"``) from the moment ``run`` has asked, and is None
+    before (nothing is known yet: a hello built then must not guess). While it runs, the cyclic
+    garbage collector is off (reference counting still frees everything else); a
+    young-generation collection runs every ``gc_every`` ticks right after a tick's work, where
+    the slack is largest, and its cost shows in the step time.
+    """
+
+    def __init__(
+        self,
+        period_s: float = 1e-3,
+        spin_s: float = 2e-4,
+        realtime: bool = True,
+        gc_every: int = 2000,
+    ) -> None:
+        if not 1e-4 <= period_s <= 0.1:
+            raise ValueError(f"period_s must be within [1e-4, 0.1] s, got {period_s}")
+        self.period_s = period_s
+        self.spin_s = min(spin_s, period_s / 2)
+        self.realtime = realtime
+        self.gc_every = gc_every
+        self.stats = TickStats()
+        self.sched: str | None = None  # until run() has asked for it
+
+    def run(
+        self, tick: Callable[[int], None], stop: threading.Event, duration_s: float | None = None
+    ) -> Summary:
+        """Run on the calling thread; returns the loop's summary."""
+        sched = self.sched = request_fifo() if self.realtime else "other"
+        _settings.enter()
+        period = self.period_s
+        clock = time.perf_counter
+        start = clock()
+        deadline = start + period
+        end = start + duration_s if duration_s is not None else float("inf")
+        k = 0
+        try:
+            while not stop.is_set() and deadline <= end:
+                remaining = deadline - clock() - self.spin_s
+                if remaining > 0:
+                    time.sleep(remaining)
+                while clock() < deadline:
+                    pass
+                woke = clock()
+                late = woke - deadline
+                due = 1 + int(late // period)
+                if due > 1:
+                    self.stats.missed += due - 1
+                tick(due)
+                done = clock()
+                self.stats.record(late * 1e6, (done - woke) * 1e6)
+                deadline += due * period
+                k += 1
+                if self.gc_every and k % self.gc_every == 0:
+                    gc.collect(0)
+        finally:
+            _settings.leave()
+            if sched == "fifo":
+                drop_fifo()
+        return self.stats.summary(sched)

@@ -1,0 +1,1 @@
+"""The engine <-> server link: the only thing both processes import."""

@@ -1,0 +1,1 @@
+"""Tools for people: plots, screenshots, serve processes for benches and tests."""
