@@ -166,6 +166,8 @@ class Engine:
         self.summary: Summary | None = None
         self.wall_start = 0.0
         self._stop = threading.Event()
+        self.wake = threading.Event()  # an input or a stop ends the loop's rest at once
+        self._resting = False
         self._warm = False
         self._rest()
 
@@ -215,15 +217,49 @@ class Engine:
         """Run the fixed-rate loop on this thread until ``stop()`` or ``duration_s``."""
         self.warm_up()
         self.wall_start = time.monotonic()
-        self.summary = self.loop.run(self._tick, self._stop, duration_s)
+        self.summary = self.loop.run(self._tick, self._stop, duration_s, self.rest_s, self.wake)
         return self.summary
 
     def stop(self) -> None:
         self._stop.set()
+        self.wake.set()
 
     def _tick(self, due: int) -> None:
+        if self._resting and due > 1:  # ticks rested through: nothing moved, time went on
+            skip = min(due - 1, self._ticks_to_publish() - 1)
+            if skip > 0:
+                self.action.step_into(self.config.substeps * skip)  # every bell asleep
+                self.tick_count += skip
+                due -= skip
+        self._resting = False
         for _ in range(due):
             self.tick()
+
+    def _ticks_to_publish(self) -> int:
+        """Ticks until the next one that sends a state frame or the health (that one counted)."""
+        c = self.tick_count
+        return min(
+            self._state_every - c % self._state_every, self._health_every - c % self._health_every
+        )
+
+    def rest_s(self) -> float:
+        """How long (s) the ticks to come can change nothing, asked by the loop after each tick:
+        every bell asleep, no force on any baton, no finger following one, no input waiting, no
+        device, performance or metronome. The loop rests that long (until the next state frame
+        or health) unless an input wakes it: an idle room's engine sleeps, not spins."""
+        a = self.action
+        idle = (
+            self.device is None
+            and self.performance is None
+            and self._metronome_next == math.inf
+            and self.inbox.empty()
+            and not self.force.any()
+            and not self.held.target.any()
+            and not self.pulses.busy()
+            and bool(a.state[L.S_ASLEEP].all())
+        )
+        self._resting = idle
+        return (self._ticks_to_publish() - 1) * self.config.tick_s if idle else 0.0
 
     def tick(self) -> None:
         """One control tick: inputs, model, strikes, device, state, health."""
@@ -365,13 +401,16 @@ class Engine:
         """Queue a server command (thread-safe): a link message (``ForceCommand`` ...) or its
         dict, validated when it is taken; it takes effect at the next tick."""
         self.inbox.put(msg)
+        self.wake.set()
 
     def note_on(self, key: int, velocity: int) -> None:
         """A MIDI note-on (thread-safe): the key is the written key of the clavier."""
         self.inbox.put(("note_on", key, velocity))
+        self.wake.set()
 
     def note_off(self, key: int) -> None:
         self.inbox.put(("note_off", key, 0))
+        self.wake.set()
 
     def _drain(self) -> None:
         for _ in range(self.config.inbox_per_tick):

@@ -131,6 +131,10 @@ class Pulses:
             if self.fingers is not None:
                 self.fingers[L.U_FINGER_STIFFNESS, index] = 0.0
 
+    def busy(self) -> bool:
+        """A stroke under way or held, or a finger following a baton up."""
+        return bool(self._active.any() or self.hold.any() or self._following.any())
+
     def follow(self, t_s: float) -> None:
         """Lift off every follow-through whose time is up (each tick; allocates nothing)."""
         ended = self._ended

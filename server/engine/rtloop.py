@@ -6,6 +6,12 @@ only that last fraction (a sleep alone wakes tens to hundreds of µs late). A ti
 than a period late is a missed tick: the loop counts it and calls ``tick(n_due)`` with the number
 of periods that have elapsed, so simulated time stays locked to the wall clock. Lateness (wake-up
 minus deadline) and step time go into preallocated rings; ``summary()`` gives p50/p99/p99.9/max.
+
+A loop given ``rest`` may rest when nothing can move: after a tick, ``rest()`` says how long the
+ticks to come would change nothing (all bells asleep, no input); the loop then waits that long on
+``wake`` instead of ticking, and an input sets ``wake``. The ticks it rested through are neither
+late nor missed: they are counted (``rested_ticks``) and handed to the next ``tick(n_due)``, which
+fast-forwards them, so engine time still follows the wall clock.
 """
 
 from __future__ import annotations
@@ -59,6 +65,7 @@ class Summary:
     step_us: dict[str, float]
     sched: str | None  # "fifo" or "other"; None: the loop has not asked yet (not run)
     recent: dict[str, object] | None = None  # ``live``: the ticks since the previous ``live``
+    rested_ticks: int = 0  # ticks the loop rested through, nothing being able to move
 
     def as_dict(self) -> dict[str, object]:
         out: dict[str, object] = {
@@ -67,6 +74,7 @@ class Summary:
             "lateness_us": self.lateness_us,
             "step_us": self.step_us,
             "sched": self.sched,
+            "rested_ticks": self.rested_ticks,
         }
         if self.recent is not None:
             out["recent"] = self.recent
@@ -118,6 +126,7 @@ class TickStats:
         self.step_hist = np.zeros(_BINS, dtype=np.int64)
         self.ticks = 0
         self.missed = 0
+        self.rested = 0
         self.max_lateness_us = 0.0
         self.max_step_us = 0.0
         self.recent_hist = np.zeros(_BINS, dtype=np.int64)  # since the previous ``live``
@@ -159,13 +168,16 @@ class TickStats:
             _hist_percentiles(self.step_hist, self.max_step_us),
             sched,
             recent,
+            self.rested,
         )
 
     def summary(self, sched: str | None) -> Summary:
         n = min(self.ticks, self.lateness_us.size)
         late = _percentiles(self.lateness_us[:n])
         late["max"] = max(late["max"], self.max_lateness_us)
-        return Summary(self.ticks, self.missed, late, _percentiles(self.step_us[:n]), sched)
+        return Summary(
+            self.ticks, self.missed, late, _percentiles(self.step_us[:n]), sched, None, self.rested
+        )
 
 
 class _ProcessSettings:
@@ -230,9 +242,17 @@ class FixedRateLoop:
         self.sched: str | None = None  # until run() has asked for it
 
     def run(
-        self, tick: Callable[[int], None], stop: threading.Event, duration_s: float | None = None
+        self,
+        tick: Callable[[int], None],
+        stop: threading.Event,
+        duration_s: float | None = None,
+        rest: Callable[[], float] | None = None,
+        wake: threading.Event | None = None,
     ) -> Summary:
-        """Run on the calling thread; returns the loop's summary."""
+        """Run on the calling thread; returns the loop's summary. With ``rest`` and ``wake``: after
+        each tick ``wake`` is cleared and ``rest()`` asked for how long (s, whole periods) the
+        ticks to come can change nothing; the loop waits that long, or until ``wake`` is set,
+        and then ticks at once with every period passed (``tick(n_due)``)."""
         sched = self.sched = request_fifo() if self.realtime else "other"
         _settings.enter()
         period = self.period_s
@@ -241,17 +261,22 @@ class FixedRateLoop:
         deadline = start + period
         end = start + duration_s if duration_s is not None else float("inf")
         k = 0
+        rested = False
         try:
             while not stop.is_set() and deadline <= end:
-                remaining = deadline - clock() - self.spin_s
-                if remaining > 0:
-                    time.sleep(remaining)
-                while clock() < deadline:
-                    pass
+                if not rested:  # (after a rest, the tick is at once: nothing was waiting on it)
+                    remaining = deadline - clock() - self.spin_s
+                    if remaining > 0:
+                        time.sleep(remaining)
+                    while clock() < deadline:
+                        pass
                 woke = clock()
-                late = woke - deadline
+                late = max(0.0, woke - deadline)
                 due = 1 + int(late // period)
-                if due > 1:
+                if rested:
+                    self.stats.rested += due - 1
+                    late -= (due - 1) * period
+                elif due > 1:
                     self.stats.missed += due - 1
                 tick(due)
                 done = clock()
@@ -260,6 +285,13 @@ class FixedRateLoop:
                 k += 1
                 if self.gc_every and k % self.gc_every == 0:
                     gc.collect(0)
+                rested = False
+                if rest is not None and wake is not None:
+                    wake.clear()  # before asking: an input from now on ends the rest at once
+                    horizon = rest()
+                    if horizon >= period:
+                        wake.wait(max(0.0, min(deadline + horizon, end) - clock()))
+                        rested = True
         finally:
             _settings.leave()
             if sched == "fifo":

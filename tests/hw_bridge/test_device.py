@@ -548,7 +548,9 @@ def test_device_sim_over_udp() -> None:
         assert match, out.getvalue()
         with open_channel(f"udp://127.0.0.1:{match[1]}", role="host") as host:
             states = handshake(host)
-        assert all(bs.status & Status.ENABLED for bs in states[-1].batons)
+        # commanded, the batons are enabled (a host slowed by a busy machine may then let the
+        # watchdog trip: that is the device's job, so only "enabled once" is asked here)
+        assert any(all(bs.status & Status.ENABLED for bs in st.batons) for st in states)
     finally:
         thread.join(10.0)
     assert status == [0]

@@ -508,3 +508,57 @@ def test_a_new_stroke_or_force_takes_the_baton_from_a_following_hand(
     for _ in range(1500):
         engine.tick()
     assert len(strikes) == 3 and engine.action.inputs[L.U_FINGER_STIFFNESS, col] == 0.0
+
+
+class Frames:
+    """A link stand-in that counts what the engine publishes."""
+
+    def __init__(self) -> None:
+        self.states = 0
+        self.health: list[Message] = []
+
+    def publish_state(self, frame: bytes) -> None:
+        self.states += 1
+
+    def publish(self, msg: Message) -> None:
+        if msg["type"] == "health":
+            self.health.append(msg)
+
+    def publish_strike(self, msg: Strike) -> None:
+        pass
+
+
+def test_an_idle_engine_rests_yet_keeps_time_frames_and_health(
+    canberra: profiles.Instrument,
+) -> None:
+    """Nothing pressed, every bell asleep: the loop rests between the ticks that publish, yet
+    engine time follows the wall clock and no state frame or health is left out; a stroke
+    then wakes it and sounds its bell."""
+    engine = Engine(canberra, EngineConfig(realtime=False))
+    engine.warm_up()
+    while not engine.action.state[L.S_ASLEEP].all():  # the bells settle from their start
+        engine.tick()
+    start = engine.tick_count
+    frames = Frames()
+    engine.link = frames
+    summary = engine.run(duration_s=2.0)
+    ticks = engine.tick_count - start
+    periods = round(2.0 / engine.config.tick_s)
+    assert periods - 2 <= ticks <= periods
+    assert summary.rested_ticks > 4 * summary.ticks  # the real ticks: about 1 in 17
+    assert summary.ticks + summary.rested_ticks + summary.missed_ticks == ticks
+    every = engine._state_every, engine._health_every
+    assert frames.states == engine.tick_count // every[0] - start // every[0]
+    assert len(frames.health) == engine.tick_count // every[1] - start // every[1]
+    assert all(h["loop"]["rested_ticks"] > 0 for h in frames.health[1:])
+
+    r = Running(Engine(canberra, EngineConfig(realtime=False)))
+    r.thread.start()
+    try:
+        assert r.wait_for(lambda: r.engine.loop.stats.rested > 100, 30.0)  # resting
+        r.engine.submit({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
+        assert r.wait_for(lambda: any(s["bell"] == 28 for s in r.strikes))
+    finally:
+        r.engine.stop()
+        r.thread.join(5.0)
+    assert not r.thread.is_alive()
