@@ -40,10 +40,11 @@ chromium:
 		exit 1; \
 	fi
 
-# Two workers (this is a 2-core machine; `make test WORKERS=1` for one), each test file on one
+# Three workers (on this 2-core machine the tests wait on processes and pages as much as they
+# compute; `make test WORKERS=1` for one), each test file on one
 # worker so that a module's server starts once. The tests wait for events, never for durations,
 # so they hold on a busy machine and beside another run.
-WORKERS ?= 2
+WORKERS ?= 3
 
 test: $(STAMP) chromium
 	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile

@@ -192,7 +192,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         device = SimulatedDevice(
             channel, n_batons=args.batons, finger=finger, lockstep=args.lockstep
         )
-        with stop_on_signals(stop.set):
+        with stop_on_signals(stop.set, then_ignore=True):
             device.start()
             try:
                 # the finger's time zero on the monotonic clock, shared by every process here

@@ -163,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
                 if args.midi_in != "auto":
                     raise CommandError(str(e)) from None
                 print(f"engine: no MIDI input ({e})", flush=True)
-        with stop_on_signals(engine.stop):
+        with stop_on_signals(engine.stop, then_ignore=True):
             print(
                 f"engine: {inst.id}, {engine.n} bells, device {args.device or 'none'}, "
                 f"server {args.server or 'none'}",

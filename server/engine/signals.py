@@ -23,15 +23,14 @@ STOPPING = (signal.SIGINT, signal.SIGTERM)
 _CLOSE = b"\x00"  # not a signal number: the watcher's cue to end
 
 
-def _nothing(signum: int, frame: FrameType | None) -> None:
-    """The installed handler: the pipe carries the signal (replacing the default action)."""
-
-
 @contextlib.contextmanager
-def stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
+def stop_on_signals(stop: Callable[[], None], then_ignore: bool = False) -> Iterator[None]:
     """While inside, SIGINT or SIGTERM calls ``stop`` on the watcher thread (each signal once;
     ``stop`` must tolerate being called again). Only the main thread can install handlers:
-    elsewhere (as in tests) nothing is installed."""
+    elsewhere (as in tests) nothing is installed. On the way out the handlers are put back;
+    with ``then_ignore`` (a command's main), once one has come the process is stopping and the
+    two are ignored instead, so that more of them (a burst of SIGTERMs) cannot kill it halfway
+    through its cleanup."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -47,16 +46,23 @@ def stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
             if numbers.intersection(data):
                 stop()
 
+    received: list[int] = []
+
+    def note(signum: int, frame: FrameType | None) -> None:
+        # the pipe carries the signal to the watcher; here only a lock-free note (a handler
+        # may run inside another run of itself: an Event's lock would deadlock)
+        received.append(signum)
+
     watcher = threading.Thread(target=watch, name="signals", daemon=True)
     watcher.start()
-    saved = {sig: signal.signal(sig, _nothing) for sig in STOPPING}
+    saved = {sig: signal.signal(sig, note) for sig in STOPPING}
     old_fd = signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
     try:
         yield
     finally:
         signal.set_wakeup_fd(old_fd)
         for sig, handler in saved.items():
-            signal.signal(sig, handler)
+            signal.signal(sig, signal.SIG_IGN if received and then_ignore else handler)
         os.write(write_fd, _CLOSE)
         watcher.join(5.0)
         os.close(write_fd)
