@@ -40,11 +40,11 @@ chromium:
 		exit 1; \
 	fi
 
-# Three workers (on this 2-core machine the tests wait on processes and pages as much as they
-# compute; `make test WORKERS=1` for one), each test file on one
+# Two workers (one per core of this machine: three were no faster, measured in docs/benchmarks.md;
+# `make test WORKERS=1` for one), each test file on one
 # worker so that a module's server starts once. The tests wait for events, never for durations,
 # so they hold on a busy machine and beside another run.
-WORKERS ?= 3
+WORKERS ?= 2
 
 test: $(STAMP) chromium
 	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile

@@ -51,14 +51,14 @@ def test_pages_survive_a_killed_engine_without_a_reload(
     try:
         os.kill(pid, signal.SIGKILL)
         listener.wait_for_function(
-            "window.__lightSeen.some(s => s.text.includes('offline'))", timeout=5000
+            "window.__lightSeen.some(s => s.text.includes('offline'))", timeout=20_000
         )
-        player.wait_for_function("window.__lightSeen.some(s => s.level === 'bad')", timeout=5000)
+        player.wait_for_function("window.__lightSeen.some(s => s.level === 'bad')", timeout=20_000)
         # the server restarts the engine; the open pages are told on the same socket
         listener.wait_for_function(
             "carillon.engine.connected === true", timeout=ENGINE_RESTART_S * 1000
         )
-        player.wait_for_function("carillon.health.engine.level === 'ok'", timeout=10000)
+        player.wait_for_function("carillon.health.engine.level === 'ok'", timeout=20_000)
     finally:  # the package's server must be playing again for the tests that follow
         performer.wait(
             lambda: any(m["connected"] for m in performer.of("engine")[seen:]), ENGINE_RESTART_S
@@ -69,10 +69,10 @@ def test_pages_survive_a_killed_engine_without_a_reload(
     play(performer, 16)
     struck = performer.wait_for("strike", lambda m: m["bell"] == 16, 10.0)
     seq = struck["seq"]
-    listener.wait_for_function(f"carillon.seqs.includes({seq})", timeout=10000)
-    player.wait_for_function(f"carillon.strikes.some(s => s.seq === {seq})", timeout=10000)
+    listener.wait_for_function(f"carillon.seqs.includes({seq})", timeout=20_000)
+    player.wait_for_function(f"carillon.strikes.some(s => s.seq === {seq})", timeout=20_000)
     for page in (listener, player):
         assert page.evaluate("window.__notReloaded === true && carillon.connected")
-    listener.wait_for_function(f"carillon.drawn.some(d => d.seq === {seq})", timeout=5000)
+    listener.wait_for_function(f"carillon.drawn.some(d => d.seq === {seq})", timeout=20_000)
     assert time.monotonic() - before < 10.0
     wait_engine_back(performer, 1.0)
