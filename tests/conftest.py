@@ -12,6 +12,30 @@ import profiles
 from server.tools.serve_process import ServeProcess
 from tests.server.serving import serving
 
+# The files that take longest (docs/benchmarks.md, "make test"), handed to the workers first:
+# pytest-xdist gives out whole files in the order they were collected, and one of these left to
+# the end would keep one worker busy while the other has nothing left to do.
+LONGEST_FIRST = (
+    "tests/browser/test_network_lights.py",
+    "tests/browser/test_view3d.py",
+    "tests/server/test_bench_loop.py",
+    "tests/server/test_soak.py",
+    "tests/server/test_faults.py",
+    "tests/server/test_serve_recording.py",
+    "tests/browser/test_player.py",
+    "tests/server/test_bench_fanout.py",
+    "tests/browser/test_screenshots.py",
+    "tests/server/test_bench_sound.py",
+    "tests/browser/test_editor.py",
+    "tests/server/test_serve.py",
+    "tests/server/test_trust.py",
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.partition("::")[0], len(rank)))
+
 
 @pytest.fixture(scope="module")
 def served(
