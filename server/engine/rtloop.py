@@ -11,7 +11,9 @@ A loop given ``rest`` may rest when nothing can move: after a tick, ``rest()`` s
 ticks to come would change nothing (all bells asleep, no input); the loop then waits that long on
 ``wake`` instead of ticking, and an input sets ``wake``. The ticks it rested through are neither
 late nor missed: they are counted (``rested_ticks``) and handed to the next ``tick(n_due)``, which
-fast-forwards them, so engine time still follows the wall clock.
+fast-forwards them, so engine time still follows the wall clock. The tick after a rest is late
+only by how far it woke past the rest's end (and misses the ticks past it); woken by an input,
+it is not late at all.
 """
 
 from __future__ import annotations
@@ -262,6 +264,8 @@ class FixedRateLoop:
         end = start + duration_s if duration_s is not None else float("inf")
         k = 0
         rested = False
+        rest_end = 0.0  # when a rest that runs its course ends (its wake-up is late after it)
+        woken = False  # the rest was ended by ``wake``: an input, not a deadline
         try:
             while not stop.is_set() and deadline <= end:
                 if not rested:  # (after a rest, the tick is at once: nothing was waiting on it)
@@ -273,9 +277,11 @@ class FixedRateLoop:
                 woke = clock()
                 late = max(0.0, woke - deadline)
                 due = 1 + int(late // period)
-                if rested:
-                    self.stats.rested += due - 1
-                    late -= (due - 1) * period
+                if rested:  # late only past the rest's own end; woken early, not late at all
+                    late = 0.0 if woken else max(0.0, woke - rest_end)
+                    overran = min(due - 1, int(late // period))
+                    self.stats.missed += overran
+                    self.stats.rested += due - 1 - overran
                 elif due > 1:
                     self.stats.missed += due - 1
                 tick(due)
@@ -290,7 +296,8 @@ class FixedRateLoop:
                     wake.clear()  # before asking: an input from now on ends the rest at once
                     horizon = rest()
                     if horizon >= period:
-                        wake.wait(max(0.0, min(deadline + horizon, end) - clock()))
+                        rest_end = min(deadline + horizon, end)
+                        woken = wake.wait(max(0.0, rest_end - clock()))
                         rested = True
         finally:
             _settings.leave()
