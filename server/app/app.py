@@ -91,15 +91,15 @@ def create_app(settings: Settings) -> FastAPI:
             ),
             app.state.authority,
         )
-        try:  # the editor's simulations compile while the engine starts, on the other core
-            await asyncio.gather(
-                asyncio.to_thread(api_profiles.warm_up),
-                app.state.rooms.create(
-                    settings.default_room,
-                    app.state.library.instrument(settings.profile),
-                    first=True,
-                ),
+        try:
+            room = await app.state.rooms.create(
+                settings.default_room, app.state.library.instrument(settings.profile), first=True
             )
+            # the editor's simulations compile while the engine starts, on the other core:
+            # once its process exists (begun first, Numba's loading of the cached kernels,
+            # which holds the interpreter, kept the server from even starting it for ~1 s)
+            await room.engine_link.wait_spawned()
+            await asyncio.to_thread(api_profiles.warm_up)
             yield
         finally:
             await app.state.rooms.stop()

@@ -63,6 +63,7 @@ class EngineProcess:
         self.name = name
         self.spec = spec
         self.ready = asyncio.Event()
+        self.spawned = asyncio.Event()  # its first process exists (it may not be ready yet)
         self.starts = 0
         self.exits: list[int] = []
         self.proc: asyncio.subprocess.Process | None = None
@@ -99,14 +100,17 @@ class EngineProcess:
         failures = 0
         while not self._stopping:
             env = {**os.environ, "CARILLON_LINK_TOKEN": self.spec.token}
-            self.proc = await asyncio.create_subprocess_exec(
-                *self.spec.argv(),
-                stdin=asyncio.subprocess.DEVNULL,
-                stdout=asyncio.subprocess.PIPE,
-                env=env,
-                start_new_session=True,
-                preexec_fn=functools.partial(_die_with_parent, os.getpid()),
-            )
+            try:
+                self.proc = await asyncio.create_subprocess_exec(
+                    *self.spec.argv(),
+                    stdin=asyncio.subprocess.DEVNULL,
+                    stdout=asyncio.subprocess.PIPE,
+                    env=env,
+                    start_new_session=True,
+                    preexec_fn=functools.partial(_die_with_parent, os.getpid()),
+                )
+            finally:  # (a failure to start is the room's wait_ready's to report)
+                self.spawned.set()
             self.starts += 1
             was_ready = await self._read(self.proc)
             code = await self.proc.wait()

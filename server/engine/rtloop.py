@@ -277,6 +277,9 @@ class FixedRateLoop:
                 woke = clock()
                 late = max(0.0, woke - deadline)
                 due = 1 + int(late // period)
+                if duration_s is not None:  # none past the run's end (a tick woken late by a
+                    # busy machine would count them), to within rounding of the periods
+                    due = min(due, 1 + int((end - deadline) / period + 1e-6))
                 if rested:  # late only past the rest's own end; woken early, not late at all
                     late = 0.0 if woken else max(0.0, woke - rest_end)
                     overran = min(due - 1, int(late // period))

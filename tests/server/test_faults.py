@@ -154,25 +154,34 @@ def send_masked(sock: socket.socket, msg: dict[str, Any]) -> None:
 
 
 def drain(sock: socket.socket) -> tuple[list[dict[str, Any]], int, int | None]:
-    """Read until the connection ends: (text messages, bytes read, close code or None)."""
+    """Read until the server's close frame (answered, as a client does) or the connection's
+    end: (text messages, bytes read, close code or None). Waiting for the end alone would wait
+    out the server's closing handshake, ten seconds, for the answer it never got."""
     data = bytearray()
+    messages: list[dict[str, Any]] = []
+    close, i = None, 0
     with contextlib.suppress(OSError):
-        while chunk := sock.recv(1 << 16):
+        while close is None and (chunk := sock.recv(1 << 16)):
             data += chunk
-    messages, close, i = [], None, 0
-    while i + 2 <= len(data):
-        op, n, i = data[i] & 0x0F, data[i + 1] & 0x7F, i + 2
-        if n == 126:
-            n, i = struct.unpack("!H", data[i : i + 2])[0], i + 2
-        elif n == 127:
-            n, i = struct.unpack("!Q", data[i : i + 8])[0], i + 8
-        if i + n > len(data):
-            break  # cut off mid-frame
-        body, i = bytes(data[i : i + n]), i + n
-        if op == 1:
-            messages.append(json.loads(body))
-        elif op == 8 and n >= 2:
-            close = struct.unpack("!H", body[:2])[0]
+            while i + 2 <= len(data):
+                op, n, at = data[i] & 0x0F, data[i + 1] & 0x7F, i + 2
+                if n == 126:
+                    n, at = struct.unpack("!H", data[at : at + 2])[0], at + 2
+                elif n == 127:
+                    n, at = struct.unpack("!Q", data[at : at + 8])[0], at + 8
+                if at + n > len(data):
+                    break  # the rest of the frame is still to come
+                body, i = bytes(data[at : at + n]), at + n
+                if op == 1:
+                    messages.append(json.loads(body))
+                elif op == 8:
+                    close = struct.unpack("!H", body[:2])[0] if n >= 2 else 1005
+                    mask = os.urandom(4)
+                    sock.sendall(
+                        bytes([0x88, 0x80 | n])
+                        + mask
+                        + bytes(b ^ mask[k % 4] for k, b in enumerate(body))
+                    )
     return messages, len(data), close
 
 

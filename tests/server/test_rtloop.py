@@ -35,6 +35,21 @@ def test_runs_for_its_duration_and_catches_up_missed_ticks() -> None:
     assert summary.lateness_us["max"] >= 15000
 
 
+def test_a_tick_that_overruns_the_end_hands_on_no_period_past_it() -> None:
+    """Engine time ends with the run: a last tick woken late (a busy machine) is handed the
+    periods up to the end, not those after it."""
+    calls: list[int] = []
+
+    def tick(due: int) -> None:
+        calls.append(due)
+        if len(calls) == 5:
+            time.sleep(0.05)  # past the end of a 0.02 s run, by 30 periods
+
+    summary = FixedRateLoop(1e-3, realtime=False).run(tick, threading.Event(), duration_s=0.02)
+    assert sum(calls) == 20 and len(calls) == 6, calls
+    assert summary.ticks == 6
+
+
 def test_the_scheduler_is_unknown_until_the_loop_has_asked_for_it(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:

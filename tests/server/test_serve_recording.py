@@ -32,6 +32,10 @@ def longer(items: Sized, n: int) -> bool:
     return len(items) > n
 
 
+def heard_more(p: Peer, n: int) -> bool:
+    return len(p.of("strike")) > n
+
+
 def _arrivals(p: Peer) -> dict[int, float]:
     """Strike seq → monotonic arrival, recorded by a thread as they come."""
     out: dict[int, float] = {}
@@ -61,12 +65,12 @@ def test_a_killed_server_keeps_every_strike_older_than_half_a_second(tmp_path: P
         rec = performer.wait_for("recording", lambda m: m["state"] == "recording")
         bells = [b["bell"] for b in performer.wait_for("welcome")["instrument"]["bells"]]
         k = 0
-        while len(arrived) < 25:  # play on until 25 strikes have been heard
-            play(performer, bells[(7 * k) % len(bells)], 90)
-            k += 1
+        while (heard := len(listener.of("strike"))) < 30:  # three bells at a time, to 30 heard
+            for _ in range(3):  # no bell twice: 7 steps round the 55 bells
+                play(performer, bells[(7 * k) % len(bells)], 90)
+                k += 1
             performer.round_trip()
-            heard = len(arrived)
-            listener.wait(functools.partial(longer, arrived, heard), timeout_s=0.3)
+            listener.wait(functools.partial(heard_more, listener, heard + 2), timeout_s=2.0)
         killed_at = time.monotonic()
         s.kill()
     finally:
@@ -97,11 +101,12 @@ def test_a_killed_server_keeps_every_strike_older_than_half_a_second(tmp_path: P
         t = np.array(trace["t"])
         force = np.array(trace["force_n"], dtype=float)
         assert force.shape == (t.size, len(bells)) == np.array(trace["baton_rad"]).shape
-        # a bell struck halfway: at rest until its key was pressed, pressed (a clavier note is
-        # a 0.2 s press) up to its strike, at rest again after
-        hit = strikes[len(strikes) // 2]
+        # a bell struck with half a second of the trace either side: at rest until its key was
+        # pressed (no bell is played twice), pressed (a clavier note is a 0.2 s press) up to
+        # its strike, at rest again after
+        hit = next(x for x in strikes if t[0] + 0.5 < x["t"] < t[-1] - 0.5)
         col = bells.index(hit["bell"])
-        assert np.abs(force[t < hit["t"] - 1.0, col]).max() < 0.5
+        assert np.abs(force[t < hit["t"] - 0.4, col]).max() < 0.5
         assert force[(t > hit["t"] - 0.4) & (t <= hit["t"]), col].max() > 1.0
         assert np.abs(force[(t > hit["t"] + 0.25) & (t < hit["t"] + 0.5), col]).max() < 0.5
         midi = httpx.get(f"{base}/api/recordings/{rec['id']}/export.mid", headers=auth)

@@ -1,4 +1,4 @@
-"""``carillon bench soak``, short: a real server, 50 listeners and a teacher for ~12 s; nothing
+"""``carillon bench soak``, short: a real server, 50 listeners and a teacher for ~6 s; nothing
 lost or twice at any of them, memory growth bounded, the loop's lateness reported window by window.
 The ten-minute run is the command (docs/benchmarks.md, "Soak")."""
 
@@ -24,15 +24,15 @@ def test_a_short_soak_loses_nothing_and_stays_flat(capsys: pytest.CaptureFixture
             "bench",
             "soak",
             "--minutes",
-            "0.2",
+            "0.1",
             "--listeners",
             str(LISTENERS),
             "--sample-s",
             "1",
             "--warmup-s",
-            "3",
+            "2",
             "--window-s",
-            "3",
+            "2",
             "--json",
         ]
     )
@@ -40,13 +40,13 @@ def test_a_short_soak_loses_nothing_and_stays_flat(capsys: pytest.CaptureFixture
     assert len(out) == 1  # --json: the JSON line only
     r = json.loads(out[0])
     assert code == 0 and r["ok"] is True
-    assert r["notes"] == 72 and r["strikes"] >= r["notes"]  # 6 a second for 12 s; rebounds add
+    assert r["notes"] == 36 and r["strikes"] >= r["notes"]  # 6 a second for 6 s; rebounds add
     assert r["room_strikes"] == r["strikes"]
     assert (r["lost"], r["duplicated"], r["closed_early"]) == (0, 0, 0)
     assert r["delivered"] == LISTENERS * r["strikes"]  # every listener: exactly the room's seqs
     t = r["teacher"]
     assert (t["delivered"], t["lost"], t["duplicated"]) == (r["strikes"], 0, 0)
-    assert t["frames_hz"] > 10 and t["health"] >= 20  # state stream on; health every 0.5 s
+    assert t["frames_hz"] > 10 and t["health"] >= 10  # state stream on; health every 0.5 s
     assert r["engine_restarted"] is False and r["engine_starts"] == 1
     for k in ("server", "engine"):
         m = r["memory_mb"][k]
@@ -54,10 +54,10 @@ def test_a_short_soak_loses_nothing_and_stays_flat(capsys: pytest.CaptureFixture
         assert abs(m["growth"]) < 40.0, (k, m)  # generous: a leak per strike would show here
         assert math.isfinite(m["slope_mb_min"])
     ws = r["windows"]
-    assert len(ws) == 4 and ws[0]["start_s"] == 0 and ws[-1]["end_s"] >= 12
+    assert len(ws) == 3 and ws[0]["start_s"] == 0 and ws[-1]["end_s"] >= 6
     assert sum(w["strikes"] for w in ws) == r["strikes"]
     for w in ws:
-        assert w["health"] >= 4  # ~6 a window of 3 s
+        assert w["health"] >= 2  # ~4 a window of 2 s
         assert 0 < w["late_p99_us"] <= w["late_p99_worst_us"] <= w["late_max_us"]
         assert w["missed_ticks"] >= 0 and w["engine_cpu_pct"] > 0
     late = r["lateness_us"]

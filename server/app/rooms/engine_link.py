@@ -104,6 +104,11 @@ class EngineLink:
             self.process.start()
         self._tasks.append(asyncio.create_task(self._clock_pings(), name=f"clock-{self.room_id}"))
 
+    async def wait_spawned(self) -> None:
+        """Until the engine's process exists (at once if this link spawns none)."""
+        if self.process is not None:
+            await self.process.spawned.wait()
+
     async def wait_ready(self, timeout_s: float) -> None:
         """Until the engine is connected over the link (and so answers)."""
         try:

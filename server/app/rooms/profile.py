@@ -65,11 +65,12 @@ class Profile:
         self._pending: asyncio.Future[link.ProfileApplied | link.Error] | None = None
 
     async def start(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.hold_force_n = await asyncio.to_thread(hold_forces, self.instrument)
 
-    async def save(self) -> None:
-        await asyncio.to_thread(profiles.save, self.instrument, self.path)
+    async def save(self, instrument: profiles.Instrument | None = None) -> None:
+        """The room's profile file (the engine child reads it): ``instrument``, or the room's."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        await asyncio.to_thread(profiles.save, instrument or self.instrument, self.path)
 
     def describe(self) -> dict[str, Any]:
         return describe(self.instrument, self.hold_force_n)
@@ -97,7 +98,7 @@ class Profile:
         restart); other bells (another instrument), ``"restarted"`` on it; no engine child
         process, ``"stored"``. ``ValueError`` if the engine refuses it."""
         same_bells = [b.bell for b in instrument.bells] == [b.bell for b in self.instrument.bells]
-        await asyncio.to_thread(profiles.save, instrument, self.path)
+        await self.save(instrument)
         if same_bells and engine.connected:
             loop = asyncio.get_running_loop()
             self._pending = loop.create_future()

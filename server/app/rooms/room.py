@@ -116,12 +116,15 @@ class Room:
 
     # -- life ---------------------------------------------------------------------------------
     async def start(self) -> None:
+        """The link, then the engine's process (it takes seconds to start), then what the room
+        works out for itself meanwhile: the holding forces (Numba loads its kernels) and the
+        scene."""
         await self.engine_link.listen()
-        await self.profile.start()
-        await self.view.start(self.instrument, self.select)
         if self.engine_link.spawns:
             await self.profile.save()
         self.engine_link.start(self.profile.path)
+        await self.profile.start()
+        await self.view.start(self.instrument, self.select)
 
     async def wait_ready(self, timeout_s: float) -> None:
         """Until the engine is connected over the link (and so answers)."""
