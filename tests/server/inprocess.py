@@ -1,10 +1,14 @@
 """The whole app (``create_app``) in this process, served by uvicorn on a free loopback port on a
-thread of its own: real sockets and the real ASGI server, without an engine child or viser.
-What the room does is driven from the test through ``Site.call`` (on the server's loop)."""
+thread of its own: real sockets and the real ASGI server, by default without an engine child or
+viser. What the room does is driven from the test through ``Site.call`` (on the server's loop);
+``serve(..., spawn_engines=True)`` gives the default room its real engine child instead, and
+waits until it answers, as ``carillon serve`` does before it says ``ready``. ``Site.complaints``
+is what the server logged as an error or with a traceback (a process's stderr, in process)."""
 
 from __future__ import annotations
 
 import asyncio
+import logging
 import socket
 import threading
 from collections.abc import Callable, Iterator
@@ -19,6 +23,7 @@ from server.app.app import create_app
 from server.app.auth import Authority
 from server.app.rooms import Room
 from server.app.settings import Settings
+from server.cli.serve import listening_socket
 
 from .wsclient import Peer
 
@@ -39,13 +44,51 @@ class ReadyServer(uvicorn.Server):
         self.ready.set()
 
 
+class Records(logging.Handler):
+    """Log records of the server's loggers (and the root's) while the site runs."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if not any(r is record for r in self.records[-2:]):  # seen by both loggers
+            self.records.append(record)
+
+
+# uvicorn's own logging config (another server's in this process) stops "uvicorn" propagating to
+# the root: both are watched
+WATCHED_LOGGERS = ("", "uvicorn")
+
+
 class Site:
-    def __init__(self, settings: Settings, server: ReadyServer, app: Any) -> None:
+    def __init__(
+        self,
+        settings: Settings,
+        server: ReadyServer,
+        app: Any,
+        thread: threading.Thread,
+        records: Records,
+    ) -> None:
         self.settings = settings
         self.app = app
         self._server = server
+        self._thread = thread
+        self._records = records
         self.base_url = settings.base_url
         self.origin = settings.base_url
+
+    def alive(self) -> bool:
+        """Whether the server still runs (its thread, not asked to stop)."""
+        return self._thread.is_alive() and not self._server.should_exit
+
+    def complaints(self) -> list[str]:
+        """What was logged at ERROR or above, or with a traceback, so far."""
+        return [
+            f"{r.name}: {r.getMessage()}"
+            for r in list(self._records.records)
+            if r.levelno >= logging.ERROR or r.exc_info
+        ]
 
     @property
     def authority(self) -> Authority:
@@ -78,8 +121,7 @@ class Site:
 
 @contextmanager
 def serve(data_dir: Path, **settings: Any) -> Iterator[Site]:
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
+    sock = listening_socket(settings.get("host", "127.0.0.1"), 0)  # `carillon serve`'s socket
     port = sock.getsockname()[1]
     base = Settings(
         data_dir=data_dir,
@@ -95,21 +137,32 @@ def serve(data_dir: Path, **settings: Any) -> Iterator[Site]:
         uvicorn.Config(
             app,
             log_level="warning",
+            log_config=None,  # no dictConfig: it would take the handlers off a live site's loggers
             ws_per_message_deflate=False,
             ws_max_size=1 << 20,
             lifespan="on",
             timeout_graceful_shutdown=5,
         )
     )  # as `carillon serve`
+    records = Records()
+    for name in WATCHED_LOGGERS:
+        logging.getLogger(name).addHandler(records)
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     try:
         assert server.ready.wait(120.0), "the in-process server did not start"
-        yield Site(config, server, app)
+        site = Site(config, server, app, thread, records)
+        if config.spawn_engines:
+            room = site.room(config.default_room)
+            assert server.loop is not None
+            asyncio.run_coroutine_threadsafe(room.wait_ready(120.0), server.loop).result(130.0)
+        yield site
     finally:
         server.should_exit = True
         thread.join(30.0)
         sock.close()
+        for name in WATCHED_LOGGERS:
+            logging.getLogger(name).removeHandler(records)
 
 
 def engine_strike(bell: int, t: float, seq: int, velocity_m_s: float = 1.0) -> dict[str, Any]:
