@@ -1,6 +1,10 @@
-"""Trust, against a real ``carillon serve`` (issue 6, part 4): bad tokens refused on every route
-and stream (viser's relay included), revocation (closing open streams, kept across a restart),
-roles that cannot climb, other origins kept out, REST rate limits, loopback-only sockets.
+"""Trust (issue 6, part 4), against the whole app site in this process with its engine child
+and viser (``tests/server/inprocess.py``): bad tokens refused on every route and stream (viser's
+relay included), revocation (closing open streams, kept across a restart), roles that cannot
+climb, other origins kept out, REST rate limits (on a stopped clock: a burst is refused by
+count), loopback-only sockets. A real ``carillon serve`` where only a process shows it: the
+restart's second server, asked for all interfaces (its warning, what it binds, the revocations it
+read from disk), and a damaged revocation list stopping the command with status 2.
 
 Already elsewhere, not repeated here: the WebSocket token bucket and the flooding cut-off
 (test_serve.py ``test_flooding_...``), a performer's new room carrying no editor invite
@@ -15,7 +19,7 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -26,14 +30,15 @@ from websockets.sync.client import ClientConnection, connect
 
 from server.app import messages as M
 from server.app.auth import Authority
-from server.app.ratelimit import COSTLY, GENERAL
+from server.app.ratelimit import COSTLY, GENERAL, RestLimiter
 from server.tools.serve_process import ServeProcess
 
-from .serving import SECRET
+from .inprocess import Site, serve
+from .serving import SECRET, tracebacks
 from .test_scene import VISER_SUBPROTOCOL
 from .wsclient import Peer
 
-pytestmark = pytest.mark.serve(viser=True)
+Server = Site | ServeProcess  # the module's site, or the restart's real second server
 
 SIGNER = Authority(SECRET, 3600)  # the server's own secret: tokens it will take as its own
 PARAMS = {"room": "main", "name": "canberra", "n": "1", "kind": "static", "rec_id": "1"}
@@ -63,7 +68,22 @@ def bearer(token: str, origin: str | None = None) -> dict[str, str]:
     return headers
 
 
-def routes(s: ServeProcess) -> list[tuple[str, str]]:
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
+    """The app in this process, as ``carillon serve --no-realtime`` runs it: the default room's
+    engine child (ready before the first test), viser, this suite's secret. At the end it has
+    logged no error and no traceback, and its engine never exited."""
+    with serve(
+        tmp_path_factory.mktemp("trust"), secret=SECRET, viser=True, spawn_engines=True
+    ) as s:
+        engine = s.room().engine_link.process
+        assert engine is not None
+        yield s
+        assert not s.complaints(), s.complaints()
+        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
+
+
+def routes(s: Site) -> list[tuple[str, str]]:
     """(method, path template) of every route: the OpenAPI document's and the pages."""
     doc = httpx.get(f"{s.base_url}/api/openapi.json").json()
     found = [(m.upper(), p) for p, ops in doc["paths"].items() for m in ops if p not in PUBLIC]
@@ -81,7 +101,7 @@ def call(
     return client.request(method, fill(template), json=body, headers=headers)
 
 
-def revoke(s: ServeProcess, by: str, **body: str) -> httpx.Response:
+def revoke(s: Server, by: str, **body: str) -> httpx.Response:
     return httpx.post(f"{s.base_url}/api/rooms/main/invites/revoke", json=body, headers=bearer(by))
 
 
@@ -115,7 +135,7 @@ class Stream:
         self.ws.close()
 
 
-def ws_url(s: ServeProcess, token: str, relay: bool = False, room: str = "main") -> str:
+def ws_url(s: Server, token: str, relay: bool = False, room: str = "main") -> str:
     host = s.base_url.removeprefix("http://")
     path = f"/view/{room}/ws" if relay else f"/ws/{room}"
     return f"ws://{host}{path}?token={token}"
@@ -124,7 +144,7 @@ def ws_url(s: ServeProcess, token: str, relay: bool = False, room: str = "main")
 # -- tokens -------------------------------------------------------------------------------------
 
 
-def bad_tokens(s: ServeProcess) -> dict[str, tuple[str, int, str]]:
+def bad_tokens(s: Site) -> dict[str, tuple[str, int, str]]:
     """Each kind of bad editor token of room main: (token, status, what the reason says)."""
     revoked = SIGNER.issue("editor", "main")
     r = revoke(s, s.token("editor"), token=revoked)
@@ -141,12 +161,12 @@ def bad_tokens(s: ServeProcess) -> dict[str, tuple[str, int, str]]:
     }
 
 
-def test_bad_tokens_are_refused_on_every_route(served: ServeProcess) -> None:
-    found = routes(served)
+def test_bad_tokens_are_refused_on_every_route(site: Site) -> None:
+    found = routes(site)
     assert len(found) >= 28 and ("GET", "/view/{room}/") in found
     tried = 0
-    with httpx.Client(base_url=served.base_url) as client:
-        for case, (token, status, why) in bad_tokens(served).items():
+    with httpx.Client(base_url=site.base_url) as client:
+        for case, (token, status, why) in bad_tokens(site).items():
             for method, template in found:
                 r = call(client, method, template, bearer(token) if token else {})
                 tried += 1
@@ -158,14 +178,14 @@ def test_bad_tokens_are_refused_on_every_route(served: ServeProcess) -> None:
                     assert r.status_code == status, (case, template, r.text)
     assert tried == 4 * len(found)
     # the server's own tokens still work: the refusals were for the tokens, not the routes
-    ok = httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(served.token("editor")))
+    ok = httpx.get(f"{site.base_url}/api/rooms/main", headers=bearer(site.token("editor")))
     assert ok.status_code == 200
 
 
-def test_another_rooms_token_is_refused_on_every_route_of_this_room(served: ServeProcess) -> None:
-    scoped = [(m, p) for m, p in routes(served) if "{room}" in p]
+def test_another_rooms_token_is_refused_on_every_route_of_this_room(site: Site) -> None:
+    scoped = [(m, p) for m, p in routes(site) if "{room}" in p]
     assert len(scoped) >= 12
-    with httpx.Client(base_url=served.base_url) as client:
+    with httpx.Client(base_url=site.base_url) as client:
         for role in M.ROLES:
             token = SIGNER.issue(role, "elsewhere")
             for method, template in scoped:
@@ -180,12 +200,10 @@ def test_another_rooms_token_is_refused_on_every_route_of_this_room(served: Serv
 
 @pytest.mark.parametrize("relay", [False, True], ids=["ws", "viser-relay"])
 @pytest.mark.parametrize("case", ["forged", "expired", "revoked", "other_room"])
-def test_bad_tokens_are_refused_by_the_streams(
-    served: ServeProcess, case: str, relay: bool
-) -> None:
+def test_bad_tokens_are_refused_by_the_streams(site: Site, case: str, relay: bool) -> None:
     if case == "revoked":
         token = SIGNER.issue("listener", "main")
-        assert revoke(served, served.token("performer"), token=token).status_code == 200
+        assert revoke(site, site.token("performer"), token=token).status_code == 200
         code, why = 4401, "revoked"
     else:
         token, code, why = {
@@ -197,7 +215,7 @@ def test_bad_tokens_are_refused_by_the_streams(
             "expired": (SIGNER.issue("listener", "main", ttl_s=-1), 4401, "expired"),
             "other_room": (SIGNER.issue("listener", "elsewhere"), 4403, "room 'elsewhere'"),
         }[case]
-    stream = Stream(ws_url(served, token, relay), served.origin, viser=relay)
+    stream = Stream(ws_url(site, token, relay), site.origin, viser=relay)
     try:
         got, reason = stream.closed()
         assert got == code and reason is not None and why in reason
@@ -210,24 +228,24 @@ def test_bad_tokens_are_refused_by_the_streams(
 
 
 def test_revoking_an_invite_closes_its_streams_and_refuses_it_everywhere(
-    served: ServeProcess,
+    site: Site,
 ) -> None:
     link = httpx.get(
-        f"{served.base_url}/api/rooms/main/invites/listener",
-        headers=bearer(served.token("teacher")),
+        f"{site.base_url}/api/rooms/main/invites/listener",
+        headers=bearer(site.token("teacher")),
     ).json()["listener"]
     token = link.split("token=")[1]
     other = SIGNER.issue("listener", "main")  # another invite of the same room: untouched
     listener, bystander = (
-        Peer(ws_url(served, token), served.origin),
-        Peer(ws_url(served, other), served.origin),
+        Peer(ws_url(site, token), site.origin),
+        Peer(ws_url(site, other), site.origin),
     )
-    view = Stream(ws_url(served, token, relay=True), served.origin, viser=True)
+    view = Stream(ws_url(site, token, relay=True), site.origin, viser=True)
     try:
         listener.wait_for("welcome")
         bystander.wait_for("welcome")
         assert view.ws.recv(timeout=15)  # the relay is open: viser's first message came through
-        r = revoke(served, served.token("performer"), token=token)
+        r = revoke(site, site.token("performer"), token=token)
         assert r.status_code == 200, r.text
         answer = r.json()
         assert answer["role"] == "listener" and answer["closed"] == 2 and not answer["already"]
@@ -237,57 +255,57 @@ def test_revoking_an_invite_closes_its_streams_and_refuses_it_everywhere(
         bystander.round_trip()  # the other invite plays on
         assert httpx.get(link).status_code == 401
         assert (
-            httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(token)).json()["detail"]
+            httpx.get(f"{site.base_url}/api/rooms/main", headers=bearer(token)).json()["detail"]
             == "the token has been revoked"
         )
-        again = Peer(ws_url(served, token), served.origin)
+        again = Peer(ws_url(site, token), site.origin)
         assert again.wait_closed() == 4401 and again.messages == []
         again.close()
         # revoking again is harmless and says so
-        assert revoke(served, served.token("performer"), token=token).json()["already"]
+        assert revoke(site, site.token("performer"), token=token).json()["already"]
     finally:
         listener.close()
         bystander.close()
         view.close()
 
 
-def test_who_may_revoke_what(served: ServeProcess, tmp_path: Path) -> None:
-    data = Path(served.argv[served.argv.index("--data-dir") + 1])
+def test_who_may_revoke_what(site: Site, tmp_path: Path) -> None:
+    data = Path(site.settings.data_dir)
     kept = data / "revoked.json"
-    revoke(served, served.token("editor"), id="warm-up-entry")  # so the file exists
+    revoke(site, site.token("editor"), id="warm-up-entry")  # so the file exists
     before = kept.read_bytes()
     victim = SIGNER.issue("teacher", "main")
     refused = [
-        (served.token("listener"), {"token": victim}, 403, "a listener may not"),
-        (served.token("teacher"), {"token": victim}, 403, "a teacher may not"),
+        (site.token("listener"), {"token": victim}, 403, "a listener may not"),
+        (site.token("teacher"), {"token": victim}, 403, "a teacher may not"),
         (
-            served.token("performer"),
+            site.token("performer"),
             {"token": SIGNER.issue("editor", "main")},
             403,
             "may not revoke an editor's",
         ),
-        (served.token("performer"), {"id": "abc"}, 403, "only an editor may revoke by id"),
+        (site.token("performer"), {"id": "abc"}, 403, "only an editor may revoke by id"),
         (
-            served.token("editor"),
+            site.token("editor"),
             {"token": SIGNER.issue("listener", "elsewhere")},
             403,
             "for room 'elsewhere'",
         ),
-        (served.token("editor"), {"token": "not.a.token"}, 422, "token: the token is not one"),
-        (served.token("editor"), {"token": victim, "id": "abc"}, 422, "one of them"),
-        (served.token("editor"), {}, 422, "one of them"),
-        (served.token("editor"), {"id": "../../etc"}, 422, "id"),
+        (site.token("editor"), {"token": "not.a.token"}, 422, "token: the token is not one"),
+        (site.token("editor"), {"token": victim, "id": "abc"}, 422, "one of them"),
+        (site.token("editor"), {}, 422, "one of them"),
+        (site.token("editor"), {"id": "../../etc"}, 422, "id"),
         (SIGNER.issue("performer", "elsewhere"), {"token": victim}, 403, "room 'elsewhere'"),
     ]
     for by, body, status, why in refused:
-        r = revoke(served, by, **body)
+        r = revoke(site, by, **body)
         assert r.status_code == status, (body, r.text)
         assert why in json.dumps(r.json()), (body, r.text)
     assert kept.read_bytes() == before  # nothing written when refused
     # the victim still works; a performer may revoke it by its token, an editor by its id
-    assert httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(victim)).is_success
+    assert httpx.get(f"{site.base_url}/api/rooms/main", headers=bearer(victim)).is_success
     victim_id = SIGNER.claims(victim).token_id
-    r = revoke(served, served.token("editor"), id=victim_id)
+    r = revoke(site, site.token("editor"), id=victim_id)
     assert r.status_code == 200 and r.json() == {
         "revoked": victim_id,
         "role": None,
@@ -295,7 +313,7 @@ def test_who_may_revoke_what(served: ServeProcess, tmp_path: Path) -> None:
         "already": False,
         "closed": 0,
     }
-    assert httpx.get(f"{served.base_url}/api/rooms/main", headers=bearer(victim)).status_code == 401
+    assert httpx.get(f"{site.base_url}/api/rooms/main", headers=bearer(victim)).status_code == 401
     assert SIGNER.claims(victim).key in json.loads(kept.read_text())["revoked"]
     assert not [p for p in data.iterdir() if p.name.endswith(".tmp")]
 
@@ -304,15 +322,20 @@ def test_who_may_revoke_what(served: ServeProcess, tmp_path: Path) -> None:
 def restarted(
     tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[tuple[ServeProcess, str, str, Path]]:
-    """A server that revoked one of two invites and stopped, then the same data directory and
-    secret served again, this time asked for all interfaces (``--host 0.0.0.0``, viser on):
-    the server, the revoked token, the other one, the data directory."""
+    """A server (the app in this process, without an engine: a REST call is all it is asked)
+    that revoked one of two invites and stopped, then the same data directory and secret served
+    again by a real ``carillon serve``, this time asked for all interfaces (``--host 0.0.0.0``,
+    viser on): the server, the revoked token, the other one, the data directory. A process,
+    because what it prints and binds for ``--host`` is the command's; at the end its stderr
+    holds no traceback."""
     data = tmp_path_factory.mktemp("restart")
     revoked, kept = SIGNER.issue("performer", "main"), SIGNER.issue("performer", "main")
-    with ServeProcess(data, "--no-realtime", "--no-viser", secret=SECRET) as first:
+    with serve(data, secret=SECRET) as first:
         assert revoke(first, first.token("editor"), token=revoked).status_code == 200
+        assert not first.complaints(), first.complaints()
     with ServeProcess(data, "--no-realtime", "--host", "0.0.0.0", secret=SECRET) as again:
         yield again, revoked, kept, data
+    assert not tracebacks(again), again.stderr_lines[-40:]
 
 
 def test_revocations_survive_a_restart_with_the_same_secret(
@@ -364,13 +387,13 @@ def replying_to(kind: str) -> Callable[[dict[str, Any]], bool]:
     return lambda m: bool(m.get("in_reply_to") == kind)
 
 
-def test_no_role_may_send_a_message_outside_its_permissions(served: ServeProcess) -> None:
+def test_no_role_may_send_a_message_outside_its_permissions(site: Site) -> None:
     before = httpx.get(
-        f"{served.base_url}/api/rooms/main", headers=bearer(served.token("listener"))
+        f"{site.base_url}/api/rooms/main", headers=bearer(site.token("listener"))
     ).json()
     tried = 0
     for role in M.ROLES:
-        p = Peer(served.ws_url(role), served.origin)
+        p = site.peer(role)
         try:
             assert p.wait_for("welcome")["may_send"] == list(M.PERMISSIONS[role])
             for kind in M.CLIENT_TYPES:
@@ -398,16 +421,16 @@ def test_no_role_may_send_a_message_outside_its_permissions(served: ServeProcess
             p.close()
     assert tried == sum(len(M.CLIENT_TYPES) - len(M.PERMISSIONS[r]) for r in M.ROLES) >= 14
     after = httpx.get(
-        f"{served.base_url}/api/rooms/main", headers=bearer(served.token("listener"))
+        f"{site.base_url}/api/rooms/main", headers=bearer(site.token("listener"))
     ).json()
     assert after["strikes"] == before["strikes"] and after["recording"] is None
 
 
-def test_roles_without_a_write_are_refused_it(served: ServeProcess) -> None:
-    found = {(m, p) for m, p in routes(served) if m != "GET"}
+def test_roles_without_a_write_are_refused_it(site: Site) -> None:
+    found = {(m, p) for m, p in routes(site) if m != "GET"}
     assert found == set(WRITERS), found ^ set(WRITERS)
     tried = 0
-    with httpx.Client(base_url=served.base_url) as client:
+    with httpx.Client(base_url=site.base_url) as client:
         for (method, template), allowed in WRITERS.items():
             for role in set(M.ROLES) - allowed:
                 r = call(client, method, template, bearer(SIGNER.issue(role, "main")))
@@ -417,16 +440,16 @@ def test_roles_without_a_write_are_refused_it(served: ServeProcess) -> None:
         assert tried == sum(len(M.ROLES) - len(a) for a in WRITERS.values()) >= 25
         # a listener gets no invites at all; a teacher only a listener's
         for role, status in (("listener", 403), ("teacher", 200)):
-            r = client.get("/api/rooms/main/invites/listener", headers=bearer(served.token(role)))
+            r = client.get("/api/rooms/main/invites/listener", headers=bearer(site.token(role)))
             assert r.status_code == status
         assert set(r.json()) == {"listener"}
         r = client.post(
             "/api/rooms",
             json={"id": "climb", "profile": "canberra"},
-            headers=bearer(served.token("listener")),
+            headers=bearer(site.token("listener")),
         )
         assert r.status_code == 403
-        rooms = client.get("/api/rooms", headers=bearer(served.token("listener"))).json()
+        rooms = client.get("/api/rooms", headers=bearer(site.token("listener"))).json()
         assert "climb" not in {room["id"] for room in rooms}
 
 
@@ -443,22 +466,20 @@ def test_roles_without_a_write_are_refused_it(served: ServeProcess) -> None:
         "http://127.0.0.1:1",
     ],
 )
-def test_pages_of_other_origins_cannot_open_the_streams_nor_write(
-    served: ServeProcess, origin: str
-) -> None:
-    origin = origin.format(port=served.base_url.rsplit(":", 1)[1])
+def test_pages_of_other_origins_cannot_open_the_streams_nor_write(site: Site, origin: str) -> None:
+    origin = origin.format(port=site.base_url.rsplit(":", 1)[1])
     for relay in (False, True):
-        stream = Stream(ws_url(served, served.token("performer"), relay), origin, viser=relay)
+        stream = Stream(ws_url(site, site.token("performer"), relay), origin, viser=relay)
         try:
             code, reason = stream.closed()
             assert code == 4403 and reason is not None and "origin" in reason
             assert stream.received == 0
         finally:
             stream.close()
-    with httpx.Client(base_url=served.base_url) as client:
+    with httpx.Client(base_url=site.base_url) as client:
         for (method, template), allowed in WRITERS.items():
             role = sorted(allowed)[0]
-            r = call(client, method, template, bearer(served.token(role), origin))
+            r = call(client, method, template, bearer(site.token(role), origin))
             assert r.status_code == 403, (method, template, r.text)
             assert f"origin {origin!r} may not use this server" == r.json()["detail"]
             assert "access-control-allow-origin" not in r.headers
@@ -466,10 +487,10 @@ def test_pages_of_other_origins_cannot_open_the_streams_nor_write(
         r = client.post(
             "/api/rooms/main/recording",
             json={"action": "start"},
-            headers=bearer(served.token("performer"), origin),
+            headers=bearer(site.token("performer"), origin),
         )
         assert r.status_code == 403
-        room = client.get("/api/rooms/main", headers=bearer(served.token("listener"))).json()
+        room = client.get("/api/rooms/main", headers=bearer(site.token("listener"))).json()
         assert room["recording"] is None
         # a CORS preflight is granted nothing
         pre = client.options(
@@ -484,16 +505,16 @@ def test_pages_of_other_origins_cannot_open_the_streams_nor_write(
         assert pre.status_code >= 400
 
 
-def test_this_servers_own_origins_may(served: ServeProcess) -> None:
-    port = served.base_url.rsplit(":", 1)[1]
-    for origin in (served.origin, f"http://localhost:{port}"):
-        p = Peer(served.ws_url("listener"), origin)
+def test_this_servers_own_origins_may(site: Site) -> None:
+    port = site.base_url.rsplit(":", 1)[1]
+    for origin in (site.origin, f"http://localhost:{port}"):
+        p = Peer(site.ws_url(site.token("listener")), origin)
         try:
             p.wait_for("welcome")
         finally:
             p.close()
         r = httpx.get(
-            f"{served.base_url}/api/rooms/main", headers=bearer(served.token("listener"), origin)
+            f"{site.base_url}/api/rooms/main", headers=bearer(site.token("listener"), origin)
         )
         assert r.status_code == 200
 
@@ -501,53 +522,76 @@ def test_this_servers_own_origins_may(served: ServeProcess) -> None:
 # -- rate limits --------------------------------------------------------------------------------
 
 
+class StoppedClock:
+    """The REST limiter's time, moved only by the test: what a burst is refused by is its count,
+    not how fast this machine sent it."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@pytest.fixture
+def stopped(site: Site) -> Iterator[StoppedClock]:
+    """The app's own limiter (its rates and bursts) on a stopped clock, for one test; then the
+    one it had again."""
+    clock = StoppedClock()
+    before = site.app.state.limiter
+    site.call(lambda: setattr(site.app.state, "limiter", RestLimiter(clock=clock)))
+    yield clock
+    site.call(lambda: setattr(site.app.state, "limiter", before))
+
+
 def _hammer(
     client: httpx.Client, method: str, path: str, token: str, n: int
-) -> tuple[list[httpx.Response], float]:
-    t0 = time.monotonic()
-    answers = [
+) -> list[httpx.Response]:
+    return [
         client.request(method, path, headers=bearer(token), json={} if method == "POST" else None)
         for _ in range(n)
     ]
-    return answers, time.monotonic() - t0
 
 
-def test_rest_rate_limit_holds_per_token(served: ServeProcess) -> None:
+def test_rest_rate_limit_holds_per_token(site: Site, stopped: StoppedClock) -> None:
     rate, burst = GENERAL
     token, other = SIGNER.issue("listener", "main"), SIGNER.issue("listener", "main")
-    with httpx.Client(base_url=served.base_url) as client:
-        answers, took = _hammer(client, "GET", "/api/rooms/main", token, 3 * burst)
-        passed = [r for r in answers if r.status_code == 200]
-        limited = [r for r in answers if r.status_code == 429]
-        assert len(passed) + len(limited) == len(answers)
-        assert burst <= len(passed) <= burst + rate * took + 1
-        assert limited, f"{len(answers)} requests in {took:.2f} s, none limited"
-        first = limited[0]
-        assert int(first.headers["retry-after"]) >= 1
+    with httpx.Client(base_url=site.base_url) as client:
+        answers = _hammer(client, "GET", "/api/rooms/main", token, burst + 20)
+        codes = [r.status_code for r in answers]
+        assert codes == [200] * burst + [429] * 20, codes  # the burst, then nothing
+        first = answers[burst]
+        assert first.headers["retry-after"] == "1"  # 1/rate s, in whole seconds
         assert first.json()["detail"].startswith(f"rate limit: at most {rate:g} requests")
         # another token (another browser) is untouched
         assert client.get("/api/rooms/main", headers=bearer(other)).status_code == 200
-    assert served.proc.poll() is None
+        # the bucket refills at the rate: 1.5 tokens' time later, one more request and no more
+        stopped.now += 1.5 / rate
+        codes = [r.status_code for r in _hammer(client, "GET", "/api/rooms/main", token, 3)]
+        assert codes == [200, 429, 429], codes
+    assert site.alive()
 
 
-def test_costly_routes_have_a_tighter_bucket(served: ServeProcess) -> None:
+def test_costly_routes_have_a_tighter_bucket(site: Site, stopped: StoppedClock) -> None:
     rate, burst = COSTLY
     token = SIGNER.issue("editor", "main")
-    with httpx.Client(base_url=served.base_url) as client:
+    with httpx.Client(base_url=site.base_url) as client:
         # an unknown kind is refused quickly (404) after the bucket: the bucket is what is tested
-        answers, took = _hammer(
+        answers = _hammer(
             client, "POST", "/api/profiles/canberra/simulate/nonsense", token, burst + 20
         )
         codes = [r.status_code for r in answers]
-        assert set(codes) <= {404, 422, 429}, codes
-        assert burst <= codes.count(404) + codes.count(422) <= burst + rate * took + 1
-        limited = [r for r in answers if r.status_code == 429]
-        assert limited and "costly requests" in limited[0].json()["detail"]
+        assert set(codes[:burst]) <= {404, 422} and codes[burst:] == [429] * 20, codes
+        assert "costly requests" in answers[burst].json()["detail"]
         # the general bucket of the same token is not spent: reads go on
         assert client.get("/api/profiles", headers=bearer(token)).status_code == 200
+        stopped.now += 1.5 / rate  # and the costly one refills at its own rate: one more
+        again = _hammer(client, "POST", "/api/profiles/canberra/simulate/nonsense", token, 2)
+        codes = [r.status_code for r in again]
+        assert codes[0] in {404, 422} and codes[1] == 429, codes
 
 
-def test_a_page_load_at_browser_pace_is_never_limited(served: ServeProcess) -> None:
+def test_a_page_load_at_browser_pace_is_never_limited(site: Site) -> None:
     """What an editor's page does on opening and through a few edits (editor.js): nowhere
     near a limit."""
     token = SIGNER.issue("editor", "main")
@@ -561,7 +605,7 @@ def test_a_page_load_at_browser_pace_is_never_limited(served: ServeProcess) -> N
         "/api/recordings",
         "/api/profiles/canberra/versions",
     ] * 3
-    with httpx.Client(base_url=served.base_url, timeout=60) as client:
+    with httpx.Client(base_url=site.base_url, timeout=60) as client:
         for path in session:
             assert client.get(path, headers=bearer(token)).status_code == 200, path
         for _ in range(3):  # each edit: two curves and a strike
@@ -608,7 +652,7 @@ def _decode(hex_addr: str) -> str:
     return f"{ip}:{int(port, 16)}"
 
 
-def listening(pid: int) -> dict[int, set[str]]:
+def listening(pids: Iterable[int]) -> dict[int, set[str]]:
     """Each process's listening TCP sockets and bound-but-unconnected UDP ones, by address."""
     table: dict[str, str] = {}
     for name, wanted in (("tcp", "0A"), ("tcp6", "0A"), ("udp", "07"), ("udp6", "07")):
@@ -619,7 +663,7 @@ def listening(pid: int) -> dict[int, set[str]]:
                 if cols[3] == wanted and (name.startswith("tcp") or remote_port == 0):
                     table[cols[9]] = _decode(cols[1])
     found: dict[int, set[str]] = {}
-    for p in _family(pid):
+    for p in pids:
         inodes = set()
         for fd in Path(f"/proc/{p}/fd").iterdir():
             try:
@@ -637,12 +681,19 @@ def _loopback(addr: str) -> bool:
     return host.startswith("127.") or host == "::1"
 
 
-def test_nothing_listens_beyond_loopback(served: ServeProcess) -> None:
-    port = int(served.base_url.rsplit(":", 1)[1])
-    sockets = listening(served.proc.pid)
+def test_nothing_listens_beyond_loopback(site: Site) -> None:
+    """The app's process (this one: the app's socket is made by ``carillon serve``'s
+    ``listening_socket`` for the default host) and its engine child's family."""
+    port = int(site.base_url.rsplit(":", 1)[1])
+    room = site.room()
+    engine = room.engine_link.process
+    assert engine is not None and engine.pid is not None
+    sockets = listening([os.getpid(), *_family(engine.pid)])
     everything = set().union(*sockets.values())
-    assert f"127.0.0.1:{port}" in everything
-    assert len(sockets) >= 2 and len(everything) >= 3  # the app, the engine's link, viser
+    assert room.scene is not None
+    own = {f"127.0.0.1:{p}" for p in (port, room.link.port, room.scene.port)}
+    assert own <= everything, (own, sockets)  # the app, the engine's link, viser
+    assert len(sockets) >= 2
     assert all(_loopback(a) for a in everything), sockets
 
 
@@ -651,7 +702,7 @@ def test_asked_for_all_interfaces_only_the_app_binds_there_with_a_warning(
 ) -> None:
     s = restarted[0]
     port = int(s.base_url.rsplit(":", 1)[1])
-    sockets = listening(s.proc.pid)
+    sockets = listening(_family(s.proc.pid))
     everything = set().union(*sockets.values())
     assert {a for a in everything if not _loopback(a)} == {f"0.0.0.0:{port}"}, sockets
     assert len(everything) >= 3
