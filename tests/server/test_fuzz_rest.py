@@ -1,15 +1,19 @@
-"""Bad input over REST, against a real ``carillon serve``: schemathesis drives every operation of
-the app's OpenAPI document with each role's token (and this server's Origin); no answer is a
-500 and every answer the document describes has its shape. Then the writing routes fed
-rubbish: a refusal leaves the data folder as it was, byte for byte.
+"""Bad input over REST, against the whole app served in this process on a real socket, with its
+engine child (``tests/server/inprocess.py``): schemathesis drives every operation of the app's
+OpenAPI document with each role's token (and this server's Origin); no answer is a 500 and
+every answer the document describes has its shape. Then the writing routes fed rubbish: a
+refusal leaves the data folder as it was, byte for byte. At the end the server has logged no
+error and no traceback.
 
-(``tests/server/test_api_profiles.py`` fuzzes PATCH in-process; this is the served app.)
+(``tests/server/test_api_profiles.py`` fuzzes PATCH through the ASGI test client, the profiles'
+routes alone; this is the whole app over uvicorn.)
 """
 
 from __future__ import annotations
 
 import hashlib
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,9 +27,10 @@ from schemathesis.specs.openapi.checks import response_schema_conformance
 
 from server.app.app import create_app
 from server.app.settings import Settings
-from server.tools.serve_process import ROLES, ServeProcess
+from server.tools.serve_process import ROLES
 
-from .serving import peer, play
+from .inprocess import Site, serve
+from .serving import play
 
 with tempfile.TemporaryDirectory() as _unused:  # the document only: nothing is started
     OPENAPI: dict[str, Any] = create_app(
@@ -37,10 +42,13 @@ KINDS = ("static", "sweep", "free", "strike")
 
 
 class Served:
-    def __init__(self, s: ServeProcess, data: Path) -> None:
-        self.s, self.data = s, data
+    def __init__(self, s: Site) -> None:
+        self.s, self.data = s, Path(s.settings.data_dir)
         self.base = s.base_url
-        r = httpx.post(
+        self.tokens = {role: s.token(role) for role in ROLES}  # one invite per role, as served
+        # one client for the module: a client of its own per request costs tens of ms (TLS setup)
+        self.http = httpx.Client(timeout=60)
+        r = self.http.post(
             f"{self.base}/api/profiles/canberra/fork",
             json={"as": "fuzzed"},
             headers=self.headers("editor"),
@@ -49,12 +57,12 @@ class Served:
         self.rec_id = self._record()
 
     def headers(self, role: str) -> dict[str, str]:
-        return {"Authorization": f"Bearer {self.s.token(role)}", "Origin": self.s.origin}
+        return {"Authorization": f"Bearer {self.tokens[role]}", "Origin": self.s.origin}
 
     def _record(self) -> int:
         """A short recording with two strikes, so that the recordings' routes have one to
         read, export and replay."""
-        performer = peer(self.s, "performer")
+        performer = self.s.peer("performer")
         try:
             performer.send({"type": "recording", "action": "start", "title": "fuzz"})
             rec = performer.wait_for("recording", lambda m: m["state"] == "recording")
@@ -84,12 +92,23 @@ class Served:
         }
 
     def recordings(self) -> Any:
-        return httpx.get(f"{self.base}/api/recordings", headers=self.headers("teacher")).json()
+        return self.http.get(f"{self.base}/api/recordings", headers=self.headers("teacher")).json()
 
 
 @pytest.fixture(scope="module")
-def site(served: ServeProcess) -> Served:
-    return Served(served, served.data_dir)
+def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
+    """The app with its default room's engine child (a recording needs strikes); at the end it
+    has logged no error and no traceback, and its engine never exited."""
+    with serve(tmp_path_factory.mktemp("fuzz_rest"), spawn_engines=True) as s:
+        engine = s.room().engine_link.process
+        assert engine is not None
+        served = Served(s)
+        try:
+            yield served
+        finally:
+            served.http.close()
+        assert not s.complaints(), s.complaints()
+        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
 
 
 def _known(site: Served, case: Any, names: str) -> None:
@@ -224,7 +243,7 @@ _request = st.one_of(
 
 def test_refused_writes_leave_the_data_dir_unchanged(site: Served) -> None:
     tried: dict[int, int] = {}
-    httpx.post(
+    site.http.post(
         f"{site.base}/api/rooms/main/recording",
         json={"action": "stop"},
         headers=site.headers("performer"),
@@ -238,9 +257,7 @@ def test_refused_writes_leave_the_data_dir_unchanged(site: Served) -> None:
         method, path, body = req
         before, recs = site.tree(), site.recordings()
         kwargs: dict[str, Any] = {} if body is None else {"json": body}
-        r = httpx.request(
-            method, site.base + path, headers=site.headers(role), timeout=60, **kwargs
-        )
+        r = site.http.request(method, site.base + path, headers=site.headers(role), **kwargs)
         tried[r.status_code] = tried.get(r.status_code, 0) + 1
         assert r.status_code < 500, (method, path, r.text)
         if r.status_code >= 400:
