@@ -1,9 +1,10 @@
 """The browsers' WebSocket fuzzed harder than ``test_serve.test_fuzzed_input_never_breaks_the_
 server``: arbitrary nested JSON, messages at and over the 64 KiB limit, nesting 10,000 deep,
 awkward unicode and numbers, duplicate keys, and every field of every known type given a value
-of the wrong type, for every role, against a real ``carillon serve``. Each refused message gets
-one ``error`` naming the field or the reason; the connection stays open; the room plays on; the
-server logs no traceback."""
+of the wrong type, for every role, against the whole app served in this process with its engine
+child (``tests/server/inprocess.py``). Each refused message gets one ``error`` naming the field or
+the reason; the connection stays open; the room plays on; the server logs no error and no
+traceback."""
 
 from __future__ import annotations
 
@@ -16,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from server.app import messages as M
-from server.tools.serve_process import ServeProcess
 
+from .inprocess import Site, serve
 from .serving import play
 from .wsclient import Peer
 
@@ -26,9 +27,21 @@ NOT_AN_OBJECT = "a message is a JSON object with a string 'type'"
 
 
 @pytest.fixture(scope="module")
-def peers(served: ServeProcess) -> Iterator[dict[str, Peer]]:
+def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
+    """The app with its default room's engine child (the room plays on: strikes); at the end it
+    has logged no error and no traceback, and its engine never exited."""
+    with serve(tmp_path_factory.mktemp("fuzz_ws"), spawn_engines=True) as s:
+        engine = s.room().engine_link.process
+        assert engine is not None
+        yield s
+        assert not s.complaints(), s.complaints()
+        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
+
+
+@pytest.fixture(scope="module")
+def peers(site: Site) -> Iterator[dict[str, Peer]]:
     """One connection per role for the whole module: every example must leave it open."""
-    made = {r: Peer(served.ws_url(r), served.origin) for r in ROLES}
+    made = {r: site.peer(r) for r in ROLES}
     for p in made.values():
         p.wait_for("welcome")
     yield made
@@ -206,9 +219,9 @@ def test_messages_near_and_over_the_size_limit(
 
 
 def test_a_frame_over_a_mebibyte_closes_that_connection_only(
-    served: ServeProcess, peers: dict[str, Peer]
+    site: Site, peers: dict[str, Peer]
 ) -> None:
-    big = Peer(served.ws_url("listener"), served.origin)
+    big = site.peer("listener")
     try:
         big.wait_for("welcome")
         big.send(_padded((1 << 20) + 1, "x"))
@@ -280,9 +293,7 @@ def test_hand_built_nasties(peers: dict[str, Peer], role: str) -> None:
             assert errors == [] and [m["type"] for m in answered] == ["pong"], answered
 
 
-def test_unicode_titles_are_kept_and_the_room_plays_on(
-    served: ServeProcess, peers: dict[str, Peer]
-) -> None:
+def test_unicode_titles_are_kept_and_the_room_plays_on(site: Site, peers: dict[str, Peer]) -> None:
     performer, listener = peers["performer"], peers["listener"]
     title = "\u202e\u05e9\u05dc\u05d5\u05dd \u0000 <b>鐘</b> \U0001f514"
     performer.send({"type": "recording", "action": "start", "title": title})
@@ -297,4 +308,4 @@ def test_unicode_titles_are_kept_and_the_room_plays_on(
     for p in peers.values():
         p.round_trip()
         assert not p.closed.is_set()
-    assert served.proc.poll() is None
+    assert site.alive()
