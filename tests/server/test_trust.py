@@ -39,6 +39,9 @@ from .test_scene import VISER_SUBPROTOCOL
 from .wsclient import Peer
 
 Server = Site | ServeProcess  # the module's site, or the restart's real second server
+# one client for the module's single requests: a client of its own per request costs tens of ms
+# (its TLS setup); closed at the module's end (closing_the_client)
+HTTP = httpx.Client(timeout=30)
 
 SIGNER = Authority(SECRET, 3600)  # the server's own secret: tokens it will take as its own
 PARAMS = {"room": "main", "name": "canberra", "n": "1", "kind": "static", "rec_id": "1"}
@@ -68,6 +71,12 @@ def bearer(token: str, origin: str | None = None) -> dict[str, str]:
     return headers
 
 
+@pytest.fixture(scope="module", autouse=True)
+def closing_the_client() -> Iterator[None]:
+    yield
+    HTTP.close()
+
+
 @pytest.fixture(scope="module")
 def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
     """The app in this process, as ``carillon serve --no-realtime`` runs it: the default room's
@@ -85,7 +94,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
 
 def routes(s: Site) -> list[tuple[str, str]]:
     """(method, path template) of every route: the OpenAPI document's and the pages."""
-    doc = httpx.get(f"{s.base_url}/api/openapi.json").json()
+    doc = HTTP.get(f"{s.base_url}/api/openapi.json").json()
     found = [(m.upper(), p) for p, ops in doc["paths"].items() for m in ops if p not in PUBLIC]
     return found + [("GET", p) for p in PAGES]
 
@@ -102,7 +111,7 @@ def call(
 
 
 def revoke(s: Server, by: str, **body: str) -> httpx.Response:
-    return httpx.post(f"{s.base_url}/api/rooms/main/invites/revoke", json=body, headers=bearer(by))
+    return HTTP.post(f"{s.base_url}/api/rooms/main/invites/revoke", json=body, headers=bearer(by))
 
 
 class Stream:
@@ -178,7 +187,7 @@ def test_bad_tokens_are_refused_on_every_route(site: Site) -> None:
                     assert r.status_code == status, (case, template, r.text)
     assert tried == 4 * len(found)
     # the server's own tokens still work: the refusals were for the tokens, not the routes
-    ok = httpx.get(f"{site.base_url}/api/rooms/main", headers=bearer(site.token("editor")))
+    ok = HTTP.get(f"{site.base_url}/api/rooms/main", headers=bearer(site.token("editor")))
     assert ok.status_code == 200
 
 
@@ -230,7 +239,7 @@ def test_bad_tokens_are_refused_by_the_streams(site: Site, case: str, relay: boo
 def test_revoking_an_invite_closes_its_streams_and_refuses_it_everywhere(
     site: Site,
 ) -> None:
-    link = httpx.get(
+    link = HTTP.get(
         f"{site.base_url}/api/rooms/main/invites/listener",
         headers=bearer(site.token("teacher")),
     ).json()["listener"]
@@ -253,9 +262,9 @@ def test_revoking_an_invite_closes_its_streams_and_refuses_it_everywhere(
         assert "revoked" in listener.close_reason
         assert view.closed(15.0) == (4401, "the token has been revoked")
         bystander.round_trip()  # the other invite plays on
-        assert httpx.get(link).status_code == 401
+        assert HTTP.get(link).status_code == 401
         assert (
-            httpx.get(f"{site.base_url}/api/rooms/main", headers=bearer(token)).json()["detail"]
+            HTTP.get(f"{site.base_url}/api/rooms/main", headers=bearer(token)).json()["detail"]
             == "the token has been revoked"
         )
         again = Peer(ws_url(site, token), site.origin)
@@ -303,7 +312,7 @@ def test_who_may_revoke_what(site: Site, tmp_path: Path) -> None:
         assert why in json.dumps(r.json()), (body, r.text)
     assert kept.read_bytes() == before  # nothing written when refused
     # the victim still works; a performer may revoke it by its token, an editor by its id
-    assert httpx.get(f"{site.base_url}/api/rooms/main", headers=bearer(victim)).is_success
+    assert HTTP.get(f"{site.base_url}/api/rooms/main", headers=bearer(victim)).is_success
     victim_id = SIGNER.claims(victim).token_id
     r = revoke(site, site.token("editor"), id=victim_id)
     assert r.status_code == 200 and r.json() == {
@@ -313,7 +322,7 @@ def test_who_may_revoke_what(site: Site, tmp_path: Path) -> None:
         "already": False,
         "closed": 0,
     }
-    assert httpx.get(f"{site.base_url}/api/rooms/main", headers=bearer(victim)).status_code == 401
+    assert HTTP.get(f"{site.base_url}/api/rooms/main", headers=bearer(victim)).status_code == 401
     assert SIGNER.claims(victim).key in json.loads(kept.read_text())["revoked"]
     assert not [p for p in data.iterdir() if p.name.endswith(".tmp")]
 
@@ -344,7 +353,7 @@ def test_revocations_survive_a_restart_with_the_same_secret(
     s, revoked, kept, data = restarted
     doc = json.loads((data / "revoked.json").read_text())
     assert doc["version"] == 1 and SIGNER.claims(revoked).key in doc["revoked"]
-    r = httpx.get(f"{s.base_url}/api/rooms/main", headers=bearer(revoked))
+    r = HTTP.get(f"{s.base_url}/api/rooms/main", headers=bearer(revoked))
     assert r.status_code == 401 and r.json()["detail"] == "the token has been revoked"
     for relay in (False, True):
         stream = Stream(ws_url(s, revoked, relay), s.origin, viser=relay)
@@ -352,7 +361,7 @@ def test_revocations_survive_a_restart_with_the_same_secret(
             assert stream.closed() == (4401, "the token has been revoked")
         finally:
             stream.close()
-    assert httpx.get(f"{s.base_url}/api/rooms/main", headers=bearer(kept)).is_success
+    assert HTTP.get(f"{s.base_url}/api/rooms/main", headers=bearer(kept)).is_success
 
 
 def test_a_damaged_revocation_list_stops_the_server_saying_which_file(tmp_path: Path) -> None:
@@ -388,7 +397,7 @@ def replying_to(kind: str) -> Callable[[dict[str, Any]], bool]:
 
 
 def test_no_role_may_send_a_message_outside_its_permissions(site: Site) -> None:
-    before = httpx.get(
+    before = HTTP.get(
         f"{site.base_url}/api/rooms/main", headers=bearer(site.token("listener"))
     ).json()
     tried = 0
@@ -420,7 +429,7 @@ def test_no_role_may_send_a_message_outside_its_permissions(site: Site) -> None:
         finally:
             p.close()
     assert tried == sum(len(M.CLIENT_TYPES) - len(M.PERMISSIONS[r]) for r in M.ROLES) >= 14
-    after = httpx.get(
+    after = HTTP.get(
         f"{site.base_url}/api/rooms/main", headers=bearer(site.token("listener"))
     ).json()
     assert after["strikes"] == before["strikes"] and after["recording"] is None
@@ -513,7 +522,7 @@ def test_this_servers_own_origins_may(site: Site) -> None:
             p.wait_for("welcome")
         finally:
             p.close()
-        r = httpx.get(
+        r = HTTP.get(
             f"{site.base_url}/api/rooms/main", headers=bearer(site.token("listener"), origin)
         )
         assert r.status_code == 200
