@@ -1,4 +1,4 @@
-"""Trust (issue 6, part 4), against the whole app site in this process with its engine child
+"""Trust (issue 6, part 4), against the whole app served in this process with its engine child
 and viser (``tests/server/inprocess.py``): bad tokens refused on every route and stream (viser's
 relay included), revocation (closing open streams, kept across a restart), roles that cannot
 climb, other origins kept out, REST rate limits (on a stopped clock: a burst is refused by
