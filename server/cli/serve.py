@@ -78,8 +78,6 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from server.app.api_rooms import invites_for
-    from server.app.app import create_app
-    from server.app.settings import Settings
     from server.tools.report import CommandError
 
     if not 0 <= args.port <= 65535:
@@ -91,38 +89,20 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
-    try:
-        sock = listening_socket(args.host, args.port)
-    except OSError as e:
-        raise CommandError(f"cannot bind {args.host}:{args.port}: {e.strerror}") from None
-    port = sock.getsockname()[1]
     if not 16 <= args.outbox_events <= 1_000_000:
         raise CommandError(f"--outbox-events must be within 16..1000000, got {args.outbox_events}")
     secret = os.environ.get("CARILLON_SECRET") or None
     if secret is not None and len(secret) < 16:
         raise CommandError("CARILLON_SECRET must be at least 16 characters")
-    settings = Settings(
-        host=args.host,
-        port=port,
-        data_dir=args.data_dir,
-        profile=args.profile,
-        device=args.device,
-        device_bells=args.device_bells,
-        viser=not args.no_viser,
-        realtime=not args.no_realtime,
-        token_ttl_s=args.token_ttl_h * 3600,
-        outbox_events=args.outbox_events,
-    )
-    if secret:
-        settings = dataclasses.replace(settings, secret=secret)
     try:
-        app = create_app(settings)
-    except ValueError as e:  # a damaged file of the data dir (revoked.json): name it
-        raise CommandError(str(e)) from None
-    try:  # a bad profile is the user's mistake: say so before starting anything
-        app.state.library.instrument(args.profile)
-    except KeyError as e:
-        raise CommandError(str(e.args[0]) if e.args else str(e)) from None
+        sock = listening_socket(args.host, args.port)
+    except OSError as e:
+        raise CommandError(f"cannot bind {args.host}:{args.port}: {e.strerror}") from None
+    try:  # the app needs the bound port; a refusal before serving closes the socket
+        app = _app(args, sock.getsockname()[1], secret)
+    except BaseException:
+        sock.close()
+        raise
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     config = uvicorn.Config(
         app,
@@ -153,6 +133,38 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: None)
     asyncio.run(main())
     return 0
+
+
+def _app(args: argparse.Namespace, port: int, secret: str | None) -> Any:
+    """The app ``run`` serves on ``port``; a ``CommandError`` for a damaged file of the data
+    directory or an unknown profile."""
+    from server.app.app import create_app
+    from server.app.settings import Settings
+    from server.tools.report import CommandError
+
+    settings = Settings(
+        host=args.host,
+        port=port,
+        data_dir=args.data_dir,
+        profile=args.profile,
+        device=args.device,
+        device_bells=args.device_bells,
+        viser=not args.no_viser,
+        realtime=not args.no_realtime,
+        token_ttl_s=args.token_ttl_h * 3600,
+        outbox_events=args.outbox_events,
+    )
+    if secret:
+        settings = dataclasses.replace(settings, secret=secret)
+    try:
+        app = create_app(settings)
+    except ValueError as e:  # a damaged file of the data dir (revoked.json): name it
+        raise CommandError(str(e)) from None
+    try:  # a bad profile is the user's mistake: say so before starting anything
+        app.state.library.instrument(args.profile)
+    except KeyError as e:
+        raise CommandError(str(e.args[0]) if e.args else str(e)) from None
+    return app
 
 
 def listening_socket(host: str, port: int) -> socket.socket:

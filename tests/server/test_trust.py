@@ -4,7 +4,8 @@ relay included), revocation (closing open streams, kept across a restart), roles
 climb, other origins kept out, REST rate limits (on a stopped clock: a burst is refused by
 count), loopback-only sockets. A real ``carillon serve`` where only a process shows it: the
 restart's second server, asked for all interfaces (its warning, what it binds, the revocations it
-read from disk), and a damaged revocation list stopping the command with status 2.
+read from disk). A damaged revocation list stops the command with status 2: ``main`` in this
+process, as ``python -m server serve`` would run it.
 
 Already elsewhere, not repeated here: the WebSocket token bucket and the flooding cut-off
 (test_serve.py ``test_flooding_...``), a performer's new room carrying no editor invite
@@ -14,11 +15,11 @@ malformed or oversized frames (test_viser_relay.py).
 
 from __future__ import annotations
 
+import gc
 import json
 import os
-import subprocess
-import sys
 import time
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ from websockets.sync.client import ClientConnection, connect
 from server.app import messages as M
 from server.app.auth import Authority
 from server.app.ratelimit import COSTLY, GENERAL, RestLimiter
+from server.cli import main
 from server.tools.serve_process import ServeProcess
 
 from .inprocess import Site, serve
@@ -364,29 +366,23 @@ def test_revocations_survive_a_restart_with_the_same_secret(
     assert HTTP.get(f"{s.base_url}/api/rooms/main", headers=bearer(kept)).is_success
 
 
-def test_a_damaged_revocation_list_stops_the_server_saying_which_file(tmp_path: Path) -> None:
-    """Failing to start beats silently forgetting revocations."""
+def test_a_damaged_revocation_list_stops_the_server_saying_which_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Failing to start beats silently forgetting revocations. The command itself, in this
+    process (``main``, as ``python -m server`` runs it): it stops before serving anything, and
+    closes the socket it had bound (no ResourceWarning for it)."""
     (tmp_path / "revoked.json").write_text('{"version": 1, "revoked": [')
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "server",
-            "serve",
-            "--port",
-            "0",
-            "--no-viser",
-            "--data-dir",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        env={**os.environ, "CARILLON_SECRET": SECRET},
-    )
-    assert done.returncode == 2, done.stderr
-    assert "revoked.json: cannot read the revoked tokens" in done.stderr
-    assert "Traceback" not in done.stderr and done.stdout == ""
+    monkeypatch.setenv("CARILLON_SECRET", SECRET)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        status = main(["serve", "--port", "0", "--no-viser", "--data-dir", str(tmp_path)])
+        gc.collect()
+    out, err = capsys.readouterr()
+    assert status == 2, err
+    assert "revoked.json: cannot read the revoked tokens" in err
+    assert "Traceback" not in err and out == ""
+    assert [str(w.message) for w in caught if issubclass(w.category, ResourceWarning)] == []
 
 
 # -- roles --------------------------------------------------------------------------------------
