@@ -1,56 +1,74 @@
 """The 3D view of a served room: the page through the app, the engine's own motion and strikes
-arriving as viser messages through the relay, under the room's tokens."""
+arriving as viser messages through the relay, under the room's tokens. Against the whole app
+served in this process with viser and the default room's real engine child
+(``tests/server/inprocess.py``); at the end the server has logged no error and no traceback,
+and its engine never exited."""
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+from collections.abc import Iterator
 
 import httpx
 import numpy as np
 import pytest
 from websockets.asyncio.client import connect
 
-from server.tools.serve_process import ServeProcess
-
-from .serving import peer, play
+from .inprocess import Site, serve
+from .serving import play
 from .test_scene import CAMERA, VISER_SUBPROTOCOL, ViserClient, encode_viser, made, scene_update
 
-pytestmark = pytest.mark.serve(viser=True)
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
+    """The app as ``carillon serve --no-realtime`` runs it: viser, the default room's engine
+    child (ready before the first test)."""
+    with serve(tmp_path_factory.mktemp("serve_view"), viser=True, spawn_engines=True) as s:
+        engine = s.room().engine_link.process
+        assert engine is not None
+        yield s
+        assert not s.complaints(), s.complaints()
+        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
 
 
-def test_the_page_is_served_under_the_apps_origin(served: ServeProcess) -> None:
-    url = f"{served.base_url}/view/main/?token={served.token('listener')}"
+def view_url(site: Site) -> str:
+    """The relay's stream under a listener's token."""
+    return site.ws_url(site.token("listener")).replace("/ws/main?", "/view/main/ws?")
+
+
+def test_the_page_is_served_under_the_apps_origin(site: Site) -> None:
+    url = f"{site.base_url}/view/main/?token={site.token('listener')}"
     r = httpx.get(url, follow_redirects=True)
     assert r.status_code == 200 and "<html" in r.text.lower()
     assert r.history[0].status_code == 307
     assert r.url.params["websocket"].startswith(f"ws://{r.url.netloc.decode()}/view/main/ws?")
-    assert httpx.get(f"{served.base_url}/view/main/").status_code == 401
+    assert httpx.get(f"{site.base_url}/view/main/").status_code == 401
 
 
-def test_a_forged_host_gets_no_token_back_and_nothing_is_cached(served: ServeProcess) -> None:
-    token = served.token("listener")
+def test_a_forged_host_gets_no_token_back_and_nothing_is_cached(site: Site) -> None:
+    token = site.token("listener")
     r = httpx.get(
-        f"{served.base_url}/view/main/",
+        f"{site.base_url}/view/main/",
         params={"token": token, "fixedDpr": "1"},
         headers={"Host": "evil.example"},
     )
     assert r.status_code == 307 and r.headers["cache-control"] == "no-store"
     location = r.headers["location"]
     assert location.startswith("/view/main/?") and "evil" not in location
-    page = httpx.get(f"{served.base_url}{location}")
+    page = httpx.get(f"{site.base_url}{location}")
     assert page.status_code == 200 and page.headers["cache-control"] == "no-store"
-    assert page.url.params["websocket"].startswith(f"{served.origin.replace('http', 'ws')}/")
+    assert page.url.params["websocket"].startswith(f"{site.origin.replace('http', 'ws')}/")
     assert page.url.params["fixedDpr"] == "1"
 
 
-def test_the_engine_moves_the_scene_and_a_strike_flashes_its_bell(served: ServeProcess) -> None:
-    ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")
-    performer = peer(served, "performer")
+def test_the_engine_moves_the_scene_and_a_strike_flashes_its_bell(site: Site) -> None:
+    ws_url = view_url(site)
+    performer = site.peer("performer")
 
     async def go() -> None:
         async with connect(
-            ws_url, subprotocols=[VISER_SUBPROTOCOL], additional_headers={"Origin": served.origin}
+            ws_url, subprotocols=[VISER_SUBPROTOCOL], additional_headers={"Origin": site.origin}
         ) as ws:
             client = ViserClient(ws)
             for part in ("bells", "batons", "cranks", "clappers"):
@@ -81,9 +99,9 @@ def test_the_engine_moves_the_scene_and_a_strike_flashes_its_bell(served: ServeP
         performer.close()
 
 
-def test_clicking_a_bell_in_the_view_selects_it_on_every_page(served: ServeProcess) -> None:
-    ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")
-    teacher, editor = peer(served, "teacher"), peer(served, "editor")
+def test_clicking_a_bell_in_the_view_selects_it_on_every_page(site: Site) -> None:
+    ws_url = view_url(site)
+    teacher, editor = site.peer("teacher"), site.peer("editor")
 
     def click(index: int | None, name: str = "/carillon/bells") -> dict[str, object]:
         return {
@@ -98,7 +116,7 @@ def test_clicking_a_bell_in_the_view_selects_it_on_every_page(served: ServeProce
 
     async def go() -> None:
         async with connect(
-            ws_url, subprotocols=[VISER_SUBPROTOCOL], additional_headers={"Origin": served.origin}
+            ws_url, subprotocols=[VISER_SUBPROTOCOL], additional_headers={"Origin": site.origin}
         ) as ws:
             client = ViserClient(ws)
             await client.wait_for(made("/carillon/clappers"), 15.0)
@@ -120,8 +138,8 @@ def test_clicking_a_bell_in_the_view_selects_it_on_every_page(served: ServeProce
         editor.close()
 
 
-def test_the_relay_refuses_a_bad_origin(served: ServeProcess) -> None:
-    ws_url = served.ws_url("listener").replace("/ws/main?", "/view/main/ws?")
+def test_the_relay_refuses_a_bad_origin(site: Site) -> None:
+    ws_url = view_url(site)
 
     async def go() -> int | None:
         async with connect(
