@@ -1,9 +1,10 @@
-"""The browsers' WebSocket fuzzed harder than ``test_serve.test_fuzzed_input_never_breaks_the_
-server``: arbitrary nested JSON, messages at and over the 64 KiB limit, nesting 10,000 deep,
-awkward unicode and numbers, duplicate keys, and every field of every known type given a value
-of the wrong type, for every role, against the whole app served in this process with its engine
-child (``tests/server/inprocess.py``). Each refused message gets one ``error`` naming the field or
-the reason; the connection stays open; the room plays on; the server logs no error and no
+"""The browsers' WebSocket fuzzed harder than
+``test_rooms_inprocess.test_fuzzed_input_never_breaks_the_server``: arbitrary nested JSON,
+messages at and over the 64 KiB limit, nesting 10,000 deep, awkward unicode and numbers,
+duplicate keys, and every field of every known type given a value of the wrong type, for every
+role, against the whole app served in this process with its engine child
+(``tests/server/inprocess.py``). Each refused message gets one ``error`` naming the field or the
+reason; the connection stays open; the room plays on; the server logs no error and no
 traceback."""
 
 from __future__ import annotations

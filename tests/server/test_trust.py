@@ -8,9 +8,9 @@ read from disk). A damaged revocation list stops the command with status 2: ``ma
 process, as ``python -m server serve`` would run it.
 
 Already elsewhere, not repeated here: the WebSocket token bucket and the flooding cut-off
-(test_serve.py ``test_flooding_...``), a performer's new room carrying no editor invite
-(test_serve.py ``test_a_second_room_...``), the relay dropping a share request and closing on
-malformed or oversized frames (test_viser_relay.py).
+(test_rooms_inprocess.py ``test_flooding_...``), a performer's new room carrying no editor
+invite (test_rooms_inprocess.py ``test_a_second_room_...``), the relay dropping a share request
+and closing on malformed or oversized frames (test_viser_relay.py).
 """
 
 from __future__ import annotations
