@@ -41,14 +41,11 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 def served(
     request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> Iterator[ServeProcess]:
-    """A real ``carillon serve`` for the module's tests, in a data folder of its own, with its
-    engine child and without SCHED_FIFO. A module marked ``pytest.mark.serve(viser=True)``
-    gets the 3D view too; ``clean_stderr=False`` for modules whose tests provoke tracebacks.
-    At the end its stderr must hold no traceback."""
-    marker = request.node.get_closest_marker("serve")
-    options = dict(marker.kwargs) if marker is not None else {}
+    """A real ``carillon serve`` for the module's tests (those of the process itself: most run
+    the app in process, ``tests/server/inprocess.py``), in a data folder of its own, with its
+    engine child, without viser and SCHED_FIFO. At the end its stderr must hold no traceback."""
     name = request.module.__name__.rpartition(".")[2].removeprefix("test_")
-    with serving(tmp_path_factory.mktemp(name), **options) as s:
+    with serving(tmp_path_factory.mktemp(name)) as s:
         yield s
 
 

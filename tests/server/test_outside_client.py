@@ -2,8 +2,8 @@
 against the whole app served in this process on a real loopback socket: a paged resync charged
 to its sender, invites bound to the room instance, revocation that stays in its room, an open
 connection ended when its token expires, one rule for every kind of flood, invite answers kept
-from caches, one refusal shape. The three security probes also run against a real ``carillon
-serve`` in ``test_outside_client_live.py``."""
+from caches, one refusal shape. The three security probes also run with the room's real engine
+child in ``test_outside_client_live.py``."""
 
 from __future__ import annotations
 
