@@ -165,10 +165,12 @@ def drain(sock: socket.socket) -> tuple[list[dict[str, Any]], int, int | None]:
             data += chunk
             while i + 2 <= len(data):
                 op, n, at = data[i] & 0x0F, data[i + 1] & 0x7F, i + 2
-                if n == 126:
-                    n, at = struct.unpack("!H", data[at : at + 2])[0], at + 2
-                elif n == 127:
-                    n, at = struct.unpack("!Q", data[at : at + 8])[0], at + 8
+                extended = {126: 2, 127: 8}.get(n, 0)
+                if at + extended > len(data):
+                    break  # the rest of the header is still to come
+                if extended:
+                    n = int.from_bytes(data[at : at + extended], "big")
+                    at += extended
                 if at + n > len(data):
                     break  # the rest of the frame is still to come
                 body, i = bytes(data[at : at + n]), at + n
