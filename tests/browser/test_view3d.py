@@ -24,15 +24,29 @@ from .conftest import PageErrors, new_context
 SCENE_CANVAS = "canvas[width]:not([width='0'])"
 # the panel's label, from the scene's replay: the scene has arrived and is being drawn
 SCENE_ARRIVED = r"() => /: \d+ bells/.test(document.body.innerText)"
-# the number of animation frames until the canvas is fully opaque (-1: not within 10)
-FRAMES_TO_OPAQUE = f"""async () => {{
-    const canvas = document.querySelector("{SCENE_CANVAS}");
-    for (let frame = 0; frame < 10; frame++) {{
-        if (getComputedStyle(canvas).opacity === "1") return frame;
-        await new Promise((next) => requestAnimationFrame(next));
-    }}
-    return -1;
-}}"""
+# Kept from the page's start (an init script): the number of animation frames from the first
+# in which the scene had arrived until the canvas is fully opaque (-1: not within 10), so that
+# it is measured as it happens, whenever a test reads it
+FRAMES_TO_OPAQUE = f"""(() => {{
+    window.__framesToOpaque = null;
+    let frames = null;  // since the scene arrived
+    const watch = () => {{
+        if (frames === null && /: \\d+ bells/.test(document.body?.innerText ?? "")) frames = 0;
+        if (frames !== null) {{
+            const canvas = document.querySelector("{SCENE_CANVAS}");
+            if (canvas && getComputedStyle(canvas).opacity === "1") {{
+                window.__framesToOpaque = frames;
+                return;
+            }}
+            if (++frames >= 10) {{
+                window.__framesToOpaque = -1;
+                return;
+            }}
+        }}
+        requestAnimationFrame(watch);
+    }};
+    requestAnimationFrame(watch);
+}})();"""
 
 
 @dataclass
@@ -48,9 +62,12 @@ def canvas_pixels(page: Page) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def view(chromium: Browser, served: ServeProcess) -> Iterator[View]:
+    """One view for the module's tests (the first only reads it; loading viser's page and its
+    scene in software WebGL takes seconds)."""
     context = new_context(chromium, 800, 500)
+    context.add_init_script(FRAMES_TO_OPAQUE)
     errors = PageErrors()
     try:
         page = context.new_page()
@@ -165,7 +182,8 @@ def test_the_view_is_opaque_as_soon_as_its_scene_arrives(view: View) -> None:
     its scene had arrived (docs/scene.md). The scene asks for none."""
     page = view.page
     page.wait_for_function(SCENE_ARRIVED, polling="raf", timeout=60_000)
-    frames = page.evaluate(FRAMES_TO_OPAQUE)
+    page.wait_for_function("window.__framesToOpaque !== null", polling="raf")
+    frames = page.evaluate("window.__framesToOpaque")
     opacity = page.evaluate(f'getComputedStyle(document.querySelector("{SCENE_CANVAS}")).opacity')
     assert 0 <= frames <= 3, f"the canvas's opacity is {opacity} after its scene arrived"
     assert [t.split()[0] for t in view.sockets] == ["Connected!"], view.sockets
