@@ -58,7 +58,11 @@ class View:
 
 
 def canvas_pixels(page: Page) -> np.ndarray:
-    png = page.locator(SCENE_CANVAS).first.screenshot()
+    """The canvas as drawn: a shot of the page clipped to its box (a locator's shot first waits
+    for the element to hold still over two animation frames, seconds at a frame a second)."""
+    box = page.locator(SCENE_CANVAS).first.bounding_box()
+    assert box is not None, "the 3D view's canvas is not shown"
+    png = page.screenshot(clip=box)
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
 
 
