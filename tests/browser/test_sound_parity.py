@@ -15,16 +15,18 @@ from __future__ import annotations
 
 import base64
 import math
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
-from playwright.sync_api import Page
+from playwright.sync_api import Browser, Page
 
 import profiles
 from server.sound import model as sound
 from server.sound.survey import envelope  # (at this file's SR, 48 kHz)
-from tests.browser.conftest import OpenPage
+from server.tools.serve_process import ServeProcess
+from tests.browser.conftest import OpenPage, PageErrors, new_context
 
 SR = 48000
 LAB = "/static/sound_lab.html"
@@ -40,6 +42,23 @@ def lab(open_page: OpenPage) -> Page:
     page = open_page("listener", LAB)
     page.wait_for_function("window.carillon && window.carillon.ready")
     return page
+
+
+@pytest.fixture(scope="module")
+def lab_page(chromium: Browser, served: ServeProcess) -> Iterator[Page]:
+    """One sound lab page for the tests that only compute on it (its modes, offline renders,
+    each in an OfflineAudioContext of its own); fails at the end on any console error."""
+    context = new_context(chromium)
+    errors = PageErrors()
+    try:
+        page = context.new_page()
+        errors.watch(page)
+        page.goto(f"{served.base_url}{LAB}?token={served.token('listener')}")
+        page.wait_for_function("window.carillon && window.carillon.ready")
+        yield page
+    finally:
+        context.close()
+    assert not errors, "\n".join(errors)
 
 
 def strike(
@@ -126,9 +145,9 @@ SPLASHES = [(1, 1, 1.0, 48000), (30, 77, 0.3, 48000), (55, 123456, 2.0, 44100)]
 
 
 def test_bell_model_recomputes_modes_for_every_bell(
-    open_page: OpenPage, inst: profiles.Instrument
+    lab_page: Page, inst: profiles.Instrument
 ) -> None:
-    page = lab(open_page)
+    page = lab_page
     cases = []
     for b in inst.bells:
         tau = sound.reference_contact_s(inst, b.bell)
@@ -180,9 +199,9 @@ STRIKES = [(1, 0.5), (12, 2.0), (28, 0.25), (28, 1.0), (28, 2.0), (40, 1.2), (55
 
 
 def test_partial_frequencies_levels_and_decays_agree(
-    open_page: OpenPage, inst: profiles.Instrument
+    lab_page: Page, inst: profiles.Instrument
 ) -> None:
-    page = lab(open_page)
+    page = lab_page
     seconds = 3.0
     checked = {"freq": 0, "decay": 0, "model_decay": 0}
     for k, (bell, v) in enumerate(STRIKES):
@@ -226,8 +245,8 @@ def test_partial_frequencies_levels_and_decays_agree(
     assert checked["freq"] >= 70 and checked["decay"] >= 150 and checked["model_decay"] >= 20
 
 
-def test_a_doublet_beats_alike(open_page: OpenPage, inst: profiles.Instrument) -> None:
-    page = lab(open_page)
+def test_a_doublet_beats_alike(lab_page: Page, inst: profiles.Instrument) -> None:
+    page = lab_page
     bell, seconds = 30, 3.5  # C6: its tierce's doublet beats at about 1.2 Hz, deep
     schedule = [strike(bell, 0.02, 1.0)]
     js, py = render_js(page, schedule, seconds), render_py(inst, schedule, seconds)
@@ -254,8 +273,8 @@ def test_a_doublet_beats_alike(open_page: OpenPage, inst: profiles.Instrument) -
     assert np.abs(env_j - env_p).max() <= 1e-4 * env_p.max()
 
 
-def test_a_resting_clapper_damps_alike(open_page: OpenPage, inst: profiles.Instrument) -> None:
-    page = lab(open_page)
+def test_a_resting_clapper_damps_alike(lab_page: Page, inst: profiles.Instrument) -> None:
+    page = lab_page
     seconds = 3.0
     schedule = [
         strike(12, 0.05, 0.8, seq=1),
