@@ -1,7 +1,7 @@
 """Browser tests: the pages in Debian's headless Chromium (never a downloaded build), driven by
 Playwright, against a real ``carillon serve`` process.
 
-Fixtures: ``chromium`` (the browser, once for this folder), ``served`` (the server, viser on),
+Fixtures: ``chromium`` (the browser, once for the session), ``served`` (the server, viser on),
 ``open_page(role, path=None, room="main")`` (a new browser context on a role's page; the test
 fails at teardown if any page logged a console error or threw).
 """
