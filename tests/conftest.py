@@ -12,29 +12,44 @@ import profiles
 from server.tools.serve_process import ServeProcess
 from tests.server.serving import serving
 
-# The files that take longest (docs/benchmarks.md, "make test"), handed to the workers first:
-# pytest-xdist gives out whole files in the order they were collected, and one of these left to
-# the end would keep one worker busy while the other has nothing left to do.
+# pytest-xdist gives out whole files, in the order they were collected. The browser's files come
+# first: their Chromium and server are package-scoped (Playwright's sync API keeps an event loop
+# running on the thread while it is open, which no later asyncio.run could share), and a worker
+# that has moved on to other files is given no browser file again, so each worker starts them
+# once. Within each part, the longest files first (docs/benchmarks.md, "make test"): one of them
+# left to the end would keep one worker busy while the other has nothing left to do.
 LONGEST_FIRST = (
     "tests/browser/test_network_lights.py",
     "tests/browser/test_view3d.py",
-    "tests/server/test_bench_loop.py",
-    "tests/server/test_soak.py",
-    "tests/server/test_faults.py",
-    "tests/server/test_serve_recording.py",
     "tests/browser/test_player.py",
-    "tests/server/test_bench_fanout.py",
-    "tests/browser/test_screenshots.py",
-    "tests/server/test_bench_sound.py",
+    "tests/browser/test_listener.py",
     "tests/browser/test_editor.py",
+    "tests/browser/test_teacher.py",
+    "tests/browser/test_csp_live.py",
+    "tests/browser/test_sound_parity.py",
+    "tests/server/test_serve_recording.py",
+    "tests/server/test_bench_loop.py",
+    "tests/server/test_engine.py",
     "tests/server/test_serve.py",
+    "tests/server/test_faults.py",
+    "tests/server/test_disk_full.py",
+    "tests/server/test_bench_fanout.py",
+    "tests/server/test_bench_sound.py",
+    "tests/server/test_soak.py",
+    "tests/server/test_device_faults.py",
+    "tests/server/test_rooms_inprocess.py",
     "tests/server/test_trust.py",
 )
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     rank = {name: k for k, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda item: rank.get(item.nodeid.partition("::")[0], len(rank)))
+
+    def order(item: pytest.Item) -> tuple[bool, int]:
+        path = item.nodeid.partition("::")[0]
+        return not path.startswith("tests/browser/"), rank.get(path, len(rank))
+
+    items.sort(key=order)
 
 
 @pytest.fixture(scope="module")

@@ -1,7 +1,8 @@
 """Browser tests: the pages in Debian's headless Chromium (never a downloaded build), driven by
 Playwright, against a real ``carillon serve`` process.
 
-Fixtures: ``chromium`` (the browser, once for the session), ``served`` (the server, viser on),
+Fixtures: ``chromium`` (the browser, once for this folder: its files run first on each
+worker, ``tests/conftest.py``), ``served`` (the server, viser on),
 ``open_page(role, path=None, room="main")`` (a new browser context on a role's page; the test
 fails at teardown if any page logged a console error or threw).
 """
@@ -39,7 +40,7 @@ def new_context(browser: Browser, width: int = 1280, height: int = 800) -> Brows
     return browser.new_context(viewport={"width": width, "height": height}, bypass_csp=True)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def chromium() -> Iterator[Browser]:
     with sync_playwright() as p:
         browser = launch(p)
@@ -47,7 +48,7 @@ def chromium() -> Iterator[Browser]:
         browser.close()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def served(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServeProcess]:
     """One server for every page test (``tests/conftest.py``'s ``served`` is per module), with
     the 3D view."""
