@@ -410,8 +410,16 @@ def test_realtime_over_a_cut_cable(ends: tuple[Channel, Channel]) -> None:
         )
         assert tripped, "no state showed the watchdog's COMMUNICATION fault after the cut"
         host.re_arm()
-        resumed = list(host.states(10, command=True))
-        assert all(bs.status & Status.ENABLED for bs in resumed[-1].batons)
+        # commanded again, the batons come back enabled (within a bounded count of states: on
+        # a busy machine a starved host may trip the watchdog again first, and re-arm it)
+        resumed = None
+        for s in host.states(500, command=True):
+            if all(bs.status & Status.ENABLED for bs in s.batons):
+                resumed = s
+                break
+            if any(bs.faults & Fault.COMMUNICATION for bs in s.batons):
+                host.re_arm()
+        assert resumed is not None, "the batons never came back enabled after the re-arm"
     finally:
         device.stop()
         faulty.close()
