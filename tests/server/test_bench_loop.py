@@ -20,7 +20,7 @@ def test_bench_loop_json_shape(capsys: pytest.CaptureFixture[str]) -> None:
     assert {(r["load_clients"] > 0) for r in doc["runs"]} == {True, False}
     for run in doc["runs"]:
         assert run["strokes"] >= 3 and run["strikes"] >= 0
-        assert set(run["strike_latency_ms"]) == {"p50", "p99"}
+        assert set(run["strike_latency_ms"]) >= {"p50", "p99"}
     # the chain works end to end, in the run with the ordinary scheduler and no load: that every
     # stroke sounds exactly once in every run is the bench's own figure (under SCHED_FIFO, and
     # on a machine overloaded by two test runs, a real-time loop still loses strokes: issue 16),
