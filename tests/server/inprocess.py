@@ -165,6 +165,19 @@ def serve(data_dir: Path, **settings: Any) -> Iterator[Site]:
             logging.getLogger(name).removeHandler(records)
 
 
+@contextmanager
+def serve_with_engine(data_dir: Path, **settings: Any) -> Iterator[Site]:
+    """``serve`` with the default room's real engine child, as ``carillon serve`` runs it
+    (ready before it yields). At the end the server has logged no error and no traceback, and
+    its engine never exited: what a process's stderr would have told."""
+    with serve(data_dir, spawn_engines=True, **settings) as s:
+        engine = s.room().engine_link.process
+        assert engine is not None
+        yield s
+        assert not s.complaints(), s.complaints()
+        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
+
+
 def engine_strike(bell: int, t: float, seq: int, velocity_m_s: float = 1.0) -> dict[str, Any]:
     """A strike as the engine's link delivers it."""
     return {

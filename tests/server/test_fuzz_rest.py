@@ -29,7 +29,7 @@ from server.app.app import create_app
 from server.app.settings import Settings
 from server.tools.serve_process import ROLES
 
-from .inprocess import Site, serve
+from .inprocess import Site, serve_with_engine
 from .serving import play
 
 with tempfile.TemporaryDirectory() as _unused:  # the document only: nothing is started
@@ -99,16 +99,12 @@ class Served:
 def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Served]:
     """The app with its default room's engine child (a recording needs strikes); at the end it
     has logged no error and no traceback, and its engine never exited."""
-    with serve(tmp_path_factory.mktemp("fuzz_rest"), spawn_engines=True) as s:
-        engine = s.room().engine_link.process
-        assert engine is not None
+    with serve_with_engine(tmp_path_factory.mktemp("fuzz_rest")) as s:
         served = Served(s)
         try:
             yield served
         finally:
             served.http.close()
-        assert not s.complaints(), s.complaints()
-        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
 
 
 def _known(site: Served, case: Any, names: str) -> None:

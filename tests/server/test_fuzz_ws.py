@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from server.app import messages as M
 
-from .inprocess import Site, serve
+from .inprocess import Site, serve_with_engine
 from .serving import play
 from .wsclient import Peer
 
@@ -31,12 +31,8 @@ NOT_AN_OBJECT = "a message is a JSON object with a string 'type'"
 def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
     """The app with its default room's engine child (the room plays on: strikes); at the end it
     has logged no error and no traceback, and its engine never exited."""
-    with serve(tmp_path_factory.mktemp("fuzz_ws"), spawn_engines=True) as s:
-        engine = s.room().engine_link.process
-        assert engine is not None
+    with serve_with_engine(tmp_path_factory.mktemp("fuzz_ws")) as s:
         yield s
-        assert not s.complaints(), s.complaints()
-        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ import pytest
 
 from server.app.auth import Authority
 
-from .inprocess import Site, engine_strike, serve
+from .inprocess import Site, engine_strike, serve_with_engine
 from .serving import SECRET
 from .wsclient import Peer
 
@@ -34,12 +34,8 @@ PING_LIMIT_S = 0.100  # on a quiet machine; a busy one's own round trips, ×3, i
 def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
     """The app as ``carillon serve --no-realtime --no-viser`` runs it: the default room's
     engine child (ready before the first test), this suite's secret."""
-    with serve(tmp_path_factory.mktemp("outside_live"), secret=SECRET, spawn_engines=True) as s:
-        engine = s.room().engine_link.process
-        assert engine is not None
+    with serve_with_engine(tmp_path_factory.mktemp("outside_live"), secret=SECRET) as s:
         yield s
-        assert not s.complaints(), s.complaints()
-        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
 
 
 def round_trips(p: Peer, n: int) -> list[float]:

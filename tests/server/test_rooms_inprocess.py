@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 
 from server.app.auth import Authority
 
-from .inprocess import Site, serve
+from .inprocess import Site, serve, serve_with_engine
 from .serving import SECRET, play
 from .wsclient import Peer
 
@@ -30,12 +30,8 @@ from .wsclient import Peer
 def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
     """The app as ``carillon serve --no-realtime --no-viser`` runs it: the default room's
     engine child (ready before the first test), this suite's secret."""
-    with serve(tmp_path_factory.mktemp("rooms"), secret=SECRET, spawn_engines=True) as s:
-        engine = s.room().engine_link.process
-        assert engine is not None
+    with serve_with_engine(tmp_path_factory.mktemp("rooms"), secret=SECRET) as s:
         yield s
-        assert not s.complaints(), s.complaints()
-        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
 
 
 def names(needle: str, message: dict[str, Any]) -> bool:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from websockets.asyncio.client import connect
 
-from .inprocess import Site, serve
+from .inprocess import Site, serve_with_engine
 from .serving import play
 from .test_scene import CAMERA, VISER_SUBPROTOCOL, ViserClient, encode_viser, made, scene_update
 
@@ -24,12 +24,8 @@ from .test_scene import CAMERA, VISER_SUBPROTOCOL, ViserClient, encode_viser, ma
 def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
     """The app as ``carillon serve --no-realtime`` runs it: viser, the default room's engine
     child (ready before the first test)."""
-    with serve(tmp_path_factory.mktemp("serve_view"), viser=True, spawn_engines=True) as s:
-        engine = s.room().engine_link.process
-        assert engine is not None
+    with serve_with_engine(tmp_path_factory.mktemp("serve_view"), viser=True) as s:
         yield s
-        assert not s.complaints(), s.complaints()
-        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
 
 
 def view_url(site: Site) -> str:

@@ -35,7 +35,7 @@ from server.app.ratelimit import COSTLY, GENERAL, RestLimiter
 from server.cli import main
 from server.tools.serve_process import ServeProcess
 
-from .inprocess import Site, serve
+from .inprocess import Site, serve, serve_with_engine
 from .serving import SECRET, tracebacks
 from .test_scene import VISER_SUBPROTOCOL
 from .wsclient import Peer
@@ -84,14 +84,8 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Site]:
     """The app in this process, as ``carillon serve --no-realtime`` runs it: the default room's
     engine child (ready before the first test), viser, this suite's secret. At the end it has
     logged no error and no traceback, and its engine never exited."""
-    with serve(
-        tmp_path_factory.mktemp("trust"), secret=SECRET, viser=True, spawn_engines=True
-    ) as s:
-        engine = s.room().engine_link.process
-        assert engine is not None
+    with serve_with_engine(tmp_path_factory.mktemp("trust"), secret=SECRET, viser=True) as s:
         yield s
-        assert not s.complaints(), s.complaints()
-        assert s.call(lambda: (engine.starts, engine.exits)) == (1, [])
 
 
 def routes(s: Site) -> list[tuple[str, str]]:
