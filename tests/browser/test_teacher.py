@@ -65,7 +65,9 @@ def test_the_page_loads_with_every_bell_and_its_lights(
     expect(page.locator("#strip .bell")).to_have_count(55)
     expect(page.locator("#strip .bell.sharp")).to_have_count(22)
     expect(page.locator("#light-engine")).to_have_class("light ok")
-    expect(page.locator("#light-net")).to_contain_text("ms")
+    # measured once four pings have counted (a ping the page was too busy to answer at once is
+    # not): seconds on a quiet machine, longer with the cores busy, so a generous bound
+    expect(page.locator("#light-net")).to_contain_text("ms", timeout=60_000)
     assert page.evaluate("window.carillon.mode") == "live"
     # the 3D view is embedded when its panel is opened
     expect(page.locator("#view3d iframe")).to_have_count(0)
