@@ -13,7 +13,14 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import pytest
-from playwright.sync_api import Browser, BrowserContext, ConsoleMessage, Page, sync_playwright
+from playwright.sync_api import (
+    Browser,
+    BrowserContext,
+    ConsoleMessage,
+    Page,
+    expect,
+    sync_playwright,
+)
 
 from server.tools.screenshots import CHROMIUM, CHROMIUM_ARGS
 from server.tools.serve_process import ServeProcess
@@ -21,6 +28,11 @@ from tests.server.serving import peer, serving
 from tests.server.wsclient import Peer
 
 SECRET = "test-secret-of-the-browser-suite-0123"
+
+# An assertion on a page waits for what it expects, and ends as soon as it holds: a bound of
+# 30 s (Playwright's own for actions), not its 5 s, holds with the cores busy (a fresh clone's
+# first run, or two suites at once)
+expect.set_options(timeout=30_000)
 
 
 def launch(playwright: Any) -> Browser:
