@@ -42,12 +42,14 @@ def test_a_tick_that_overruns_the_end_hands_on_no_period_past_it() -> None:
 
     def tick(due: int) -> None:
         calls.append(due)
-        if len(calls) == 5:
+        if len(calls) == 1:
             time.sleep(0.05)  # past the end of a 0.02 s run, by 30 periods
 
     summary = FixedRateLoop(1e-3, realtime=False).run(tick, threading.Event(), duration_s=0.02)
-    assert sum(calls) == 20 and len(calls) == 6, calls
-    assert summary.ticks == 6
+    # the first tick (on time, or late on a busy machine: then handed the periods passed), then
+    # at most one more with the rest of the run's 20 periods, and none after
+    assert sum(calls) == 20 and len(calls) <= 2, calls
+    assert summary.ticks == len(calls)
 
 
 def test_the_scheduler_is_unknown_until_the_loop_has_asked_for_it(
