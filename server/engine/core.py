@@ -164,7 +164,6 @@ class Engine:
         self._missed_reported = 0
         self.loop = FixedRateLoop(config.tick_s, realtime=config.realtime)
         self.summary: Summary | None = None
-        self.wall_start = 0.0
         self._stop = threading.Event()
         self.wake = threading.Event()  # an input or a stop ends the loop's rest at once
         self._resting = False
@@ -216,9 +215,13 @@ class Engine:
     def run(self, duration_s: float | None = None) -> Summary:
         """Run the fixed-rate loop on this thread until ``stop()`` or ``duration_s``."""
         self.warm_up()
-        self.wall_start = time.monotonic()
         self.summary = self.loop.run(self._tick, self._stop, duration_s, self.rest_s, self.wake)
         return self.summary
+
+    @property
+    def wall_start(self) -> float:
+        """``time.monotonic()`` at engine time 0 of the running loop (its first period's start)."""
+        return self.loop.started_monotonic
 
     def stop(self) -> None:
         self._stop.set()

@@ -242,6 +242,7 @@ class FixedRateLoop:
         self.gc_every = gc_every
         self.stats = TickStats()
         self.sched: str | None = None  # until run() has asked for it
+        self.started_monotonic = 0.0  # time.monotonic() when run() started counting periods
 
     def run(
         self,
@@ -260,6 +261,7 @@ class FixedRateLoop:
         period = self.period_s
         clock = time.perf_counter
         start = clock()
+        self.started_monotonic = time.monotonic()  # the first deadline's origin, as the engine's
         deadline = start + period
         end = start + duration_s if duration_s is not None else float("inf")
         k = 0

@@ -25,4 +25,5 @@ def test_a_key_on_the_player_page_is_heard_on_the_listener_page(open_page: OpenP
     listener.wait_for_function("(seq) => carillon.seqs.includes(seq)", arg=strike["seq"])
     heard = listener.evaluate("(seq) => carillon.log.find((e) => e.seq === seq)", strike["seq"])
     assert heard["bell"] == keys[key]
+    assert heard["played"], f"the listener did not schedule it: {heard}"
     listener.wait_for_function("carillon.peak > 1e-3")  # rendered through the AudioWorklet

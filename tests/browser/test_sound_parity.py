@@ -311,7 +311,10 @@ def test_the_lab_plays_counts_and_refuses_bad_strikes(
     rate = page.evaluate("window.carillon.sound.context.sampleRate")
     n_modes = len(sound.modes_for(inst, 28, 0.8, 0.0, rate).names)  # the lab's 0.8 m/s
     assert n_modes > 20  # partials, doublets and the clang
-    assert counts["strikes"] == 1 and counts["modes"] == n_modes and counts["lost"] == 0
+    # every mode begun once; by the time the count is answered (later, on a busy machine) the
+    # quietest may already be culled
+    assert counts["strikes"] == 1 and counts["opened"] == n_modes and counts["lost"] == 0
+    assert 0 < counts["modes"] <= n_modes
     assert page.locator("#modes tbody tr").count() == n_modes
     page.evaluate("window.carillon.sound.strike({bell: 1, velocity_m_s: 1.0, contact_s: null})")
     page.wait_for_function("window.carillon.sound.last.strikes >= 2")

@@ -84,7 +84,7 @@ export class BellSound {
     this._asked = 0;
     this._waiting = new Map();  // count id → resolve
     this.errors = [];  // what the worklet refused
-    this.last = { strikes: 0, modes: 0, frame: 0, late: 0, lost: 0 };
+    this.last = { strikes: 0, modes: 0, opened: 0, frame: 0, late: 0, lost: 0 };
     this.onCounts = null;  // a page's callback for every count the worklet sends
     this.closed = false;
     const checked = (schedule || []).map(({ strike, when }) => ({

@@ -18,7 +18,8 @@
 // keep theirs), {type: "strike", strike, when} (strike: {bell, seq, velocity_m_s, contact_s,
 // resting}; when: context seconds of the onset, 0 or past = at the next sample),
 // {type: "strikes", list: [{strike, when}]}, {type: "count", id}, {type: "silence"},
-// {type: "close"}. Out: {type: "count", id, strikes, modes, frame, late, lost}, and
+// {type: "close"}. Out: {type: "count", id, strikes, modes, opened, frame, late, lost}
+// (modes: ringing now; opened: resonators begun since the start, culled or not), and
 // {type: "error", message} for a strike it could not use. processorOptions: {voices, schedule:
 // [{strike, when}], reportEveryS} (the schedule is in place before the first sample: what an
 // OfflineAudioContext render needs).
@@ -41,6 +42,7 @@ class BellBank extends AudioWorkletProcessor {
     this.splashes = [];  // {buf: Float32Array, pos, start}
     this.late = 0;  // strikes that came after their onset (played at once)
     this.lost = 0;  // strikes it could not play (unknown bell)
+    this.opened = 0;  // resonators begun (a mode of a bell not already ringing)
     this.closed = false;
     this.acc = new Float64Array(128);
     this.allocate(1024);
@@ -131,7 +133,8 @@ class BellBank extends AudioWorkletProcessor {
   report(id) {
     let strikes = 0;
     for (const b of this.bells.values()) strikes += b.strikes;
-    this.port.postMessage({ type: "count", id, strikes, modes: this.nActive, frame: currentFrame,
+    this.port.postMessage({ type: "count", id, strikes, modes: this.nActive, opened: this.opened,
+      frame: currentFrame,
       late: this.late, lost: this.lost });
   }
 
@@ -255,6 +258,7 @@ class BellBank extends AudioWorkletProcessor {
   open(number, b, i) {
     if (this.nFree === 0) this.allocate(this.cap * 2);
     const s = this.free[--this.nFree];
+    this.opened += 1;
     const { table } = b;
     const alpha = table.decay[i];
     const omega = TWO_PI * table.freq[i] / this.rate;
