@@ -534,15 +534,17 @@ def _strike_onset(action, derived, crank_angle, crank_rate, time, dt, settled): 
 
 @njit(inline="always", **JIT)
 def _report_strike(  # type: ignore[no-untyped-def]
-    events_i, events_f, n_events, bell, flags, resting, onset_time, impact_velocity, time
+    events_i, events_f, n_events, kind, bell, flags, resting, onset_time, impact_velocity, time
 ):
-    """Write the call's strike number ``n_events``; ``False`` when the buffers are full."""
+    """Write the call's event number ``n_events``, a strike's impact or its end (``kind``);
+    ``False`` when the buffers are full."""
     if n_events >= events_i.shape[0]:
         return False
     if resting:
         flags += float(L.FLAG_RESTING)
     events_i[n_events, L.EV_BELL] = bell
     events_i[n_events, L.EV_FLAGS] = int(flags)
+    events_i[n_events, L.EV_KIND] = kind
     events_f[n_events, L.EV_TIME] = onset_time
     events_f[n_events, L.EV_VELOCITY] = impact_velocity
     events_f[n_events, L.EV_DURATION] = time - onset_time
@@ -588,8 +590,9 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
     """Integrate every bell for ``n_steps`` steps of ``dt`` s from engine time ``t0`` s.
 
     Writes strike events into ``events_i``/``events_f`` (unordered across bells) and returns
-    ``(status, n_events)``. A strike is reported when the ball leaves the bell, or, for a clapper
-    that stays on the bell longer than ``RESTING_AFTER``, at that moment with ``FLAG_RESTING``.
+    ``(status, n_events)``. A strike's impact is reported the step the ball meets the bell; its
+    end when the ball leaves the bell, or, for a clapper that stays on the bell longer than
+    ``RESTING_AFTER``, at that moment with ``FLAG_RESTING``.
     """
     n_events = 0
     status = L.OK
@@ -622,10 +625,24 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
                 baton_rate,
             )
             touching = _ball_on_bell(action, derived, crank_angle)
-            if touching and in_contact == 0.0:  # a strike begins
+            if touching and in_contact == 0.0:  # a strike begins: its impact, reported now
                 onset_time, onset_velocity, onset_flags = _strike_onset(
                     action, derived, crank_angle, crank_rate, t0 + (k + 1) * dt, dt, settled
                 )
+                if not _report_strike(
+                    events_i,
+                    events_f,
+                    n_events,
+                    L.KIND_IMPACT,
+                    bell,
+                    onset_flags,
+                    False,
+                    onset_time,
+                    onset_velocity,
+                    onset_time,
+                ):
+                    status = L.EVENT_OVERFLOW
+                n_events += 1
                 in_contact = 1.0
                 reported = 0.0
                 settled = 0.0
@@ -639,6 +656,7 @@ def advance(P, S, U, n_steps, dt, t0, events_i, events_f):  # type: ignore[no-un
                         events_i,
                         events_f,
                         n_events,
+                        L.KIND_END,
                         bell,
                         onset_flags,
                         touching,
@@ -741,4 +759,4 @@ def friction_limit(P, bell, baton_angle):  # type: ignore[no-untyped-def]
 
 def empty_events(capacity: int = L.EVENT_CAPACITY) -> tuple[np.ndarray, np.ndarray]:
     """Preallocated event buffers for ``advance``."""
-    return np.zeros((capacity, 2), dtype=np.int64), np.zeros((capacity, 3), dtype=np.float64)
+    return np.zeros((capacity, 3), dtype=np.int64), np.zeros((capacity, 3), dtype=np.float64)

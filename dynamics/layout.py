@@ -13,7 +13,10 @@ state keeps the crank and the baton (two degrees of freedom), joined by the bato
 slack.
 
 Strike events come out as two arrays of ``EVENT_CAPACITY``-bounded rows: ``events_i[k] = (bell,
-flags)`` and ``events_f[k] = (onset time s, impact velocity m/s, contact duration s)``.
+flags, kind)`` and ``events_f[k] = (onset time s, impact velocity m/s, contact duration s)``. A
+strike makes two: its impact (``KIND_IMPACT``, the moment the ball meets the bell: duration 0,
+``FLAG_RESTING`` not yet known) and its end (``KIND_END``, when the ball leaves the bell or is
+declared resting: the whole strike, its duration and flags).
 """
 
 from __future__ import annotations
@@ -210,7 +213,8 @@ INPUT_NAMES = tuple(n.lower() for n in _INPUT_NAMES)
 OUTPUT_NAMES = tuple(n.lower() for n in _OUTPUT_NAMES)
 
 # --- events -----------------------------------------------------------------------------------
-EV_BELL, EV_FLAGS = 0, 1  # columns of events_i
+EV_BELL, EV_FLAGS, EV_KIND = 0, 1, 2  # columns of events_i
+KIND_IMPACT, KIND_END = 0, 1  # a strike's two events: the ball meets the bell; it leaves or rests
 EV_TIME, EV_VELOCITY, EV_DURATION = 0, 1, 2  # columns of events_f
 FLAG_STILL_MOVING = 1  # the baton had not settled at détente since the previous strike
 FLAG_RESTING = 2  # the clapper stayed on the bell: it damps the sound

@@ -129,7 +129,8 @@ class Action:
         return int(n)
 
     def advance(self, duration_s: float) -> list[Strike]:
-        """Advance by ``duration_s`` (rounded to whole steps); return the strikes, in time order."""
+        """Advance by ``duration_s`` (rounded to whole steps); return the strikes that ended
+        (left the bell or came to rest on it), whole, in time order."""
         if not duration_s >= 0.0:
             raise ValueError(f"duration_s must be >= 0, got {duration_s}")
         n_steps = int(round(duration_s / self.dt_s))
@@ -144,6 +145,7 @@ class Action:
                 resting=bool(self.events_i[k, L.EV_FLAGS] & L.FLAG_RESTING),
             )
             for k in range(n)
+            if self.events_i[k, L.EV_KIND] == L.KIND_END
         ]
         strikes.sort(key=lambda s: s.time_s)
         return strikes

@@ -476,7 +476,11 @@ class SimulatedDevice:
             t0 = self._t_physics
             t_mid = t0 + 0.5 * dt - origin
             for b in self.batons:
-                force = self.finger.force_n(b.index, t_mid) if self.finger is not None else 0.0
+                force = (
+                    self.finger.force_n(b.index, t_mid, b.actuator.true_velocity_m_s)
+                    if self.finger is not None
+                    else 0.0
+                )
                 b.advance(t0, dt, force, self._counts, self.velocity_margin)
             self._t_physics = t0 + dt
             steps -= k

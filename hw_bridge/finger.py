@@ -2,7 +2,10 @@
 
 A stroke presses one baton's tip (force N, down +) with a half sine: up to ``peak_n`` over
 ``press_s / 2``, held at ``peak_n`` for ``hold_s``, back to zero over ``press_s / 2``; then the
-finger leaves the baton (no contact, no force, even if the baton comes back up under it).
+finger leaves the baton (no contact, no force, even if the baton comes back up under it), or,
+with ``follow_s``, follows it back up for that long as a player's hand does: it lets the baton
+rise at ``follow_rise_m_s`` and resists anything faster with ``follow_damping_n_s_m`` (pushing,
+never pulling), so that it takes the clapper's rebound and the bell does not sound twice.
 
 This force profile is exactly what the lead's "pure simulation" comparison applies directly
 to the model's baton tip: the simulated device measures it through its actuator (as the real
@@ -11,7 +14,9 @@ device would), so comparing the two runs shows what the haptic loop adds.
 A script in JSON is a list of objects with the keys of ``Stroke``::
 
     [{"baton": 0, "start_s": 0.5, "peak_n": 20, "press_s": 0.1},
-     {"baton": 1, "start_s": 1.0, "peak_n": 8, "press_s": 0.2, "hold_s": 0.3}]
+     {"baton": 1, "start_s": 1.0, "peak_n": 8, "press_s": 0.2, "hold_s": 0.3},
+     {"baton": 2, "start_s": 1.5, "peak_n": 40, "press_s": 0.15, "follow_s": 0.25,
+      "follow_damping_n_s_m": 120}]
 """
 
 from __future__ import annotations
@@ -34,26 +39,44 @@ class Stroke:
     peak_n: float
     press_s: float
     hold_s: float = 0.0
+    follow_s: float = 0.0
+    follow_damping_n_s_m: float = 0.0
+    follow_rise_m_s: float = 0.15
 
     def __post_init__(self) -> None:
         if isinstance(self.baton, bool) or not isinstance(self.baton, int):
             raise ValueError(f"Stroke.baton must be an integer >= 0, got {self.baton!r}")
         for name, problem in _problems(
-            self.baton, self.start_s, self.peak_n, self.press_s, self.hold_s
+            self.baton,
+            self.start_s,
+            self.peak_n,
+            self.press_s,
+            self.hold_s,
+            self.follow_s,
+            self.follow_damping_n_s_m,
+            self.follow_rise_m_s,
         ):
             raise ValueError(f"Stroke.{name} {problem}")
 
     @property
-    def end_s(self) -> float:
-        """When the finger leaves the baton (s)."""
+    def press_end_s(self) -> float:
+        """When the press ends (s): the follow-through, if any, begins."""
         return self.start_s + self.press_s + self.hold_s
 
-    def force_n(self, t_s: float) -> float:
-        """This stroke's force at ``t_s`` (N); zero outside it."""
+    @property
+    def end_s(self) -> float:
+        """When the finger leaves the baton (s)."""
+        return self.press_end_s + self.follow_s
+
+    def force_n(self, t_s: float, velocity_m_s: float = 0.0) -> float:
+        """This stroke's force at ``t_s`` (N) on a baton moving at ``velocity_m_s`` (m/s, down
+        +); zero outside it."""
         tau = t_s - self.start_s
         half = 0.5 * self.press_s
-        if tau < 0.0 or tau >= self.press_s + self.hold_s:
+        if tau < 0.0 or t_s >= self.end_s:
             return 0.0
+        if tau >= self.press_s + self.hold_s:  # following the baton up
+            return self.follow_damping_n_s_m * max(0.0, -velocity_m_s - self.follow_rise_m_s)
         if tau < half:
             return self.peak_n * math.sin(math.pi * tau / self.press_s)
         if tau < half + self.hold_s:
@@ -96,9 +119,10 @@ class Finger:
                 active.append(strokes[k])
         return active
 
-    def force_n(self, baton: int, t_s: float) -> float:
-        """The finger's force on ``baton`` at ``t_s`` (N, down +)."""
-        return max((s.force_n(t_s) for s in self._active(baton, t_s)), default=0.0)
+    def force_n(self, baton: int, t_s: float, velocity_m_s: float = 0.0) -> float:
+        """The finger's force on ``baton`` at ``t_s`` (N, down +), the baton moving at
+        ``velocity_m_s`` (m/s, down +: what a following hand feels)."""
+        return max((s.force_n(t_s, velocity_m_s) for s in self._active(baton, t_s)), default=0.0)
 
     def touching(self, baton: int, t_s: float) -> bool:
         """True while a stroke on ``baton`` is under way."""
@@ -136,6 +160,7 @@ def dump_script(strokes: Iterable[Stroke]) -> str:
 
 _KEYS = tuple(f.name for f in fields(Stroke))
 _REQUIRED = ("baton", "start_s", "peak_n", "press_s")
+_NUMBERS = _KEYS[1:]
 
 
 def _stroke(k: int, item: Any) -> Stroke:
@@ -151,8 +176,10 @@ def _stroke(k: int, item: Any) -> Stroke:
     if isinstance(baton, bool) or not isinstance(baton, int):
         raise ValueError(f"stroke {k}: 'baton' must be an integer >= 0, got {baton!r}")
     values = {}
-    for key in ("start_s", "peak_n", "press_s", "hold_s"):
-        value = item.get(key, 0.0)
+    for key in _NUMBERS:
+        if key not in item:
+            continue
+        value = item[key]
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f"stroke {k}: {key!r} must be a number, got {value!r}")
         values[key] = float(value)
@@ -162,7 +189,14 @@ def _stroke(k: int, item: Any) -> Stroke:
 
 
 def _problems(
-    baton: int, start_s: float, peak_n: float, press_s: float, hold_s: float
+    baton: int,
+    start_s: float,
+    peak_n: float,
+    press_s: float,
+    hold_s: float = 0.0,
+    follow_s: float = 0.0,
+    follow_damping_n_s_m: float = 0.0,
+    follow_rise_m_s: float = 0.15,
 ) -> list[tuple[str, str]]:
     out = []
     if baton < 0:
@@ -175,6 +209,12 @@ def _problems(
         )
     if not (math.isfinite(press_s) and press_s > 0.0):
         out.append(("press_s", f"must be a finite number > 0, got {press_s!r}"))
-    if not (math.isfinite(hold_s) and hold_s >= 0.0):
-        out.append(("hold_s", f"must be a finite number >= 0, got {hold_s!r}"))
+    for name, value in (
+        ("hold_s", hold_s),
+        ("follow_s", follow_s),
+        ("follow_damping_n_s_m", follow_damping_n_s_m),
+        ("follow_rise_m_s", follow_rise_m_s),
+    ):
+        if not (math.isfinite(value) and value >= 0.0):
+            out.append((name, f"must be a finite number >= 0, got {value!r}"))
     return out

@@ -43,6 +43,8 @@ from hw_bridge.messages import (
 from hw_bridge.protocol import Decoder, SequenceTracker, encode
 
 log = logging.getLogger("carillon.device")
+_HAND, _LIMP = int(Status.HAND), int(Status.LIMP)
+_LATCHED = 0xFF & ~int(Fault.TIMER)  # faults that stay until the host re-enables the baton
 
 RESET_S = 0.1
 TIMED_KEPT = 1024  # commands whose send time is kept: a second at 1 kHz (a longer round trip
@@ -281,14 +283,14 @@ class DeviceHost:
             faults = 0 if heard else int(Fault.COMMUNICATION)
             for b in msg.batons:
                 if 0 <= b.index < self.force_n.size:
-                    hand = bool(b.status & Status.HAND) or b.force_n > self.hand_threshold_n
+                    status, baton_faults = int(b.status), int(b.faults)  # (ints: flags are slow)
+                    hand = bool(status & _HAND) or b.force_n > self.hand_threshold_n
                     # an unheard state's force is a hand of long ago: not felt
                     self.force_n[b.index] = b.force_n if hand and heard else 0.0
                     self.position_m[b.index] = b.position_m
-                    self.status[b.index] = int(b.status)
-                    faults |= int(b.faults)
-                    latched = int(b.faults) & ~int(Fault.TIMER)
-                    if latched and b.status & Status.LIMP:
+                    self.status[b.index] = status
+                    faults |= baton_faults
+                    if baton_faults & _LATCHED and status & _LIMP:
                         self._reset.add(b.index)  # an enable 0 → 1 edge re-arms it
             self.health.faults = faults
             self.health.states += 1

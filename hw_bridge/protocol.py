@@ -357,6 +357,11 @@ def _parse_capabilities(seq: int, time_us: int, body: bytes) -> Message | None:
     )
 
 
+# every byte's flags, made once: a state carries two per baton, a thousand times a second
+_STATUS_OF = tuple(Status(k) for k in range(256))
+_FAULT_OF = tuple(Fault(k) for k in range(256))
+
+
 def _parse_state(seq: int, time_us: int, body: bytes) -> Message | None:
     rows = _batons(body, 2, _STATE)
     if rows is None:
@@ -366,7 +371,7 @@ def _parse_state(seq: int, time_us: int, body: bytes) -> Message | None:
         time_us,
         _HELLO.unpack_from(body)[0],
         tuple(
-            BatonState(i, f / _MILLI, p / _MICRO, v / _MICRO, Status(s), Fault(fl))
+            BatonState(i, f / _MILLI, p / _MICRO, v / _MICRO, _STATUS_OF[s], _FAULT_OF[fl])
             for i, f, p, v, s, fl in rows
         ),
     )

@@ -2,8 +2,9 @@
 
 ``LinkServer`` accepts engines on ``ws://HOST:PORT/engine``: checks the hello and its token
 (constant-time), answers ``welcome`` with where to resume strikes (the engine resends anything
-newer than the last strike this server holds, so a reconnect loses none), acknowledges every
-strike, and hands strikes, state frames and other messages to its ``sink``. Commands go back
+newer than the strikes this server holds whole, so a reconnect loses none), acknowledges the
+strikes as they are held whole (a strike's impact and its end), and hands strikes, their ends,
+state frames and other messages to its ``sink``. Commands go back
 with ``send``. A gap in strike numbers (a restarted engine) is counted, never hidden.
 """
 
@@ -18,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgspec
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 
@@ -30,6 +32,7 @@ from server.link.protocol import (
     Message,
     StateFrame,
     Strike,
+    StrikeEnd,
     Welcome,
     decode_engine,
     decode_state,
@@ -46,6 +49,7 @@ class LinkSink:
     messages (``server.link.protocol``): ``Strike``, ``Health``, ``Fault`` ..., ``Hello``."""
 
     strike: Callable[[Strike, float], None] = lambda m, t: None
+    strike_end: Callable[[StrikeEnd, float], None] = lambda m, t: None
     state: Callable[[StateFrame, float], None] = lambda f, t: None
     raw_state: Callable[[bytes, float], None] = lambda b, t: None  # the frame's bytes, as sent
     message: Callable[[EngineMessage, float], None] = lambda m, t: None
@@ -63,8 +67,15 @@ class LinkCounters:
     refused: int = 0
     connections: int = 0
     last_seq: int = 0  # the latest strike number held of the present engine run
+    open: set[int] = field(default_factory=set)  # strikes held whose end has not come
+    ends: int = 0
     runs: int = 1  # engine runs served (a restarted engine is a new run, numbered from 1)
     hellos: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def whole_upto(self) -> int:
+        """Every strike up to this number is held whole (its end too): what is acknowledged."""
+        return min(self.open) - 1 if self.open else self.last_seq
 
 
 class LinkServer:
@@ -138,8 +149,9 @@ class LinkServer:
             # numbers are the old run's, which would drop the new run's first strikes
             self.counters.runs += 1
             self.counters.last_seq = 0
+            self.counters.open.clear()
         self.counters.hellos.append({k: v for k, v in hello.items() if k != "token"})
-        await ws.send(dumps(Welcome(resend_from=self.counters.last_seq + 1)))
+        await ws.send(dumps(Welcome(resend_from=self.counters.whole_upto + 1)))
         self.sink.connected(hello)
         try:
             async for raw in ws:
@@ -162,6 +174,8 @@ class LinkServer:
                     continue
                 if isinstance(msg, Strike):
                     await self._strike(ws, msg, now)
+                elif isinstance(msg, StrikeEnd):
+                    await self._strike_end(ws, msg, now)
                 elif isinstance(msg, Hello):
                     self.counters.bad_messages += 1  # a hello comes first, once
                 else:
@@ -178,14 +192,34 @@ class LinkServer:
         c = self.counters
         if seq <= c.last_seq:
             c.duplicates += 1  # a resend of one already held
-        else:
-            if seq != c.last_seq + 1:
-                c.gaps += 1
-                log.warning("strike gap: %d follows %d", seq, c.last_seq)
-            c.last_seq = seq
-            c.strikes += 1
-            self.sink.strike(msg, now)
-        await ws.send(dumps(Ack(seq=seq)))
+            return
+        if seq != c.last_seq + 1:
+            c.gaps += 1
+            log.warning("strike gap: %d follows %d", seq, c.last_seq)
+        before = c.whole_upto
+        c.last_seq = seq
+        c.strikes += 1
+        if not msg.whole:
+            c.open.add(seq)
+        self.sink.strike(msg, now)
+        await self._ack(ws, before)
+
+    async def _strike_end(self, ws: ServerConnection, msg: StrikeEnd, now: float) -> None:
+        c = self.counters
+        if msg.seq not in c.open:
+            c.duplicates += 1  # a resend of one already held, or of another run's
+            return
+        before = c.whole_upto
+        c.open.discard(msg.seq)
+        c.ends += 1
+        self.sink.strike_end(msg, now)
+        await self._ack(ws, before)
+
+    async def _ack(self, ws: ServerConnection, before: int) -> None:
+        """Acknowledge the strikes held whole, when that has grown."""
+        upto = self.counters.whole_upto
+        if upto > before:
+            await ws.send(dumps(Ack(seq=upto)))
 
 
 async def _refuse(ws: ServerConnection, why: str) -> None:
@@ -198,14 +232,20 @@ async def _refuse(ws: ServerConnection, why: str) -> None:
 
 class ThreadedLinkServer:
     """A ``LinkServer`` on its own thread and loop: for the command line, benches and tests.
-    Collects strikes (with their monotonic arrival time) and the latest state."""
+    Collects strikes and their ends (with their monotonic arrival time) and the latest state."""
 
     def __init__(self, token: str, host: str = "127.0.0.1", port: int = 0) -> None:
-        self.strikes: list[tuple[Strike, float]] = []
+        self.strikes: list[tuple[Strike, float]] = []  # at their impact
+        self.ends: list[tuple[StrikeEnd, float]] = []
         self.messages: list[tuple[EngineMessage, float]] = []
         self.latest_state: StateFrame | None = None
         self.changed = threading.Condition()
-        sink = LinkSink(strike=self._on_strike, state=self._on_state, message=self._on_message)
+        sink = LinkSink(
+            strike=self._on_strike,
+            strike_end=self._on_strike_end,
+            state=self._on_state,
+            message=self._on_message,
+        )
         self.link = LinkServer(token, sink, host, port)
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(
@@ -216,6 +256,25 @@ class ThreadedLinkServer:
         with self.changed:
             self.strikes.append((msg, t))
             self.changed.notify_all()
+
+    def _on_strike_end(self, msg: StrikeEnd, t: float) -> None:
+        with self.changed:
+            self.ends.append((msg, t))
+            self.changed.notify_all()
+
+    def whole_strikes(self) -> list[Strike]:
+        """The strikes whose end has come, whole (their contact and resting filled in)."""
+        with self.changed:
+            ends = {e.seq: e for e, _ in self.ends}
+            return [
+                msgspec.structs.replace(
+                    s, contact_s=ends[s.seq].contact_s, resting=ends[s.seq].resting
+                )
+                if s.seq in ends
+                else s
+                for s, _ in self.strikes
+                if s.whole or s.seq in ends
+            ]
 
     def _on_state(self, frame: StateFrame, t: float) -> None:
         with self.changed:

@@ -218,7 +218,11 @@ class Strike(link.Message, tag="strike", kw_only=True):
     ``room``, ``server_t`` (the server's monotonic clock, s, when it sent it on; pong gives the
     same clock) and ``source`` (``engine`` or ``replay``). Its fields are ``link.Strike``'s
     plus those (a test holds it), in the order of the wire since version 1: ``room``,
-    ``seq`` and ``server_t`` first, which load tools read without parsing the JSON."""
+    ``seq`` and ``server_t`` first, which load tools read without parsing the JSON.
+
+    A live strike goes out at its impact, ``contact_s`` and ``resting`` null: a ``strike_end``
+    of the same ``seq`` follows with them (sound it at once; damp it from the end if
+    resting). A whole strike (a resync's, a replay's) carries them, and no end follows."""
 
     room: str
     seq: Annotated[int, msgspec.Meta(ge=1)]
@@ -226,9 +230,9 @@ class Strike(link.Message, tag="strike", kw_only=True):
     bell: int
     t: float
     velocity_m_s: float
-    contact_s: float
+    contact_s: float | None
     still_moving: bool
-    resting: bool
+    resting: bool | None
     engine_seq: int | None
     source: Literal["engine", "replay"] = "engine"
 
@@ -250,12 +254,26 @@ class Strike(link.Message, tag="strike", kw_only=True):
             bell=engine["bell"],
             t=engine["t"],
             velocity_m_s=engine["velocity_m_s"],
-            contact_s=engine["contact_s"],
+            contact_s=engine.get("contact_s"),
             still_moving=engine["still_moving"],
-            resting=engine["resting"],
+            resting=engine.get("resting"),
             engine_seq=engine.get("seq"),
             source=source,  # type: ignore[arg-type]
         )
+
+
+class StrikeEnd(link.Message, tag="strike_end", kw_only=True):
+    """The end of the room's strike ``seq`` (of ``bell``): the clapper left the bell after
+    ``contact_s``, or stays on it (``resting``: the sound damps from ``t``, engine time, the
+    strike's ``t`` + ``contact_s``). Always after its strike; ``engine_seq`` as the strike's."""
+
+    room: str
+    seq: Annotated[int, msgspec.Meta(ge=1)]
+    bell: int
+    t: float
+    contact_s: float
+    resting: bool
+    engine_seq: int | None
 
 
 class Strikes(link.Message, tag="strikes", kw_only=True):
@@ -336,6 +354,7 @@ class Error(link.Message, tag="error", kw_only=True):
 SERVER_MESSAGES: dict[str, tuple[type[link.Message], ...]] = {
     "welcome": (Welcome,),
     "strike": (Strike,),
+    "strike_end": (StrikeEnd,),
     "strikes": (Strikes,),
     "cue": (link.CueEvent, CueAnnounce),
     "health": (link.Health,),

@@ -211,6 +211,13 @@ class RecordingStore:
         )
         self._put("strike", rec_id, row)
 
+    def end_strike(self, rec_id: int, seq: int, contact_s: float, resting: bool) -> None:
+        """Complete strike ``seq`` (recorded at its impact) with its end: its contact and
+        whether it rests. Taken even just after the recording stopped (an end comes within
+        the profile's ``resting_after_s`` of its impact)."""
+        self._check()
+        self._queue.put(("strike_end", rec_id, (float(contact_s), int(bool(resting)), int(seq))))
+
     def add_input(self, rec_id: int, t: float, kind: str, msg: Message | Mapping[str, Any]) -> None:
         """Record an input (a force, stroke, note, cue ... message, or a ``beat``: the engine's
         ``cue`` event of a metronome beat or tick) at engine time ``t`` (s)."""
@@ -330,6 +337,14 @@ class RecordingStore:
         if kind == "delete":
             live.pop(rec_id, None)
             return self._con.execute("DELETE FROM recordings WHERE id=?", (rec_id,)).rowcount > 0
+        if kind == "strike_end":
+            return (
+                con.execute(
+                    "UPDATE strikes SET contact_s=?, resting=? WHERE recording_id=? AND seq=?",
+                    (*payload[:2], rec_id, payload[2]),
+                ).rowcount
+                > 0
+            )
         rec = live.get(rec_id)
         if rec is None:  # deleted meanwhile
             return False

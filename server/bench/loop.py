@@ -37,35 +37,55 @@ PEAK = {28: 14.0, 20: 18.0, 12: 40.0, 40: 10.0}
 PRESS_S = {28: 0.1, 20: 0.12, 12: 0.15, 40: 0.08}
 
 
-def _script(seconds: float) -> list[dict[str, float]]:
+def _stroke(baton: int, start_s: float, tip_mass_kg: float) -> dict[str, float]:
+    """The finger's stroke of ``BELLS[baton]``: pressed, then followed back up as the engine's
+    own strokes are (``server.engine.inputs``: a hand that takes the clapper's rebound, so
+    that the bell sounds once)."""
+    from server.engine.inputs import FOLLOW_RISE_M_S, FOLLOW_S, FOLLOW_TAU_S
+
+    bell = BELLS[baton]
+    return {
+        "baton": baton,
+        "start_s": round(start_s, 4),
+        "peak_n": PEAK[bell],
+        "press_s": PRESS_S[bell],
+        "follow_s": FOLLOW_S,
+        "follow_damping_n_s_m": tip_mass_kg / FOLLOW_TAU_S,
+        "follow_rise_m_s": FOLLOW_RISE_M_S,
+    }
+
+
+def _script(seconds: float, tip_mass_kg: dict[int, float]) -> list[dict[str, float]]:
     """Strokes on the four batons in turn, ``STROKES_PER_S`` a second, from 0.5 s."""
     strokes = []
     t = 0.5
     k = 0
     while t < seconds - 0.6:
         baton = k % len(BELLS)
-        bell = BELLS[baton]
-        strokes.append(
-            {"baton": baton, "start_s": round(t, 4), "peak_n": PEAK[bell], "press_s": PRESS_S[bell]}
-        )
+        strokes.append(_stroke(baton, t, tip_mass_kg[BELLS[baton]]))
         t += 1.0 / STROKES_PER_S
         k += 1
     return strokes
 
 
-def _model_delay_s(params: np.ndarray, column: int, peak: float, press: float) -> float:
-    """From the start of a stroke to the strike, in the model driven by the force alone (s)."""
+def _model_delay_s(params: np.ndarray, column: int, stroke: dict[str, float]) -> float:
+    """From the start of ``stroke`` to its strike, in the model driven by the finger alone
+    (s); RuntimeError if it does not sound exactly once."""
     from dynamics import analysis as A
+    from dynamics import layout as L
     from hw_bridge.finger import Finger, Stroke
 
-    finger = Finger([Stroke(0, 0.0, peak, press)])
+    finger = Finger([Stroke(**{**stroke, "baton": 0, "start_s": 0.0})])  # type: ignore[arg-type]
     action = A.at_rest(np.ascontiguousarray(params[:, column : column + 1]))
+    tip = float(params[L.P_BATON_TIP_ARM, column])
+    times = []
     for k in range(int(1.0 / A.TICK_S)):
-        action.press(finger.force_n(0, (k + 0.5) * A.TICK_S))
-        strikes = action.advance(A.TICK_S)
-        if strikes:
-            return strikes[0].time_s
-    raise RuntimeError(f"bell column {column}: the bench's stroke does not sound")
+        velocity = float(action.state[L.S_BATON_RATE, 0]) * tip
+        action.press(finger.force_n(0, (k + 0.5) * A.TICK_S, velocity))
+        times += [s.time_s for s in action.advance(A.TICK_S)]
+    if len(times) != 1:
+        raise RuntimeError(f"bell column {column}: the bench's stroke sounds {len(times)} times")
+    return times[0]
 
 
 def _cli(*args: str) -> list[str]:
@@ -89,12 +109,17 @@ def _read_until(proc: subprocess.Popen[str], word: str, timeout_s: float) -> lis
 def run_once(seconds: float, realtime: bool, clients: int) -> dict[str, Any]:
     """One run; returns its figures."""
     import profiles
+    from dynamics.analysis import tip_mass_kg
     from server.app.link_server import ThreadedLinkServer
 
     inst = profiles.load("canberra")
     params = inst.params()
-    strokes = _script(seconds)
-    delay = {b: _model_delay_s(params, inst.bell_index(b), PEAK[b], PRESS_S[b]) for b in BELLS}
+    masses = {b: tip_mass_kg(params, inst.bell_index(b)) for b in BELLS}
+    strokes = _script(seconds, masses)
+    delay = {
+        b: _model_delay_s(params, inst.bell_index(b), _stroke(BELLS.index(b), 0.0, masses[b]))
+        for b in BELLS
+    }
     token = os.urandom(8).hex()
     procs: list[subprocess.Popen[str]] = []
     with tempfile.TemporaryDirectory() as tmp, ThreadedLinkServer(token) as server:
@@ -180,7 +205,7 @@ def run_once(seconds: float, realtime: bool, clients: int) -> dict[str, Any]:
                     p.kill()
                     p.communicate()
         summary = next(json.loads(x) for x in out.splitlines() if x.startswith('{"type": "summ'))
-        latencies = _latencies(server.strikes, strokes, origin, delay)
+        latencies, made = _match(server.strikes, strokes, origin, delay)
     return {
         "sched": summary["sched"],
         "load_clients": clients,
@@ -190,30 +215,38 @@ def run_once(seconds: float, realtime: bool, clients: int) -> dict[str, Any]:
         "strikes": len(server.strikes),
         "strokes": len(strokes),
         "strike_latency_ms": _pcts(latencies),
+        # every stroke of the finger sounds exactly once, or the run fails
+        "strokes_sounded_once": made.count(1),
+        "strokes_silent": made.count(0),
+        "strokes_doubled": sum(1 for m in made if m > 1),
     }
 
 
-def _latencies(
+def _match(
     strikes: list[tuple[Strike, float]],
     strokes: list[dict[str, float]],
     origin: float,
     delay: dict[int, float],
-) -> np.ndarray:
-    """Each strike's arrival minus when the model alone would have struck for its stroke."""
+) -> tuple[np.ndarray, list[int]]:
+    """Each strike's latency (ms: its arrival minus when the model alone would have struck for
+    its stroke, the latest of its bell's before it), and how many strikes each stroke made."""
     out = []
+    made = [0] * len(strokes)
     for msg, arrived in strikes:
         bell = msg.bell
         if bell not in BELLS:
             continue
         baton = BELLS.index(bell)
-        starts = [
-            s["start_s"]
-            for s in strokes
+        before = [
+            k
+            for k, s in enumerate(strokes)
             if s["baton"] == baton and origin + s["start_s"] <= arrived
         ]
-        if starts:
-            out.append((arrived - (origin + starts[-1] + delay[bell])) * 1e3)
-    return np.array(out)
+        if before:
+            k = before[-1]
+            made[k] += 1
+            out.append((arrived - (origin + strokes[k]["start_s"] + delay[bell])) * 1e3)
+    return np.array(out), made
 
 
 def _pcts(values: np.ndarray) -> dict[str, float]:
@@ -238,6 +271,62 @@ def bare_loop(seconds: float) -> dict[str, Any]:
     }
 
 
+def idle_cpu(seconds: float) -> dict[str, Any]:
+    """The engine's CPU (% of a core) with nothing to play: linked to a server as a room's is,
+    first with no device (every bell asleep, nobody pressing: it rests), then driving an idle
+    ``carillon device-sim`` over UDP (set-points out and states in every 1 ms tick). Sampled
+    from ``/proc`` over ``seconds`` each, after the engine says it is ready."""
+    from server.app.link_server import ThreadedLinkServer
+    from server.bench.fanout import cpu_s
+
+    token = os.urandom(8).hex()
+    env = dict(os.environ, CARILLON_LINK_TOKEN=token)
+    out: dict[str, Any] = {"seconds": seconds, "device_hz": 1000.0}
+    with ThreadedLinkServer(token) as server:
+        for name, with_device in (("engine_cpu_percent", False), ("engine_with_device", True)):
+            args = ["engine", "--profile", "canberra", "--server", server.url]
+            args += ["--seconds", str(seconds + 30)]
+            procs: list[subprocess.Popen[str]] = []
+            try:
+                if with_device:
+                    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+                        sock.bind(("127.0.0.1", 0))
+                        port = sock.getsockname()[1]
+                    args += ["--device", f"udp://127.0.0.1:{port}", "--device-bells", "28,20,12,40"]
+                eng = subprocess.Popen(_cli(*args), stdout=subprocess.PIPE, text=True, env=env)
+                procs.append(eng)
+                _read_until(eng, "ready", 60.0)
+                watched = [eng]
+                if with_device:
+                    dev = subprocess.Popen(
+                        _cli("device-sim", "--udp", str(port), "--batons", "4"),
+                        stdout=subprocess.PIPE,
+                        text=True,
+                    )
+                    procs.append(dev)
+                    _read_until(dev, "ready", 30.0)
+                    watched.append(dev)
+                time.sleep(0.5)  # (the device's session begins; the engine's first frame goes)
+                c0, t0 = [cpu_s(p.pid) for p in watched], time.monotonic()
+                time.sleep(seconds)  # the quantity measured is CPU over wall time
+                c1, t1 = [cpu_s(p.pid) for p in watched], time.monotonic()
+                pct = [100.0 * (b - a) / (t1 - t0) for a, b in zip(c0, c1, strict=True)]
+                if with_device:
+                    out["engine_with_device_cpu_percent"], out["device_sim_cpu_percent"] = pct
+                else:
+                    out[name] = pct[0]
+            finally:
+                for p in procs:
+                    p.terminate()
+                for p in procs:
+                    try:
+                        p.communicate(timeout=10)
+                    except subprocess.TimeoutExpired:
+                        p.kill()
+                        p.communicate()
+    return out
+
+
 def bench_loop(seconds: float = 10.0, clients: int = 200) -> dict[str, Any]:
     """The four runs and the bare-loop peer; the top-level figures are those of the loaded run
     with SCHED_FIFO (or with the normal scheduler, where FIFO is refused)."""
@@ -247,7 +336,10 @@ def bench_loop(seconds: float = 10.0, clients: int = 200) -> dict[str, Any]:
         for load in (0, clients):
             runs.append(run_once(seconds, realtime, load))
     main = next((r for r in runs if r["sched"] == "fifo" and r["load_clients"]), runs[1])
+    idle = idle_cpu(min(seconds, 10.0))
     return {
+        "idle": idle,
+        "every_stroke_once": all(r["strokes_sounded_once"] == r["strokes"] for r in runs),
         "lateness_us": main["lateness_us"],
         "missed_ticks": main["missed_ticks"],
         "strike_latency_ms": {k: main["strike_latency_ms"][k] for k in ("p50", "p99")},

@@ -422,18 +422,20 @@ def run_bench_fanout(args: argparse.Namespace) -> int:
 
 
 def run_bench_loop(args: argparse.Namespace) -> int:
-    """``carillon bench loop``: ``server.bench.loop.bench_loop``."""
+    """``carillon bench loop``: ``server.bench.loop.bench_loop``. Exits 1 when a stroke of the
+    finger did not sound exactly once in some run."""
     from server.bench.loop import bench_loop
 
     if not 1 <= args.clients <= 2000:
         raise CommandError(f"--clients must be within 1..2000, got {args.clients}")
     result = bench_loop(args.seconds, args.clients)
+    failed = 0 if result["every_stroke_once"] else 1
     if args.json:
         print_json(result)
-        return 0
+        return failed
     rows = []
     for r in result["runs"]:
-        late, lat = r["lateness_us"], r["strike_latency_ms"]
+        late, lat, step = r["lateness_us"], r["strike_latency_ms"], r["step_us"]
         rows.append(
             (
                 r["sched"],
@@ -443,9 +445,12 @@ def run_bench_loop(args: argparse.Namespace) -> int:
                 f"{late['p999']:.1f}",
                 f"{late['max']:.0f}",
                 str(r["missed_ticks"]),
+                f"{step['p50']:.0f}",
+                f"{step['p99']:.0f}",
                 f"{lat['p50']:.2f}",
                 f"{lat['p99']:.2f}",
                 f"{r['strikes']}/{r['strokes']}",
+                f"{r['strokes_sounded_once']}/{r['strokes']}",
             )
         )
     bare = result["peers"]["bare_loop"]
@@ -459,9 +464,7 @@ def run_bench_loop(args: argparse.Namespace) -> int:
             f"{late['p999']:.1f}",
             f"{late['max']:.0f}",
             str(bare["missed_ticks"]),
-            "-",
-            "-",
-            "-",
+            *("-",) * 6,
         )
     )
     print(
@@ -478,14 +481,29 @@ def run_bench_loop(args: argparse.Namespace) -> int:
                 "p99.9",
                 "max",
                 "missed",
+                "step p50 µs",
+                "p99",
                 "strike ms p50",
                 "p99",
                 "strikes",
+                "once",
             ],
             rows,
         )
     )
-    return 0
+    idle = result.get("idle")
+    if idle:
+        print(
+            f"idle engine: {idle['engine_cpu_percent']:.1f} % of a core with no device, "
+            f"{idle['engine_with_device_cpu_percent']:.1f} % with a device at "
+            f"{idle['device_hz']:.0f} Hz (sampled over {idle['seconds']:g} s each)"
+        )
+    if failed:
+        print(
+            "bench loop: FAILED: a stroke of the finger did not sound exactly once "
+            "(the column 'once': strokes that sounded once / strokes)"
+        )
+    return failed
 
 
 def run_bench(args: argparse.Namespace) -> int:

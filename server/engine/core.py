@@ -23,6 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+import msgspec
 import numpy as np
 
 import profiles
@@ -52,6 +53,7 @@ from server.link.protocol import (
     Profile,
     ProfileApplied,
     Strike,
+    StrikeEnd,
     StrokeCommand,
     decode_command,
     encode_state,
@@ -151,7 +153,8 @@ class Engine:
         self.inbox: queue.SimpleQueue[Message | dict[str, Any] | tuple[str, int, int]] = (
             queue.SimpleQueue()
         )
-        self.strike_listeners: list[Callable[[Strike], None]] = []
+        self.strike_listeners: list[Callable[[Strike], None]] = []  # whole strikes, at their end
+        self._striking: dict[int, Strike] = {}  # column → its strike's impact, until its end
         self.event_listeners: list[Callable[[Message], None]] = []
         self.link: Any = None  # a LinkClient, or anything with publish_* methods
         self.tick_count = 0
@@ -167,6 +170,10 @@ class Engine:
         self._stop = threading.Event()
         self.wake = threading.Event()  # an input or a stop ends the loop's rest at once
         self._resting = False
+        self._still = False  # the last frame sent shows the idle action: no more until it moves
+        self._frame_tick = -1  # the tick that sent the last state frame
+        self._rest_ticks = 0  # the ticks the loop was told it may rest through
+        self._tick_from = 0  # the tick count before the loop's latest call
         self._warm = False
         self._rest()
 
@@ -197,6 +204,7 @@ class Engine:
         if self._warm:
             return
         self._warm = True
+        self._settle()
         saved = self.action.state.copy()
         self.action.step_into(1)
         self.action.observe()
@@ -204,7 +212,21 @@ class Engine:
         self.action.state[...] = saved
         self.strike_seq = 0
         self._frame_seq = 0
+        self._frame_tick = -1
         gc.collect()  # now, not inside the loop
+
+    def _settle(self, limit_s: float = 10.0) -> None:
+        """Let every untouched action come to rest, off the clock (some 40 ms of computing for
+        Canberra's 3.4 s of settling): a fresh engine's bells are asleep from its first tick,
+        and an idle engine rests at once. Engine time stays at 0."""
+        a = self.action
+        chunk = 10 * self.config.substeps
+        t0 = a.time_s
+        for _ in range(int(limit_s / (10 * self.config.tick_s))):
+            if a.state[L.S_ASLEEP].all():
+                break
+            a.step_into(chunk)
+        a.time_s = t0
 
     @property
     def time_s(self) -> float:
@@ -229,27 +251,32 @@ class Engine:
 
     def _tick(self, due: int) -> None:
         if self._resting and due > 1:  # ticks rested through: nothing moved, time went on
-            skip = min(due - 1, self._ticks_to_publish() - 1)
+            skip = min(due - 1, self._rest_ticks)  # (none that was to publish)
             if skip > 0:
                 self.action.step_into(self.config.substeps * skip)  # every bell asleep
                 self.tick_count += skip
                 due -= skip
         self._resting = False
+        self._tick_from = self.tick_count
         for _ in range(due):
             self.tick()
 
     def _ticks_to_publish(self) -> int:
-        """Ticks until the next one that sends a state frame or the health (that one counted)."""
+        """Ticks until the next one that sends a state frame or the health (that one counted);
+        while still, only the health's (its frame with it)."""
         c = self.tick_count
-        return min(
-            self._state_every - c % self._state_every, self._health_every - c % self._health_every
+        to_health = self._health_every - c % self._health_every
+        return (
+            to_health if self._still else min(self._state_every - c % self._state_every, to_health)
         )
 
     def rest_s(self) -> float:
         """How long (s) the ticks to come can change nothing, asked by the loop after each tick:
         every bell asleep, no force on any baton, no finger following one, no input waiting, no
         device, performance or metronome. The loop rests that long (until the next state frame
-        or health) unless an input wakes it: an idle room's engine sleeps, not spins."""
+        or health; once a frame of the idle action has gone out, until the next health, which
+        sends a frame with it) unless an input wakes it: an idle room's engine sleeps, not
+        spins."""
         a = self.action
         idle = (
             self.device is None
@@ -262,7 +289,10 @@ class Engine:
             and bool(a.state[L.S_ASLEEP].all())
         )
         self._resting = idle
-        return (self._ticks_to_publish() - 1) * self.config.tick_s if idle else 0.0
+        # once a frame of the idle action has gone out, the next ones would repeat it
+        self._still = idle and (self._still or self._frame_tick >= self._tick_from)
+        self._rest_ticks = self._ticks_to_publish() - 1 if idle else 0
+        return self._rest_ticks * self.config.tick_s
 
     def tick(self) -> None:
         """One control tick: inputs, model, strikes, device, state, health."""
@@ -303,9 +333,10 @@ class Engine:
             if dev.health.faults != self._faults_seen:
                 self._report_faults(dev.health.faults)
         self.tick_count += 1
-        if self.tick_count % self._state_every == 0:
-            self._publish_state()
-        if self.tick_count % self._health_every == 0:
+        health_due = self.tick_count % self._health_every == 0
+        if (self.tick_count % self._state_every == 0 and not self._still) or health_due:
+            self._publish_state()  # (still: nothing moves; a frame with each health only)
+        if health_due:
             missed = self.loop.stats.missed
             if missed != self._missed_reported:  # the loop itself overran: a timer fault
                 self._publish(
@@ -320,11 +351,29 @@ class Engine:
             self._publish(self.health())
 
     def _strike(self, k: int) -> None:
+        """Event ``k`` of the tick: a strike's impact (numbered and sent at once) or its end
+        (sent, and the whole strike to ``strike_listeners``)."""
         a = self.action
-        self.strike_seq += 1
         col = int(a.events_i[k, L.EV_BELL])
         flags = int(a.events_i[k, L.EV_FLAGS])
         t_strike = float(a.events_f[k, L.EV_TIME])
+        if a.events_i[k, L.EV_KIND] == L.KIND_IMPACT:
+            self.strike_seq += 1
+            impact = Strike(
+                seq=self.strike_seq,
+                bell=self.bells[col],
+                t=t_strike,
+                velocity_m_s=float(a.events_f[k, L.EV_VELOCITY]),
+                still_moving=bool(flags & L.FLAG_STILL_MOVING),
+            )
+            self._striking[col] = impact
+            if self.link is not None:
+                self.link.publish_strike(impact)
+            return
+        ended = self._striking.pop(col, None)
+        if ended is None:  # (an end whose impact came before a profile change): not one
+            return
+        impact = ended
         if (
             self._hold_keys[col]
             and self.pulses.until_strike[col]
@@ -334,19 +383,22 @@ class Engine:
             self._grip(col)  # the key kept down holds the baton
         else:
             self.pulses.struck(col, t_strike)  # the hand follows the baton up
-        msg = Strike(
-            seq=self.strike_seq,
-            bell=self.bells[col],
-            t=t_strike,
-            velocity_m_s=float(a.events_f[k, L.EV_VELOCITY]),
-            contact_s=float(a.events_f[k, L.EV_DURATION]),
-            still_moving=bool(flags & L.FLAG_STILL_MOVING),
-            resting=bool(flags & L.FLAG_RESTING),
-        )
+        contact_s = float(a.events_f[k, L.EV_DURATION])
+        resting = bool(flags & L.FLAG_RESTING)
         if self.link is not None:
-            self.link.publish_strike(msg)
-        for listener in self.strike_listeners:
-            listener(msg)
+            self.link.publish_strike_end(
+                StrikeEnd(
+                    seq=impact.seq,
+                    bell=impact.bell,
+                    t=t_strike + contact_s,
+                    contact_s=contact_s,
+                    resting=resting,
+                )
+            )
+        if self.strike_listeners:
+            whole = msgspec.structs.replace(impact, contact_s=contact_s, resting=resting)
+            for listener in self.strike_listeners:
+                listener(whole)
 
     def _publish(self, msg: Message) -> None:
         if self.link is not None:
@@ -355,6 +407,7 @@ class Engine:
             listener(msg)
 
     def _publish_state(self) -> None:
+        self._frame_tick = self.tick_count
         if self.link is None:
             return
         o = self.action.observe()
@@ -404,15 +457,18 @@ class Engine:
         """Queue a server command (thread-safe): a link message (``ForceCommand`` ...) or its
         dict, validated when it is taken; it takes effect at the next tick."""
         self.inbox.put(msg)
+        self._still = False  # an input: frames at the full rate from the next tick
         self.wake.set()
 
     def note_on(self, key: int, velocity: int) -> None:
         """A MIDI note-on (thread-safe): the key is the written key of the clavier."""
         self.inbox.put(("note_on", key, velocity))
+        self._still = False  # an input: frames at the full rate from the next tick
         self.wake.set()
 
     def note_off(self, key: int) -> None:
         self.inbox.put(("note_off", key, 0))
+        self._still = False  # an input: frames at the full rate from the next tick
         self.wake.set()
 
     def _drain(self) -> None:

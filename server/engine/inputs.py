@@ -67,6 +67,8 @@ class Pulses:
         self.follow_until = np.full(n_bells, -1.0)  # engine time the finger lifts off (-1: none)
         self.fingers = fingers  # the action's (N_INPUTS, n_bells) inputs, or None: no fingers
         self._ended = np.zeros(n_bells, dtype=bool)
+        self._live = False  # a pulse to come or under way, or a hold: value() has work
+        self._any_following = False
         self._following = np.zeros(n_bells, dtype=bool)
         self._struck = np.zeros(n_bells, dtype=bool)  # the stroke has had its strike
 
@@ -90,6 +92,7 @@ class Pulses:
         self.hold[index] = hold_n
         self.until_strike[index] = until_strike
         self._struck[index] = False
+        self._live = True
 
     def stroking(self, index: int, t_s: float) -> bool:
         """Whether a strike of bell ``index`` at ``t_s`` is its stroke's first (pressing, or just
@@ -119,6 +122,7 @@ class Pulses:
         u[L.U_FINGER_DAMPING, index] = self.follow_damping[index]
         self.follow_until[index] = t_s + FOLLOW_S
         self._following[index] = True
+        self._any_following = True
 
     def following(self, index: int) -> bool:
         return bool(self._following[index])
@@ -137,6 +141,8 @@ class Pulses:
 
     def follow(self, t_s: float) -> None:
         """Lift off every follow-through whose time is up (each tick; allocates nothing)."""
+        if not self._any_following:
+            return
         ended = self._ended
         np.less_equal(self.follow_until, t_s, out=ended)
         np.logical_and(ended, self._following, out=ended)
@@ -145,21 +151,26 @@ class Pulses:
                 np.copyto(self.fingers[L.U_FINGER_STIFFNESS], 0.0, where=ended)
             np.copyto(self.follow_until, -1.0, where=ended)
             np.logical_xor(self._following, ended, out=self._following)
+            self._any_following = bool(self._following.any())
 
     def release(self, index: int) -> None:
         """Let go of a held stroke (its rise and fall, if still under way, complete)."""
         self.hold[index] = 0.0
 
     def value(self, t_s: float, out: np.ndarray) -> np.ndarray:
-        """Add every active pulse's force at ``t_s`` into ``out``."""
+        """Add every active pulse's force at ``t_s`` into ``out`` (nothing to do, at no cost,
+        once every pulse has ended and nothing is held)."""
+        if not self._live:
+            return out
         ph, active, check = self._phase, self._active, self._check
         np.subtract(t_s, self.start, out=ph)
         np.divide(ph, self.press, out=ph)
         np.greater_equal(self.start, 0.0, out=active)
-        np.greater_equal(ph, 0.0, out=check)
-        np.logical_and(active, check, out=active)
         np.less(ph, 1.0, out=check)
-        np.logical_and(active, check, out=active)
+        np.logical_and(active, check, out=active)  # to come or under way
+        self._live = bool(active.any() or self.hold.any())
+        np.greater_equal(ph, 0.0, out=check)
+        np.logical_and(active, check, out=active)  # under way
         # the hold applies from the peak on (and after the stroke has ended, until released)
         held = self._held
         np.greater_equal(ph, 0.5, out=check)
@@ -182,9 +193,11 @@ class HeldForces:
         self.current = np.zeros(n_bells)
         self._step = np.zeros(n_bells)
         self._limit = np.zeros(n_bells)
+        self._live = False  # a force or a target not zero: value() has work
 
     def press(self, index: int, force_n: float) -> None:
         self.target[index] = force_n
+        self._live = True
 
     def hold(self, index: int) -> None:
         self.target[index] = self.current[index]
@@ -195,9 +208,13 @@ class HeldForces:
     def drag(self, index: int, force_n: float) -> None:
         self.target[index] = force_n
         self.current[index] = force_n
+        self._live = True
 
     def value(self, tick_s: float, out: np.ndarray) -> np.ndarray:
-        """Move each force toward its target by one tick of ramp; add it into ``out``."""
+        """Move each force toward its target by one tick of ramp; add it into ``out`` (at no
+        cost once every force and target is zero)."""
+        if not self._live:
+            return out
         s = self._step
         np.subtract(self.target, self.current, out=s)
         # the ramp covers the gap in RAMP_S, at least 1 N per tick so small steps are quick
@@ -210,6 +227,7 @@ class HeldForces:
         np.maximum(s, limit, out=s)
         np.add(self.current, s, out=self.current)
         np.add(out, self.current, out=out)
+        self._live = bool(self.target.any() or self.current.any())
         return out
 
 

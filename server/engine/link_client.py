@@ -1,7 +1,8 @@
 """The engine's end of the engine ↔ server link: a thread with its own asyncio loop.
 
-The real-time loop hands it strikes (``publish_strike``: kept in order until the server
-acknowledges them, resent after a reconnect, so none is ever lost), the newest state frame
+The real-time loop hands it strikes at their impact (``publish_strike``) and then their ends
+(``publish_strike_end``): both kept, in order, until the server acknowledges the strike whole,
+and resent after a reconnect, so none is ever lost; the newest state frame
 (``publish_state``: a slow link gets the latest, never a backlog) and other events
 (``publish``). Commands from the server arrive through ``on_command`` (called on the link's
 thread: keep it to a queue put). It reconnects by itself, with back-off, until stopped.
@@ -15,6 +16,7 @@ import contextlib
 import logging
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import msgspec
@@ -28,6 +30,7 @@ from server.link.protocol import (
     LinkError,
     Message,
     Strike,
+    StrikeEnd,
     Welcome,
     decode_command,
     dumps,
@@ -37,6 +40,16 @@ log = logging.getLogger("carillon.link")
 
 MAX_UNACKED = 1_000_000  # strikes kept for resending: hours of playing
 BACKOFF_S = (0.05, 0.1, 0.2, 0.5, 1.0)
+
+
+@dataclass
+class _Held:
+    """A strike kept until the server holds it whole: its impact, its end once known, and
+    whether that end has gone out on the present connection."""
+
+    strike: Strike
+    end: StrikeEnd | None = None
+    end_sent: bool = False
 
 
 class LinkClient:
@@ -56,7 +69,7 @@ class LinkClient:
         self.fifo_priority = fifo_priority
         self.hello = hello
         self.on_command = on_command
-        self._unacked: collections.deque[Strike] = collections.deque()
+        self._unacked: collections.deque[_Held] = collections.deque()
         self._sent_upto = 0  # highest strike seq sent on the present connection
         self._state: bytes | None = None
         self._events: collections.deque[Message] = collections.deque(maxlen=1000)
@@ -72,11 +85,21 @@ class LinkClient:
 
     # -- called from the real-time loop ------------------------------------------------------
     def publish_strike(self, message: Strike) -> None:
+        """A strike at its impact (numbered one after the last)."""
         with self._lock:
             if len(self._unacked) >= MAX_UNACKED:
                 self._unacked.popleft()
                 self.overflowed += 1
-            self._unacked.append(message)
+            self._unacked.append(_Held(message))
+        self._poke()
+
+    def publish_strike_end(self, message: StrikeEnd) -> None:
+        """The end of a strike published before (ignored if it is no longer held)."""
+        with self._lock:
+            if self._unacked:
+                k = message.seq - self._unacked[0].strike.seq  # held strikes run on by one
+                if 0 <= k < len(self._unacked) and self._unacked[k].strike.seq == message.seq:
+                    self._unacked[k].end = message
         self._poke()
 
     def publish_state(self, frame: bytes) -> None:
@@ -161,8 +184,10 @@ class LinkClient:
             raise LinkError(f"expected 'welcome', got '{welcome.type}'")
         resume = welcome.resend_from
         with self._lock:
-            while self._unacked and self._unacked[0].seq < resume:
+            while self._unacked and self._unacked[0].strike.seq < resume:
                 self._unacked.popleft()
+            for held in self._unacked:  # from here on, every strike and end goes again
+                held.end_sent = False
         self._sent_upto = resume - 1
         self.connections += 1
         self.connected.set()
@@ -176,11 +201,20 @@ class LinkClient:
         assert self._wake is not None
         while not self._stop.is_set() and not receiver.done():
             self._wake.clear()
-            with self._lock:
-                pending = [m for m in self._unacked if m.seq > self._sent_upto]
-            for m in pending:  # strikes first, in order
-                await ws.send(dumps(m))
-                self._sent_upto = m.seq
+            with self._lock:  # strikes first, in order, each end after its strike
+                pending = [
+                    h
+                    for h in self._unacked
+                    if h.strike.seq > self._sent_upto or (h.end is not None and not h.end_sent)
+                ]
+            for h in pending:
+                if h.strike.seq > self._sent_upto:
+                    await ws.send(dumps(h.strike))
+                    self._sent_upto = h.strike.seq
+                end = h.end
+                if end is not None and not h.end_sent:
+                    await ws.send(dumps(end))
+                    h.end_sent = True
             state, self._state = self._state, None
             if state is not None:
                 await ws.send(state)
@@ -210,7 +244,7 @@ class LinkClient:
                 continue
             if isinstance(msg, Ack):
                 with self._lock:
-                    while self._unacked and self._unacked[0].seq <= msg.seq:
+                    while self._unacked and self._unacked[0].strike.seq <= msg.seq:
                         self._unacked.popleft()
             else:  # commands, pings (the engine answers with its clock), profiles
                 self.on_command(msg)

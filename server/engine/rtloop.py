@@ -1,8 +1,12 @@
 """The fixed-rate control loop: absolute deadlines, real-time priority where allowed, counters.
 
 Like a sound card's callback contract: the loop calls ``tick()`` once per period, at deadlines
-``t0 + k·period`` on the monotonic clock. It sleeps to ``spin_s`` before each deadline and spins
-only that last fraction (a sleep alone wakes tens to hundreds of µs late). A tick that starts more
+``t0 + k·period`` on the monotonic clock. It sleeps until a little before each deadline and spins
+only that last fraction: a sleep alone wakes late, by the kernel's timer slack (50 µs for a
+normal thread, which the loop sets to 1 ns for its own) and by the scheduler. The spin follows
+how late the sleeps actually wake (1.5 × the latest overshoot, decaying towards it over a few
+hundred ticks, between 20 µs and ``spin_s``): on a quiet host it is some 40 µs of each
+millisecond, not a fixed fifth of it. A tick that starts more
 than a period late is a missed tick: the loop counts it and calls ``tick(n_due)`` with the number
 of periods that have elapsed, so simulated time stays locked to the wall clock. Lateness (wake-up
 minus deadline) and step time go into preallocated rings; ``summary()`` gives p50/p99/p99.9/max.
@@ -34,6 +38,7 @@ import numpy as np
 log = logging.getLogger("carillon.engine")
 
 RING = 65536  # ticks of history for percentiles (about a minute at 1 kHz)
+MIN_SPIN_S = 20e-6  # the least the loop spins before a deadline
 
 
 def request_fifo(priority: int = 50) -> str:
@@ -48,6 +53,35 @@ def request_fifo(priority: int = 50) -> str:
         log.warning("SCHED_FIFO refused (%s): running under the normal scheduler", e)
         return "other"
     return "fifo"
+
+
+_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
+
+
+def fine_timer_slack() -> int | None:
+    """Set the calling thread's timer slack to 1 ns (Linux; a SCHED_FIFO thread has none
+    anyway): its sleeps then wake within tens of µs, not the default 50 µs later. Returns the
+    previous slack (ns) for ``restore_timer_slack``, or None where it cannot be set."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        before = int(libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+        if before < 0 or libc.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0) != 0:
+            return None
+    except (OSError, AttributeError):
+        return None
+    return before
+
+
+def restore_timer_slack(before: int | None) -> None:
+    if before is not None:
+        import ctypes
+
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None).prctl(_PR_SET_TIMERSLACK, before, 0, 0, 0)
 
 
 def drop_fifo() -> None:
@@ -257,6 +291,7 @@ class FixedRateLoop:
         ticks to come can change nothing; the loop waits that long, or until ``wake`` is set,
         and then ticks at once with every period passed (``tick(n_due)``)."""
         sched = self.sched = request_fifo() if self.realtime else "other"
+        slack = fine_timer_slack()
         _settings.enter()
         period = self.period_s
         clock = time.perf_counter
@@ -265,15 +300,22 @@ class FixedRateLoop:
         deadline = start + period
         end = start + duration_s if duration_s is not None else float("inf")
         k = 0
+        max_spin = self.spin_s
+        min_spin = min(MIN_SPIN_S, max_spin)
+        spin = max_spin  # until the sleeps have shown how late they wake
+        decay = 1.0 - 1.0 / 256
         rested = False
         rest_end = 0.0  # when a rest that runs its course ends (its wake-up is late after it)
         woken = False  # the rest was ended by ``wake``: an input, not a deadline
         try:
             while not stop.is_set() and deadline <= end:
                 if not rested:  # (after a rest, the tick is at once: nothing was waiting on it)
-                    remaining = deadline - clock() - self.spin_s
-                    if remaining > 0:
-                        time.sleep(remaining)
+                    wake_at = deadline - spin
+                    ahead = wake_at - clock()
+                    if ahead > 0:
+                        time.sleep(ahead)
+                        overshoot = clock() - wake_at  # how late this sleep woke
+                        spin = min(max_spin, max(min_spin, 1.5 * overshoot, spin * decay))
                     while clock() < deadline:
                         pass
                 woke = clock()
@@ -306,6 +348,7 @@ class FixedRateLoop:
                         rested = True
         finally:
             _settings.leave()
+            restore_timer_slack(slack)
             if sched == "fifo":
                 drop_fifo()
         return self.stats.summary(sched)

@@ -9,10 +9,12 @@ it (``LinkError`` naming what is wrong). State frames are binary (``encode_state
 JSON encoder and one finite-number helper (the browser protocol, ``server.app.messages``,
 uses them too).
 
-Engine → server: ``Hello`` (first; carries the token), ``Strike`` (at once, numbered from 1,
-kept until acknowledged and resent after a reconnect: never dropped), binary state (about
-60 Hz, newest wins), ``Health`` (every 0.5 s), ``Fault`` (as it happens), ``CueEvent``,
-``Pong``, ``ProfileApplied``, ``Error``. Server → engine: ``Welcome`` (answers hello: where to
+Engine → server: ``Hello`` (first; carries the token), ``Strike`` (the tick the clapper meets
+the bell, numbered from 1) and its ``StrikeEnd`` (when it leaves or rests: both kept until
+acknowledged and resent after a reconnect: never dropped), binary state (about 60 Hz while
+anything moves, newest wins; with each health only while everything is still), ``Health``
+(every 0.5 s), ``Fault`` (as it happens), ``CueEvent``, ``Pong``, ``ProfileApplied``,
+``Error``. Server → engine: ``Welcome`` (answers hello: where to
 resume strikes), ``Ack``, ``ForceCommand``, ``StrokeCommand``, ``NoteCommand``,
 ``CueCommand``, ``Profile``, ``Ping``, ``Error`` (a refused hello).
 """
@@ -235,15 +237,34 @@ class Hello(Message, tag="hello", kw_only=True):
 
 
 class Strike(Message, tag="strike", kw_only=True):
-    """A strike, at once when the clapper leaves the bell (or is declared resting); numbered
-    ``seq`` from 1 per engine run. ``t``: engine time of onset (s)."""
+    """A strike, sent the tick the clapper meets the bell; numbered ``seq`` from 1 per engine
+    run. ``t``: engine time of the impact (s). ``contact_s`` and ``resting`` are None at the
+    impact: its ``StrikeEnd`` follows with them (within the profile's ``resting_after_s``, 20
+    ms). A whole strike (in process, recorded, replayed) carries them."""
 
     seq: Annotated[int, msgspec.Meta(ge=1)]
     bell: int
     t: float
     velocity_m_s: float
-    contact_s: float
     still_moving: bool
+    contact_s: float | None = None
+    resting: bool | None = None
+
+    @property
+    def whole(self) -> bool:
+        """Its contact is known: no ``StrikeEnd`` is to come."""
+        return self.contact_s is not None
+
+
+class StrikeEnd(Message, tag="strike_end", kw_only=True):
+    """The end of strike ``seq`` of ``bell``: the clapper left the bell after ``contact_s``, or
+    stayed on it (``resting``: it damps the sound from then). ``t``: engine time of the end
+    (the impact's ``t`` + ``contact_s``). Always after its strike, on the same link."""
+
+    seq: Annotated[int, msgspec.Meta(ge=1)]
+    bell: int
+    t: float
+    contact_s: float
     resting: bool
 
 
@@ -302,13 +323,14 @@ class Error(Message, tag="error", kw_only=True):
 
 
 class Welcome(Message, tag="welcome", kw_only=True):
-    """Answers ``Hello``: the first strike number the server does not hold."""
+    """Answers ``Hello``: the first strike number the server does not hold whole (the engine
+    resends from there, each strike and, once known, its end)."""
 
     resend_from: Annotated[int, msgspec.Meta(ge=1)]
 
 
 class Ack(Message, tag="ack", kw_only=True):
-    """Strikes up to ``seq`` are held by the server."""
+    """Strikes up to ``seq`` are held by the server, each whole (its ``StrikeEnd`` too)."""
 
     seq: Seq
 
@@ -368,13 +390,16 @@ class Ping(Message, tag="ping", kw_only=True):
 FORCE_ACTIONS = ("press", "hold", "release", "drag")
 CUE_KINDS = ("tick", "metronome", "stop")
 
-EngineMessage = Hello | Strike | Health | Fault | CueEvent | Pong | ProfileApplied | Error
+EngineMessage = (
+    Hello | Strike | StrikeEnd | Health | Fault | CueEvent | Pong | ProfileApplied | Error
+)
 Command = (
     Welcome | Ack | ForceCommand | StrokeCommand | NoteCommand | CueCommand | Profile | Ping | Error
 )
 ENGINE_MESSAGES: tuple[type[Message], ...] = (
     Hello,
     Strike,
+    StrikeEnd,
     Health,
     Fault,
     CueEvent,

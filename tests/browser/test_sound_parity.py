@@ -273,6 +273,28 @@ def test_a_doublet_beats_alike(lab_page: Page, inst: profiles.Instrument) -> Non
     assert np.abs(env_j - env_p).max() <= 1e-4 * env_p.max()
 
 
+def test_a_live_strike_and_its_resting_end_sound_as_the_whole_strike(
+    lab_page: Page, inst: profiles.Instrument
+) -> None:
+    """A live strike comes at its impact, its contact unknown, and its strike_end says later
+    that the clapper rests: the page sounds the one and damps at the other, exactly as the
+    exports render the whole strike (a resting strike's modes take the Hertzian contact time
+    either way). An end that names an older strike of the bell damps nothing."""
+    page, seconds = lab_page, 2.0
+    live = [
+        {
+            "strike": {**strike(40, 0.2, 0.6, seq=2)["strike"], "contact_s": None, "resting": None},
+            "when": 0.2,
+        },
+        {"end": {"bell": 40, "seq": 2, "resting": True, "contact_s": 0.3}, "when": 0.5},
+        strike(40, 1.2, 0.9, seq=3),
+        {"end": {"bell": 40, "seq": 2, "resting": True, "contact_s": 0.3}, "when": 1.4},
+    ]
+    whole = [strike(40, 0.2, 0.6, contact=0.3, resting=True, seq=2), strike(40, 1.2, 0.9, seq=3)]
+    js, py = render_js(page, live, seconds), render_py(inst, whole, seconds)
+    assert_same_waveform(js, py, first_cull_s(inst, whole))
+
+
 def test_a_resting_clapper_damps_alike(lab_page: Page, inst: profiles.Instrument) -> None:
     page = lab_page
     seconds = 3.0

@@ -109,3 +109,72 @@ def test_stroke_validates_itself() -> None:
         Stroke(0, 0.0, 1.0, -0.1)
     with pytest.raises(ValueError, match="baton"):
         Stroke(True, 0.0, 1.0, 0.1)
+
+
+def test_a_following_finger_resists_only_a_fast_rise_then_leaves() -> None:
+    s = Stroke(0, 1.0, 20.0, 0.1, follow_s=0.25, follow_damping_n_s_m=100.0, follow_rise_m_s=0.15)
+    assert s.press_end_s == pytest.approx(1.1) and s.end_s == pytest.approx(1.35)
+    finger = Finger([s])
+    # following: the baton rising (down +: a negative velocity) faster than 0.15 m/s is
+    # resisted, slower or falling is not (the finger pushes, never pulls)
+    assert finger.force_n(0, 1.2, -0.55) == pytest.approx(100.0 * 0.4)
+    assert finger.force_n(0, 1.2, -0.1) == 0.0
+    assert finger.force_n(0, 1.2, 0.3) == 0.0
+    assert finger.touching(0, 1.3) and not finger.touching(0, 1.36)
+    assert finger.force_n(0, 1.36, -2.0) == 0.0  # gone
+    # the press itself does not depend on the baton's motion
+    assert finger.force_n(0, 1.05, -2.0) == finger.force_n(0, 1.05) == pytest.approx(20.0)
+
+
+def test_a_following_finger_round_trips_and_is_checked() -> None:
+    text = (
+        '[{"baton": 2, "start_s": 1.5, "peak_n": 40, "press_s": 0.15, "follow_s": 0.25,'
+        ' "follow_damping_n_s_m": 120}]'
+    )
+    strokes = load_script(text)
+    assert strokes == [Stroke(2, 1.5, 40.0, 0.15, follow_s=0.25, follow_damping_n_s_m=120.0)]
+    assert load_script(dump_script(strokes)) == strokes
+    bad = {"baton": 0, "start_s": 0, "peak_n": 1, "press_s": 0.1, "follow_damping_n_s_m": -5}
+    with pytest.raises(ValueError, match="stroke 0: 'follow_damping_n_s_m'"):
+        load_script(json.dumps([bad]))
+
+
+def test_a_hand_that_follows_the_baton_up_sounds_the_bell_once() -> None:
+    """The bench's stroke of Canberra's bell 12 (40 N for 0.15 s): the finger that leaves the
+    baton lets the clapper's rebound strike again; following it up as the engine's own
+    strokes do (server.engine.inputs), it sounds once."""
+    import numpy as np
+
+    import profiles
+    from dynamics import analysis as A
+    from dynamics import layout as L
+    from server.engine.inputs import FOLLOW_RISE_M_S, FOLLOW_S, FOLLOW_TAU_S
+
+    params = profiles.load("canberra").params()
+    col = profiles.load("canberra").bell_index(12)
+    tip = float(params[L.P_BATON_TIP_ARM, col])
+    damping = A.tip_mass_kg(params, col) / FOLLOW_TAU_S
+
+    def strikes(stroke: Stroke) -> list[float]:
+        finger = Finger([stroke])
+        action = A.at_rest(np.ascontiguousarray(params[:, col : col + 1]))
+        out = []
+        for k in range(int(1.0 / A.TICK_S)):
+            v = float(action.state[L.S_BATON_RATE, 0]) * tip
+            action.press(finger.force_n(0, (k + 0.5) * A.TICK_S, v))
+            out += [s.impact_velocity_m_s for s in action.advance(A.TICK_S)]
+        return out
+
+    assert len(strikes(Stroke(0, 0.0, 40.0, 0.15))) == 2  # the rebound strikes again
+    once = strikes(
+        Stroke(
+            0,
+            0.0,
+            40.0,
+            0.15,
+            follow_s=FOLLOW_S,
+            follow_damping_n_s_m=damping,
+            follow_rise_m_s=FOLLOW_RISE_M_S,
+        )
+    )
+    assert len(once) == 1 and once[0] > 0.2

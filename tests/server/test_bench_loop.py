@@ -10,8 +10,13 @@ from server.cli import main
 
 
 def test_bench_loop_json_shape(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "loop", "--seconds", "2", "--clients", "3", "--json"]) == 0
+    status = main(["bench", "loop", "--seconds", "2", "--clients", "3", "--json"])
     doc = json.loads(capsys.readouterr().out)
+    # it fails (1) exactly when some stroke did not sound once in some run
+    assert status == (0 if doc["every_stroke_once"] else 1)
+    assert doc["every_stroke_once"] == all(
+        r["strokes_sounded_once"] == r["strokes"] for r in doc["runs"]
+    )
     assert set(doc["lateness_us"]) == {"p50", "p99", "p999", "max"}
     assert isinstance(doc["missed_ticks"], int)
     assert set(doc["strike_latency_ms"]) == {"p50", "p99"}
@@ -21,6 +26,13 @@ def test_bench_loop_json_shape(capsys: pytest.CaptureFixture[str]) -> None:
     for run in doc["runs"]:
         assert run["strokes"] >= 3 and run["strikes"] >= 0
         assert set(run["strike_latency_ms"]) >= {"p50", "p99"}
+        assert (
+            run["strokes_sounded_once"] + run["strokes_silent"] + run["strokes_doubled"]
+            == (run["strokes"])
+        )
+    idle = doc["idle"]
+    assert 0.0 <= idle["engine_cpu_percent"] < idle["engine_with_device_cpu_percent"]
+    assert idle["device_hz"] == 1000.0
     # the chain works end to end, in the run with the ordinary scheduler and no load: that every
     # stroke sounds exactly once in every run is the bench's own figure (under SCHED_FIFO, and
     # on a machine overloaded by two test runs, a real-time loop still loses strokes: issue 16),

@@ -20,7 +20,7 @@ from server.engine.core import Engine, EngineConfig, make_hello
 from server.engine.inputs import Performance, ScriptedStroke, load_performance
 from server.engine.link_client import LinkClient
 from server.engine.midi_input import MidiFilePlayer, note_ons
-from server.link.protocol import Message, Strike, decode_state
+from server.link.protocol import Message, Strike, StrikeEnd, decode_state
 
 TOKEN = "test-token"
 
@@ -132,10 +132,13 @@ def test_a_midi_file_gives_one_strike_per_note_on_in_order(
     keys = profiles.keyboard(canberra)
     rng = np.random.default_rng(4)
     chosen = [keys[i] for i in (0, 54, 3, 27, 40, 12, 33, 1, 20, 50, 8, 30)]
-    velocities = [1, 127, *rng.integers(1, 128, len(chosen) - 2).tolist()]
+    velocities = [127, 1, *rng.integers(1, 128, len(chosen) - 2).tolist()]
     path = tmp_path / "piece.mid"
     _midi_file(path, [k["key_midi"] for k in chosen], velocities, gap_s=0.35)
     assert [n[1] for n in note_ons(path)] == [k["key_midi"] for k in chosen]
+    # the loop running (its first health): notes queued before its warm-up would all be taken
+    # by its first tick, and the light bells' quicker strokes sound first
+    assert running.wait_for(lambda: any(e["type"] == "health" for e in running.events))
     player = MidiFilePlayer(path, running.engine).start()
     assert player.done.wait(10.0)
     expected = [k["bell"] for k in chosen]
@@ -511,6 +514,30 @@ def test_a_new_stroke_or_force_takes_the_baton_from_a_following_hand(
     assert len(strikes) == 3 and engine.action.inputs[L.U_FINGER_STIFFNESS, col] == 0.0
 
 
+def test_an_input_that_ends_a_rest_meets_the_engine_time_caught_up(
+    canberra: profiles.Instrument,
+) -> None:
+    """The loop rests a still engine until its next health; a ping that wakes it halfway is
+    answered at the engine time of the wake, not of where the rest began (the ticks rested
+    through are fast-forwarded first, whatever the input changed)."""
+    engine = Engine(canberra, EngineConfig(realtime=False))
+    engine.warm_up()
+    pongs: list[Message] = []
+    engine.event_listeners.append(lambda m: pongs.append(m) if m["type"] == "pong" else None)
+    engine._tick(1)
+    for _ in range(3):  # to the first frame of the still action: then it rests to the health
+        horizon = round(engine.rest_s() / engine.config.tick_s)
+        engine._tick(1 + horizon)
+    horizon = round(engine.rest_s() / engine.config.tick_s)
+    assert horizon > 400  # until the health
+    start = engine.tick_count
+    engine.submit({"type": "ping", "id": 7})  # halfway through that rest
+    engine._tick(1 + horizon // 2)
+    assert engine.tick_count == start + 1 + horizon // 2
+    # (taken at the start of the wake's tick)
+    assert pongs and pongs[0]["t"] == pytest.approx(engine.time_s - engine.config.tick_s)
+
+
 class Frames:
     """A link stand-in that counts what the engine publishes."""
 
@@ -528,17 +555,21 @@ class Frames:
     def publish_strike(self, msg: Strike) -> None:
         pass
 
+    def publish_strike_end(self, msg: StrikeEnd) -> None:
+        pass
+
 
 def test_an_idle_engine_rests_yet_keeps_time_frames_and_health(
     canberra: profiles.Instrument,
 ) -> None:
     """Nothing pressed, every bell asleep: the loop rests between the ticks that publish, yet
-    engine time follows the wall clock and no state frame or health is left out; a stroke
-    then wakes it and sounds its bell."""
+    engine time follows the wall clock and no health is left out; once a frame of the still
+    action has gone out, the next go with the health only (they would repeat it); a stroke
+    then wakes it, the frames come at the full rate again, and its bell sounds."""
     engine = Engine(canberra, EngineConfig(realtime=False))
     engine.warm_up()
-    while not engine.action.state[L.S_ASLEEP].all():  # the bells settle from their start
-        engine.tick()
+    assert engine.action.state[L.S_ASLEEP].all()  # settled off the clock by the warm-up
+    assert engine.time_s == 0.0
     start = engine.tick_count
     frames = Frames()
     engine.link = frames
@@ -546,12 +577,17 @@ def test_an_idle_engine_rests_yet_keeps_time_frames_and_health(
     ticks = engine.tick_count - start
     periods = round(2.0 / engine.config.tick_s)
     assert periods - 2 <= ticks <= periods
-    assert summary.rested_ticks > 4 * summary.ticks  # the real ticks: about 1 in 17
+    assert summary.rested_ticks > 100 * summary.ticks  # real ticks: the frame's and health's
     assert summary.ticks + summary.rested_ticks + summary.missed_ticks == ticks
     every = engine._state_every, engine._health_every
-    assert frames.states == engine.tick_count // every[0] - start // every[0]
-    assert len(frames.health) == engine.tick_count // every[1] - start // every[1]
+    assert len(frames.health) == engine.tick_count // every[1] - start // every[1] == 4
+    assert frames.states == 1 + len(frames.health)  # the still action's frame, then the health's
     assert all(h["loop"]["rested_ticks"] > 0 for h in frames.health[1:])
+    before, frames.states = engine.tick_count, 0
+    engine.submit({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
+    for _ in range(20 * every[0]):  # moving: a frame every `every[0]` ticks again
+        engine.tick()
+    assert frames.states >= (engine.tick_count - before) // every[0]
 
     r = Running(Engine(canberra, EngineConfig(realtime=False)))
     r.thread.start()
@@ -563,3 +599,62 @@ def test_an_idle_engine_rests_yet_keeps_time_frames_and_health(
         r.engine.stop()
         r.thread.join(5.0)
     assert not r.thread.is_alive()
+
+
+def test_the_server_acknowledges_a_strike_once_whole_and_asks_again_for_its_end(
+    canberra: profiles.Instrument,
+) -> None:
+    """The link's contract, spoken by hand: a strike sent at its impact is acknowledged only
+    with its end (every strike up to the ack is held whole); an engine that reconnects
+    before sending an end is welcomed from that strike, resends it (a duplicate, dropped)
+    and its end, and is acknowledged."""
+    from websockets.sync.client import connect
+
+    from server.link.protocol import Ack, Welcome, decode_command, dumps
+
+    engine = Engine(canberra, EngineConfig(realtime=False))
+    hello = dumps(make_hello(engine, TOKEN, "by-hand"))
+    impact = Strike(seq=1, bell=28, t=1.0, velocity_m_s=0.3, still_moving=False)
+    end = StrikeEnd(seq=1, bell=28, t=1.0015, contact_s=0.0015, resting=False)
+    second = Strike(seq=2, bell=30, t=1.2, velocity_m_s=0.2, still_moving=False)
+    with ThreadedLinkServer(TOKEN) as server:
+        with connect(server.url) as ws:
+            ws.send(hello)
+            assert decode_command(ws.recv(5.0)) == Welcome(resend_from=1)
+            ws.send(dumps(impact))
+            ws.send(dumps(second))  # struck during the first's contact
+            assert server.wait_for(lambda: len(server.strikes) == 2, 5.0)
+            assert server.link.counters.whole_upto == 0  # nothing acknowledged yet
+        with connect(server.url) as ws:  # the link dropped before the ends went
+            ws.send(hello)
+            assert decode_command(ws.recv(5.0)) == Welcome(resend_from=1)
+            ws.send(dumps(impact))  # resent: held already
+            ws.send(dumps(end))
+            assert decode_command(ws.recv(5.0)) == Ack(seq=1)
+            ws.send(dumps(second))
+            ws.send(dumps(StrikeEnd(seq=2, bell=30, t=1.22, contact_s=0.02, resting=True)))
+            assert decode_command(ws.recv(5.0)) == Ack(seq=2)
+        c = server.link.counters
+        assert c.strikes == 2 and c.ends == 2 and c.duplicates == 2 and not c.open
+        assert [s.contact_s for s in server.whole_strikes()] == [0.0015, 0.02]
+        assert [s.resting for s in server.whole_strikes()] == [False, True]
+
+
+def test_every_strike_crosses_the_link_at_its_impact_then_its_end(
+    linked: tuple[Running, ThreadedLinkServer, LinkClient],
+) -> None:
+    """Strikes leave at their impact, each end after its own strike; what arrives, made whole,
+    is what the engine heard in process; across a dropped link too."""
+    r, server, client = linked
+    assert client.connected.wait(5.0)
+    for k in range(6):
+        if k == 3:
+            server.drop_engine()
+        r.engine.submit({"type": "stroke", "bell": 20 + 3 * k, "peak_n": 14.0, "press_s": 0.1})
+        assert r.wait_for(lambda k=k: len(r.strikes) > k, 5.0)
+    assert server.wait_for(lambda: len(server.ends) >= len(r.strikes), 10.0)
+    assert server.wait_for(lambda: client.unacked == 0, 5.0)
+    arrived = {s.seq: t for s, t in server.strikes}
+    assert all(arrived[e.seq] <= t for e, t in server.ends)
+    assert all(not s.whole for s, _ in server.strikes)  # at the impact: the contact to come
+    assert server.whole_strikes() == r.strikes

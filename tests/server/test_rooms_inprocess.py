@@ -119,9 +119,18 @@ def test_clock_sync_and_resync(site: Site) -> None:
         assert b["server_t"] > a["server_t"]
         # the strike's engine time lies between the two pongs' engine times
         assert a["engine_t"] - 0.05 < struck["t"] < b["engine_t"] + 0.05
+        # sent at its impact, the contact to come; its end follows, and a resync has it whole
+        assert struck["contact_s"] is None and struck["resting"] is None
+        end = p.wait_for("strike_end", lambda m: m["seq"] == struck["seq"])
+        assert end["bell"] == 10 and end["engine_seq"] == struck["engine_seq"]
+        assert 0.0 < end["contact_s"] <= 0.02 and end["t"] == struck["t"] + end["contact_s"]
         p.send({"type": "resync", "from_seq": struck["seq"]})
         again = p.wait_for("strikes")
-        assert again["strikes"][0] == struck
+        assert again["strikes"][0] == {
+            **struck,
+            "contact_s": end["contact_s"],
+            "resting": end["resting"],
+        }
     finally:
         p.close()
 

@@ -143,3 +143,21 @@ def test_live_percentiles_agree_with_exact_ones() -> None:
 def test_refuses_a_silly_period() -> None:
     with pytest.raises(ValueError, match="period_s"):
         FixedRateLoop(1.0)
+
+
+def _slack_ns() -> int:
+    import ctypes
+
+    return int(ctypes.CDLL(None).prctl(30, 0, 0, 0, 0))  # PR_GET_TIMERSLACK, this thread
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="timer slack is Linux's")
+def test_the_loop_thread_sleeps_with_a_fine_timer_slack_and_restores_it() -> None:
+    """A normal thread's sleeps wake up to 50 µs late (its timer slack): the loop sets its
+    own to 1 ns while it runs (so it need spin less before each deadline), then puts it back."""
+    seen: list[int] = []
+    before = _slack_ns()
+    loop = FixedRateLoop(1e-3, realtime=False)
+    loop.run(lambda n: seen.append(_slack_ns()), threading.Event(), duration_s=0.01)
+    assert seen and set(seen) == {1}
+    assert _slack_ns() == before

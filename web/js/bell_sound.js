@@ -54,8 +54,8 @@ function finite(value, what) {
 export class BellSound {
   // Options: room and token (default: this page's), context (an AudioContext or
   // OfflineAudioContext; default a new AudioContext({latencyHint: "interactive"}), closed by
-  // close()), voices (a voices document instead of fetching it), schedule ([{strike, when}]
-  // in place before the first sample: for offline renders), reportEveryS (the worklet sends
+  // close()), voices (a voices document instead of fetching it), schedule ([{strike, when}],
+  // and {end, when} for a strike_end, in place before the first sample: for offline renders), reportEveryS (the worklet sends
   // its counts this often, read as `sound.last`; 0 = only when asked), gain (of `output`;
   // default DEFAULT_GAIN: one bell at 1 m/s peaks near 0.5 of full scale, a treble bell above
   // 1, and strikes add up).
@@ -87,8 +87,9 @@ export class BellSound {
     this.last = { strikes: 0, modes: 0, opened: 0, frame: 0, late: 0, lost: 0 };
     this.onCounts = null;  // a page's callback for every count the worklet sends
     this.closed = false;
-    const checked = (schedule || []).map(({ strike, when }) => ({
-      strike: this._check(strike), when: this._when(when) }));
+    const checked = (schedule || []).map(({ strike, end, when }) => (end
+      ? { end: this._checkEnd(end), when: this._when(when) }
+      : { strike: this._check(strike), when: this._when(when) }));
     this.node = new AudioWorkletNode(context, PROCESSOR, {
       numberOfInputs: 0, numberOfOutputs: 1, outputChannelCount: [1],
       processorOptions: { voices, schedule: checked, reportEveryS },
@@ -126,6 +127,15 @@ export class BellSound {
       resting: Boolean(msg.resting) };
   }
 
+  // A strike_end checked (throws naming the field): {bell, seq, resting}.
+  _checkEnd(msg) {
+    if (msg === null || typeof msg !== "object") throw new TypeError("a strike_end must be an object");
+    if (!Number.isInteger(msg.bell) || !Number.isInteger(msg.seq)) {
+      throw new TypeError("strike_end: bell and seq must be integers");
+    }
+    return { bell: msg.bell, seq: msg.seq, resting: Boolean(msg.resting) };
+  }
+
   _when(when) {
     const t = when === undefined ? 0 : finite(when, "when");
     if (t < 0) throw new RangeError(`when ${t} is negative (AudioContext seconds; 0 = now)`);
@@ -137,6 +147,14 @@ export class BellSound {
   strike(msg, when = 0) {
     if (this.closed) throw new Error("the bell sound is closed");
     this.node.port.postMessage({ type: "strike", strike: this._check(msg), when: this._when(when) });
+  }
+
+  // The end of strike `seq` of `bell` (a strike_end): if its clapper rests, the bell is damped
+  // from AudioContext time `when` (0 or past: at once), unless struck again by then.
+  end(msg, when = 0) {
+    const end = this._checkEnd(msg);
+    if (this.closed || !end.resting) return;
+    this.node.port.postMessage({ type: "damp", bell: end.bell, seq: end.seq, when: this._when(when) });
   }
 
   // The worklet's counts now: {strikes (still ringing), modes (resonators), frame, late, lost}.

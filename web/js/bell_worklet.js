@@ -17,11 +17,12 @@
 // Port messages in: {type: "voices", voices} (a new table: later strikes use it, the ringing
 // keep theirs), {type: "strike", strike, when} (strike: {bell, seq, velocity_m_s, contact_s,
 // resting}; when: context seconds of the onset, 0 or past = at the next sample),
-// {type: "strikes", list: [{strike, when}]}, {type: "count", id}, {type: "silence"},
+// {type: "strikes", list: [{strike, when}]}, {type: "damp", bell, seq, when} (the strike's
+// clapper rests from `when`: its strike_end), {type: "count", id}, {type: "silence"},
 // {type: "close"}. Out: {type: "count", id, strikes, modes, opened, frame, late, lost}
 // (modes: ringing now; opened: resonators begun since the start, culled or not), and
 // {type: "error", message} for a strike it could not use. processorOptions: {voices, schedule:
-// [{strike, when}], reportEveryS} (the schedule is in place before the first sample: what an
+// [{strike, when} or {end, when} (a strike_end: its bell, seq, resting)], reportEveryS} (the schedule is in place before the first sample: what an
 // OfflineAudioContext render needs).
 import { bellTable, checkVoices, splash, strikeAmps } from "./bell_model.js";
 
@@ -50,7 +51,10 @@ class BellBank extends AudioWorkletProcessor {
     this.nextReport = this.reportEvery;
     this.port.onmessage = (e) => this.receive(e.data);
     if (o.voices) this.setVoices(o.voices);
-    for (const item of o.schedule || []) this.schedule(item.strike, item.when);
+    for (const item of o.schedule || []) {
+      if (item.end) { if (item.end.resting) this.dampAt(item.end.bell, item.end.seq, item.when); }
+      else this.schedule(item.strike, item.when);
+    }
   }
 
   // Slot arrays (one resonator a slot); grown by doubling, never per sample.
@@ -83,6 +87,7 @@ class BellBank extends AudioWorkletProcessor {
         case "voices": this.setVoices(msg.voices); break;
         case "strike": this.schedule(msg.strike, msg.when); break;
         case "strikes": for (const item of msg.list) this.schedule(item.strike, item.when); break;
+        case "damp": this.dampAt(msg.bell, msg.seq, msg.when); break;
         case "count": this.report(msg.id); break;
         case "silence": this.silence(); break;
         case "close": this.silence(); this.closed = true; break;
@@ -104,7 +109,8 @@ class BellBank extends AudioWorkletProcessor {
   bellOf(number) {
     let b = this.bells.get(number);
     if (!b) {
-      b = { table: null, gen: -1, slots: null, damped: false, token: 0, strikes: 0, slotsOn: 0 };
+      b = { table: null, gen: -1, slots: null, damped: false, token: 0, seq: null, strikes: 0,
+        slotsOn: 0 };
       this.bells.set(number, b);
     }
     if (b.gen !== this.generation || !b.table) {
@@ -128,6 +134,13 @@ class BellBank extends AudioWorkletProcessor {
     const at = Number(when) || 0;
     const exact = at * this.rate;
     this.push({ frame: Math.ceil(exact), order: STRIKE, exact, when: at, asap: !(at > 0), strike });
+  }
+
+  // The clapper of strike `seq` rests on bell `bell` from AudioContext time `when` (its
+  // strike_end came after the strike): damped from then, unless the bell was struck again.
+  dampAt(bell, seq, when) {
+    const at = Number(when) || 0;
+    this.push({ frame: Math.ceil(at * this.rate), order: DAMP, bell, seq });
   }
 
   report(id) {
@@ -195,7 +208,8 @@ class BellBank extends AudioWorkletProcessor {
   apply(event, frame) {
     if (event.order === DAMP) {
       const b = this.bells.get(event.bell);
-      if (b && b.token === event.token) this.setDamped(event.bell, b, true);
+      const same = event.seq === undefined ? b?.token === event.token : b?.seq === event.seq;
+      if (b && same) this.setDamped(event.bell, b, true);
       return;
     }
     const msg = event.strike;
@@ -217,6 +231,7 @@ class BellBank extends AudioWorkletProcessor {
     }
     // the clapper has left the bell to strike again: its damping ends here
     b.token += 1;
+    b.seq = msg.seq;
     this.setDamped(number, b, false);
     const contact = Number(msg.contact_s) || 0;
     const resting = Boolean(msg.resting);

@@ -193,6 +193,19 @@ function onStrike(msg, backlog) {
   if (!backlog) lastStrikeLocal = nowS();
 }
 
+// The end of a live strike (sent at its impact): its contact, and a clapper that rests on the
+// bell damps it from the strike's scheduled onset + its contact.
+function onStrikeEnd(msg) {
+  const entry = carillon.log.findLast((e) => e.seq === msg.seq);
+  if (!entry) return;
+  entry.contact_s = msg.contact_s;
+  entry.resting = msg.resting;
+  entry.ended = true;
+  if (msg.resting && entry.played && sound) {
+    try { sound.end(msg, entry.when + msg.contact_s); } catch (error) { showError(error.message); }
+  }
+}
+
 // ---- what the page shows -------------------------------------------------------------------
 
 function showInstrument(instrument) {
@@ -286,6 +299,7 @@ conn = connect({
     showEngine();
   },
   strike: (m) => onStrike(m, false),
+  strike_end: (m) => onStrikeEnd(m),
   strikes: (m) => {
     carillon.lost += m.lost || 0;
     for (const s of m.strikes) onStrike(s, true);

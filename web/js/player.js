@@ -496,6 +496,16 @@ function onStrike(msg) {
   }
 }
 
+// The end of a live strike: its contact; a clapper resting on the bell damps it now (the
+// page sounds each strike as it arrives, and the end follows within its contact).
+function onStrikeEnd(msg) {
+  const kept = carillon.strikes.findLast((s) => s.seq === msg.seq);
+  if (kept) { kept.contact_s = msg.contact_s; kept.resting = msg.resting; }
+  if (sound && msg.resting) {
+    try { sound.end(msg, 0); } catch (err) { showError(`sound: ${err.message}`); }
+  }
+}
+
 function showRecording(rec) {
   carillon.recording = rec;
   const running = rec && rec.state === "recording";
@@ -567,6 +577,7 @@ conn = connect({
     $("status").textContent = `${m.role} in room ${m.room}`;
   },
   strike: onStrike,
+  strike_end: onStrikeEnd,
   strikes: (m) => { for (const s of m.strikes) { keep(s); showStrike(s); } },
   state: onFrame,
   health: (m) => health.health(m),

@@ -108,6 +108,7 @@ const link = connect({
     if (!page.review) dirty.trace = true;
   },
   strike(m) { liveStrike(m); },
+  strike_end(m) { liveStrikeEnd(m); },
   strikes(m) {
     for (const s of m.strikes) liveStrike(s);
     if (m.lost) note(`${m.lost} strike(s) were no longer held by the server`);
@@ -159,6 +160,15 @@ function liveStrike(m) {
   if (page.follow) follow(m.bell);
   flashBell(m.bell, m.velocity_m_s);
   dirty.velocity = dirty.timing = dirty.strikes = dirty.loops = true;
+}
+
+// A live strike's end: its row gets its contact and whether it rests.
+function liveStrikeEnd(m) {
+  const row = page.live?.strikes.findLast((s) => s.seq === m.seq);
+  if (!row) return;
+  row.contact_s = m.contact_s;
+  row.resting = m.resting;
+  dirty.strikes = true;
 }
 
 function note(text) {
@@ -366,8 +376,10 @@ function drawStrikes() {
     tr.dataset.seq = s.seq;
     tr.dataset.bell = s.bell;
     const offset = s.offset_s === null ? (s.rebound ? "rebound" : "–") : (s.offset_s * 1000).toFixed(1);
+    const ended = s.contact_s !== null && s.contact_s !== undefined;  // (its end to come)
     for (const text of [s.seq, s.bell, s.note, s.velocity_m_s.toFixed(3),
-      (s.contact_s * 1000).toFixed(2), s.resting ? "yes" : "no", offset]) {
+      ended ? (s.contact_s * 1000).toFixed(2) : "…", ended ? (s.resting ? "yes" : "no") : "…",
+      offset]) {
       const td = document.createElement("td");
       td.textContent = text;
       tr.append(td);

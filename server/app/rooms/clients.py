@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgspec
+
 from server.app import messages as M
 from server.app import wire
 from server.app.auth import Principal
@@ -41,6 +43,7 @@ class Clients:
         # the texts of the latest strikes, numbered self.seq - len + 1 … self.seq
         self.recent: collections.deque[str] = collections.deque(maxlen=M.RESYNC_KEPT)
         self.latest_state: bytes | None = None
+        self._open: dict[int, M.Strike] = {}  # engine seq → its live strike, until its end
         self.events_sent = 0  # to clients that have left, and of those as shared frames
         self.events_sent_raw = 0
 
@@ -66,15 +69,48 @@ class Clients:
 
     def strike(self, engine_msg: link.Strike | Mapping[str, Any], source: str) -> M.Strike:
         """Number a strike, fan it out (framed once, the same bytes for every client) and keep
-        its text for resync; the message sent."""
+        its text for resync; the message sent. One without its contact yet (a live impact)
+        waits for ``strike_end``."""
         self.seq += 1
         out = M.strike(self.room_id, self.seq, engine_msg, time.monotonic(), source)
         text = M.dumps(out)
         frame = wire.text_frame(text)
         self.recent.append(text)
+        if out.contact_s is None and out.engine_seq is not None:
+            self._open[out.engine_seq] = out
         for c in self.members:
             c.outbox.event(text, frame)
         return out
+
+    def strike_end(self, end: link.StrikeEnd) -> tuple[M.Strike, M.StrikeEnd] | None:
+        """The end of an engine strike sent at its impact: fanned out, and the strike held
+        for resync made whole. The whole strike and the end sent; None for an end of no open
+        strike (another engine run's)."""
+        out = self._open.pop(end.seq, None)
+        if out is None:
+            return None
+        whole = msgspec.structs.replace(out, contact_s=end.contact_s, resting=end.resting)
+        k = out.seq - (self.seq - len(self.recent) + 1)
+        if 0 <= k < len(self.recent):
+            self.recent[k] = M.dumps(whole)  # a resync hands it out whole
+        msg = M.StrikeEnd(
+            room=self.room_id,
+            seq=out.seq,
+            bell=out.bell,
+            t=end.t,
+            contact_s=end.contact_s,
+            resting=end.resting,
+            engine_seq=end.seq,
+        )
+        text = M.dumps(msg)
+        frame = wire.text_frame(text)
+        for c in self.members:
+            c.outbox.event(text, frame)
+        return whole, msg
+
+    def engine_restarted(self) -> None:
+        """A new engine run numbers its strikes from 1: the old run's open ones end no more."""
+        self._open.clear()
 
     def state(self, raw: bytes) -> None:
         self.latest_state = raw

@@ -37,6 +37,7 @@ class Recorder:
         self.room_id = room_id
         self.store = store
         self.current: dict[str, Any] | None = None
+        self._open: dict[int, int] = {}  # room seq of a strike awaiting its end → its recording
         self._engine = engine
         self._broadcast = broadcast
         self._publish = publish
@@ -95,8 +96,17 @@ class Recorder:
 
     # -- what goes in -----------------------------------------------------------------------------
     def strike(self, out: M.Strike) -> None:
+        """A strike, recorded at its impact; one whose end is still to come is completed by
+        ``strike_end``."""
         if self.current is not None and self.store is not None:
             self.store.add_strike(self.current["id"], out)  # type: ignore[arg-type]  # reads as one
+            if out.contact_s is None:
+                self._open[out.seq] = self.current["id"]
+
+    def strike_end(self, whole: M.Strike) -> None:
+        rec_id = self._open.pop(whole.seq, None)
+        if rec_id is not None and self.store is not None and whole.contact_s is not None:
+            self.store.end_strike(rec_id, whole.seq, whole.contact_s, bool(whole.resting))
 
     def state(self, frame: StateFrame) -> None:
         if self.current is not None and self.store is not None:

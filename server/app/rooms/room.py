@@ -19,7 +19,15 @@ from server.app.rooms.engine_link import EngineClock, EngineLink
 from server.app.rooms.profile import Profile
 from server.app.rooms.recording import Recorder
 from server.app.rooms.view import RoomView
-from server.link.protocol import EngineMessage, Health, Hello, Message, StateFrame, Strike
+from server.link.protocol import (
+    EngineMessage,
+    Health,
+    Hello,
+    Message,
+    StateFrame,
+    Strike,
+    StrikeEnd,
+)
 
 if TYPE_CHECKING:
     import collections
@@ -52,10 +60,12 @@ class Room:
         self.id = room_id
         self.instance = ""  # the Authority's instance of this name (RoomManager.create)
         self.fanout = Clients(room_id, outbox_events, outbox_bytes)
+        self._engine_run = ""  # the connected engine's hello name: a new one is a new run
         self.engine_link = EngineLink(
             room_id,
             LinkSink(
                 strike=self._on_strike,
+                strike_end=self._on_strike_end,
                 state=self._on_state,
                 message=self._on_message,
                 connected=self._on_connected,
@@ -139,6 +149,9 @@ class Room:
 
     # -- from the engine ------------------------------------------------------------------------
     def _on_connected(self, hello: Hello) -> None:
+        if hello.engine != self._engine_run:  # another run numbers its strikes from 1 again
+            self._engine_run = hello.engine
+            self.fanout.engine_restarted()
         self.engine_link.on_connected(hello)
         self.fanout.broadcast(M.EngineChanged(connected=True, sched=hello.get("sched")))
 
@@ -154,6 +167,11 @@ class Room:
         if source == "engine":
             self.recorder.strike(out)
         self.view.strike(out)
+
+    def _on_strike_end(self, msg: StrikeEnd, now: float) -> None:
+        done = self.fanout.strike_end(msg)
+        if done is not None:
+            self.recorder.strike_end(done[0])
 
     def _on_raw_state(self, raw: bytes, now: float) -> None:
         self.fanout.state(raw)
