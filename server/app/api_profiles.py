@@ -83,18 +83,23 @@ async def body_bytes(request: Request) -> bytes:
     what actually arrives (a chunked body has no Content-Length). A client that disconnects
     before its body has arrived is not an error of the server's: the route never runs (nothing
     is written) and the 400 goes nowhere, quietly."""
+    return await bounded_body(request, MAX_BODY_BYTES)
+
+
+async def bounded_body(request: Request, limit: int) -> bytes:
+    """``body_bytes`` with a limit of ``limit`` bytes (a MIDI file's route takes more)."""
     declared = request.headers.get("content-length")
     if declared is not None:
         if not _digits(declared):
             raise HTTPException(400, "Content-Length is not a number")
-        if int(declared) > MAX_BODY_BYTES:
-            raise HTTPException(413, f"the body is over {MAX_BODY_BYTES} bytes")
+        if int(declared) > limit:
+            raise HTTPException(413, f"the body is over {limit} bytes")
     chunks, size = [], 0
     try:
         async for chunk in request.stream():
             size += len(chunk)
-            if size > MAX_BODY_BYTES:
-                raise HTTPException(413, f"the body is over {MAX_BODY_BYTES} bytes")
+            if size > limit:
+                raise HTTPException(413, f"the body is over {limit} bytes")
             chunks.append(chunk)
     except ClientDisconnect:
         said = f" of the {declared} its Content-Length said" if declared is not None else ""

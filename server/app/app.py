@@ -23,6 +23,7 @@ from fastapi.staticfiles import StaticFiles
 import profiles
 import web
 from server.app import (
+    api_performances,
     api_profiles,
     api_recordings,
     api_rooms,
@@ -125,6 +126,7 @@ def create_app(settings: Settings) -> FastAPI:
     for router in (
         streams.router,
         api_rooms.router,
+        api_performances.router,
         api_profiles.router,
         api_recordings.router,
         api_sound.router,

@@ -325,6 +325,25 @@ class Select(link.Message, tag="select", kw_only=True):
     t: float | None
 
 
+class Performance(link.Message, tag="performance", kw_only=True):
+    """A piece played into the room (``POST /api/rooms/{room}/performances``): ``playing``
+    with its reference ``notes`` (each ``{t, bell}``, ``t`` the engine time its stroke starts),
+    then ``finished`` (its last stroke over) or ``stopped`` (``stopped_by``: a role, or
+    ``engine`` when the engine went away). ``start_t``: the engine time of its t = 0; ``t``:
+    of this event; ``played``: strokes started so far of ``strokes``."""
+
+    id: str
+    by: str
+    state: Literal["playing", "finished", "stopped"]
+    t: float | None
+    start_t: float
+    duration_s: float
+    strokes: int
+    played: int
+    notes: list[dict[str, Any]] | msgspec.UnsetType = msgspec.UNSET
+    stopped_by: str | msgspec.UnsetType = msgspec.UNSET
+
+
 class Error(link.Message, tag="error", kw_only=True):
     """A refused message (``in_reply_to``: its type, or None) or an engine's error."""
 
@@ -344,6 +363,7 @@ SERVER_MESSAGES: dict[str, tuple[type[link.Message], ...]] = {
     "recording": (Recording,),
     "profile_applied": (ProfileApplied,),
     "select": (Select,),
+    "performance": (Performance,),
     "pong": (Pong,),
     "error": (Error,),
 }

@@ -30,6 +30,7 @@ _COSTLY_ROUTES = (
     ("POST", re.compile(r"^/api/profiles/[^/]+/simulate/")),
     ("GET", re.compile(r"^/api/recordings/[^/]+/export\.wav$")),
     ("POST", re.compile(r"^/api/rooms/?$")),
+    ("POST", re.compile(r"^/api/rooms/[^/]+/performances$")),  # a MIDI file read and mapped
 )
 
 

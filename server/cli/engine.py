@@ -1,13 +1,16 @@
 """``carillon engine``: run one instrument's engine in this process.
 
     carillon engine --profile canberra [--device URL] [--device-bells 1,4,28,55]
-                    [--server ws://HOST:PORT/engine --token T] [--midi-file F] [--midi-in PORT]
+                    [--server ws://HOST:PORT/engine --token T] [--midi-file F [--transpose N]
+                    [--fold]] [--midi-in PORT]
                     [--performance F.json] [--seconds S] [--no-realtime] [--strikes]
 
 ``--device sim://NAME`` starts a simulated actuator in this process on that in-process link
 (``--finger F.json`` gives it a virtual finger script); ``serial://`` and ``udp://`` reach a real
 (or ``carillon device-sim``) device. Prints ``engine: ...`` and ``ready``, then with
-``--strikes`` one JSON line per strike, and on exit the loop's figures as one JSON line.
+``--strikes`` one JSON line per strike, and on exit the loop's figures as one JSON line. With
+``--midi-file`` a line first says how many of its notes fall outside the instrument, e.g.
+``engine: 8 of 16 notes outside canberra's range (C3 F3): dropped`` (``--fold``: folded).
 """
 
 from __future__ import annotations
@@ -43,6 +46,18 @@ def add_parser(sub: Any) -> None:
         help="link token (default: $CARILLON_LINK_TOKEN)",
     )
     p.add_argument("--midi-file", help="play a MIDI file into the engine")
+    p.add_argument(
+        "--transpose",
+        type=int,
+        default=0,
+        help="--midi-file: move every note by this many semitones (±48, default 0)",
+    )
+    p.add_argument(
+        "--fold",
+        action="store_true",
+        help="--midi-file: move notes outside the instrument's range by octaves into it "
+        "(else they are dropped)",
+    )
     p.add_argument(
         "--midi-in",
         help="a live MIDI input port ('' for the first; 'auto': the "
@@ -149,9 +164,7 @@ def run(args: argparse.Namespace) -> int:
             link.start()
         engine.warm_up()
         if args.midi_file:
-            from server.engine.midi_input import MidiFilePlayer
-
-            players.append(MidiFilePlayer(args.midi_file, engine))
+            players.append(_midi_file_player(args, engine, inst))
         if args.midi_in is not None:
             from server.engine.midi_input import MidiPortInput
 
@@ -189,6 +202,29 @@ def run(args: argparse.Namespace) -> int:
             flush=True,
         )
     return 0
+
+
+def _midi_file_player(args: argparse.Namespace, engine: Any, inst: profiles.Instrument) -> Any:
+    """The MIDI file's player, its keys moved by ``--transpose`` / ``--fold``; prints how many
+    of its notes fall outside the instrument (``server.music.score``)."""
+    from server.engine.midi_input import MidiFilePlayer
+    from server.music.score import MAX_TRANSPOSE, Clavier, notes_of, place
+    from server.tools.report import CommandError
+
+    if not -MAX_TRANSPOSE <= args.transpose <= MAX_TRANSPOSE:
+        raise CommandError(f"--transpose must be within ±{MAX_TRANSPOSE} semitones")
+    clavier = Clavier.of(inst)
+    try:
+        player = MidiFilePlayer(
+            args.midi_file,
+            engine,
+            lambda key: clavier.key_for(key, args.transpose, args.fold),
+        )
+    except ValueError as e:
+        raise CommandError(str(e)) from None
+    placement = place(notes_of(player.file), clavier, args.transpose, args.fold)
+    print(f"engine: {placement.outside_line(inst.id)}", flush=True)
+    return player
 
 
 def _start_sim(url: str, n_batons: int, finger_path: str | None) -> Any:

@@ -31,8 +31,9 @@ from dynamics import layout as L
 from dynamics.analysis import equilibrium, static_curve, tip_mass_kg
 from hw_bridge.messages import BatonLimits
 from hw_bridge.messages import Fault as DeviceFault
-from server.engine.inputs import HeldForces, Performance, Pulses
+from server.engine.inputs import LET_OFF_S, HeldForces, Performance, Pulses, ScriptedStroke
 from server.engine.rtloop import FixedRateLoop, Summary
+from server.link import protocol as link
 from server.link.protocol import (
     LINK_VERSION,
     STATE_FLAG_CONTACT,
@@ -56,6 +57,7 @@ from server.link.protocol import (
     decode_command,
     encode_state,
 )
+from server.music.score import MidiMapping as MidiMapping  # the engine's MIDI stroke, shared
 
 if TYPE_CHECKING:
     from hw_bridge.host import DeviceHost
@@ -73,36 +75,6 @@ class EngineConfig:
     inbox_per_tick: int = 64  # commands taken per tick, at most (a flood waits its turn)
     cue_pulse_n: float = 0.6  # the haptic tick a cue renders on the device's batons
     cue_pulse_s: float = 0.03
-
-
-@dataclass(frozen=True)
-class MidiMapping:
-    """How a MIDI note-on becomes a stroke: a half-sine press lasting ``press_s`` whose peak is
-    the bell's full-stroke holding force × (``min_factor`` + (``max_factor`` − ``min_factor``)
-    · (velocity / 127) ^ ``gamma``). The factors are chosen so that velocity 1 still sounds every
-    Canberra bell (its sounding threshold for a 0.2 s press is 1.9–2.1 × its holding force).
-    The press stops at the strike, as a carillonneur's stroke does (pressing on into the
-    clapper's kick-back would strike twice), and the hand follows the baton back up, as every
-    stroke's does (``server.engine.inputs.Pulses``: a light damped finger for 0.25 s that takes the
-    rebound, so that the clapper does not come back to the bell). With ``hold`` the key kept
-    down instead holds the baton at full stroke as a hand does, a stiff, well-damped finger that
-    pushes but never pulls (a held force would let the kick-back lift the baton and strike
-    again), until the note-off releases it; without it a note-off has nothing left to release.
-    Held so, the clapper rebounding onto the taut cable can touch the bell again, softly (a
-    fifth of the stroke's speed on Canberra's middle bells)."""
-
-    press_s: float = 0.2
-    hold: bool = False
-    hold_stiffness_n_m: float = 3.0e4
-    min_factor: float = 2.5
-    max_factor: float = 6.0
-    gamma: float = 1.0
-
-    def peak_n(self, velocity: int, hold_force_n: float) -> float:
-        v = min(max(velocity, 1), 127) / 127.0
-        return float(
-            hold_force_n * (self.min_factor + (self.max_factor - self.min_factor) * v**self.gamma)
-        )
 
 
 class Engine:
@@ -136,6 +108,8 @@ class Engine:
         self._gripped = [False] * self.n
         self.held = HeldForces(self.n)
         self.performance: Performance | None = None
+        self._performance_id: str | None = None  # a performance the server sent (``perform``)
+        self._performance_end_s = math.inf
         self.force = np.zeros(self.n)
         self.device = device
         self.device_columns = np.array(
@@ -270,7 +244,7 @@ class Engine:
         t = self.time_s
         self._drain()
         if self.performance is not None:
-            self.performance.due(t, self.pulses)
+            self._perform(t)
         if t >= self._metronome_next:
             self._cue(t)
             self._metronome_next += self._metronome_s
@@ -493,8 +467,62 @@ class Engine:
                 self._metronome_next = self.time_s
             else:
                 self._metronome_next = math.inf
+        elif isinstance(cmd, link.PerformCommand | link.StopPerformance):
+            self._performance_command(cmd)
         else:  # welcome, ack and error are the link client's, not commands
             raise LinkError(f"{cmd.type}: not a command for the engine")
+
+    # -- performances: a piece sent whole by the server, played on engine time ---------------
+    def _performance_command(self, cmd: link.PerformCommand | link.StopPerformance) -> None:
+        current = self._performance_id
+        if isinstance(cmd, link.StopPerformance):
+            if current is None or (cmd.id is not None and cmd.id != current):
+                raise ValueError(f"stop_performance: {cmd.id or 'no performance'} is not playing")
+            self._end_performance("stopped")
+            return
+        if current is not None:
+            raise ValueError(f"perform: performance {current} is playing; stop it first")
+        strokes = [ScriptedStroke(s.t, s.bell, s.peak_n, s.press_s) for s in cmd.strokes]
+        strokes.sort(key=lambda s: s.t_s)
+        start = self.time_s + cmd.lead_s
+        self.performance = Performance(strokes, self.column, start_s=start)
+        self._performance_id = cmd.id
+        # it has finished once its last stroke's press, and the strike it may bring, are over
+        self._performance_end_s = start + max(s.t_s + s.press_s for s in strokes) + LET_OFF_S
+        self._publish(self._performance_event("playing"))
+
+    def _perform(self, t: float) -> None:
+        """Start the performance's strokes due by ``t``; end it once its last is over."""
+        assert self.performance is not None
+        self.performance.due(t, self.pulses)
+        if self._performance_id is not None and t >= self._performance_end_s:
+            self._end_performance("finished")
+
+    def _performance_event(self, state: str) -> link.PerformanceEvent:
+        p = self.performance
+        assert p is not None and self._performance_id is not None
+        return link.PerformanceEvent(
+            id=self._performance_id,
+            state=state,  # type: ignore[arg-type]
+            t=self.time_s,
+            start_s=p.start_s,
+            strokes=len(p.strokes),
+            played=p.next,
+        )
+
+    def _end_performance(self, state: str) -> None:
+        """The performance ends; stopped, every baton is let go at once: strokes under way
+        end, following hands lift, held forces are released."""
+        event = self._performance_event(state)
+        self.performance = None
+        self._performance_id = None
+        if state == "stopped":
+            for col in range(self.n):
+                self.pulses.cancel(col)
+                self._let_go(col)
+                self._hold_keys[col] = False
+                self.held.release(col)
+        self._publish(event)
 
     def _cue(self, t: float) -> None:
         self._cue_until = t + self.config.cue_pulse_s

@@ -131,6 +131,15 @@ class Pulses:
             if self.fingers is not None:
                 self.fingers[L.U_FINGER_STIFFNESS, index] = 0.0
 
+    def cancel(self, index: int) -> None:
+        """Take the hand off bell ``index`` now: a stroke under way or held ends where it is,
+        a following hand lifts (a performance stopped)."""
+        self.lift(index)
+        self.start[index] = -1.0
+        self.hold[index] = 0.0
+        self.until_strike[index] = False
+        self._active[index] = False
+
     def busy(self) -> bool:
         """A stroke under way or held, or a finger following a baton up."""
         return bool(self._active.any() or self.hold.any() or self._following.any())

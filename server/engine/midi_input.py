@@ -7,10 +7,13 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
 import mido
+
+from server.music.score import read_midi
 
 
 class NoteSink(Protocol):
@@ -18,21 +21,21 @@ class NoteSink(Protocol):
     def note_off(self, key: int) -> None: ...
 
 
-def _deliver(sink: NoteSink, msg: Any) -> None:
+def _deliver(sink: NoteSink, msg: Any, key_map: Callable[[int], int | None] | None = None) -> None:
+    key = msg.note if key_map is None else key_map(msg.note)
+    if key is None:
+        return  # a note the clavier lacks, dropped (``server.music.score.place`` counts them)
     if msg.type == "note_on" and msg.velocity > 0:
-        sink.note_on(msg.note, msg.velocity)
+        sink.note_on(key, msg.velocity)
     elif msg.type in ("note_off", "note_on"):
-        sink.note_off(msg.note)
+        sink.note_off(key)
 
 
 def read_midi_file(path: str | Path) -> mido.MidiFile:
     """A MIDI file, or ValueError naming it and what mido could not read. mido's parser lets
     damaged bytes out as many types (IndexError for a meta message shorter than its kind,
     KeySignatureError for a key it cannot name, EOFError, KeyError …): all are the file's."""
-    try:
-        return mido.MidiFile(str(path))
-    except Exception as e:  # whatever the parser raised, the file is unreadable
-        raise ValueError(f"{path}: not a readable MIDI file: {e!r}") from None
+    return read_midi(path)
 
 
 def note_ons(path: str | Path) -> list[tuple[float, int, int]]:
@@ -48,11 +51,19 @@ def note_ons(path: str | Path) -> list[tuple[float, int, int]]:
 
 class MidiFilePlayer:
     """Plays a MIDI file into ``sink`` on its own thread, at the file's tempo, from ``start()``.
-    Times are kept against the monotonic clock (no drift from a sleep per message)."""
+    Times are kept against the monotonic clock (no drift from a sleep per message).
+    ``key_map`` moves each written key (transposed, folded: ``server.music.score``), None
+    dropping it."""
 
-    def __init__(self, path: str | Path, sink: NoteSink) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        sink: NoteSink,
+        key_map: Callable[[int], int | None] | None = None,
+    ) -> None:
         self.file = read_midi_file(path)
         self.sink = sink
+        self.key_map = key_map
         self.done = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._play, name="midi-file", daemon=True)
@@ -74,7 +85,7 @@ class MidiFilePlayer:
             if self._stop.wait(max(0.0, start + t - time.monotonic())):
                 break
             if msg.type in ("note_on", "note_off"):
-                _deliver(self.sink, msg)
+                _deliver(self.sink, msg, self.key_map)
                 self.sent += 1
         self.done.set()
 

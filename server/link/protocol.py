@@ -365,12 +365,73 @@ class Ping(Message, tag="ping", kw_only=True):
     id: int
 
 
+# performances: a piece played into the model on engine time (issue 16)
+
+MAX_PERFORMANCE_STROKES = 4000  # one ``perform`` command, well within MAX_TEXT_BYTES
+MAX_PERFORMANCE_S = 1800.0  # half an hour
+
+
+class PerformStroke(msgspec.Struct, array_like=True, frozen=True):
+    """One stroke of a performance, on the wire as ``[t, bell, peak_n, press_s]`` (4,000 of
+    them fit one message): at ``t`` s from the performance's start, bell ``bell`` gets a
+    half-sine press of ``peak_n`` (N) lasting ``press_s`` (s)."""
+
+    t: Annotated[float, msgspec.Meta(ge=0.0, le=MAX_PERFORMANCE_S)]
+    bell: BellNumber
+    peak_n: ForceN
+    press_s: Annotated[float, msgspec.Meta(ge=0.01, le=2.0)]
+
+
+class PerformCommand(Message, tag="perform", kw_only=True):
+    """Play ``strokes`` (in time order) through the model, from ``lead_s`` after the engine
+    takes the command; the engine answers ``PerformanceEvent`` (``playing``, with its start),
+    or ``Error`` (``command: "perform"``) if a performance plays already or a bell is not its."""
+
+    id: Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+    strokes: Annotated[
+        list[PerformStroke], msgspec.Meta(min_length=1, max_length=MAX_PERFORMANCE_STROKES)
+    ]
+    lead_s: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 0.2
+
+
+class StopPerformance(Message, tag="stop_performance", kw_only=True):
+    """Stop the performance now (``id``: that one only, if given): every stroke under way ends,
+    every following hand lifts, every held force is released."""
+
+    id: str | None = None
+
+
+class PerformanceEvent(Message, tag="performance", kw_only=True):
+    """A performance started (``playing``: ``start_s`` the engine time of its t = 0), ended
+    after its last stroke (``finished``) or was stopped (``stopped``); ``t`` the engine time of
+    the event, ``strokes`` its strokes, ``played`` those started so far."""
+
+    id: str
+    state: Literal["playing", "finished", "stopped"]
+    t: float
+    start_s: float
+    strokes: int
+    played: int
+
+
 FORCE_ACTIONS = ("press", "hold", "release", "drag")
 CUE_KINDS = ("tick", "metronome", "stop")
 
-EngineMessage = Hello | Strike | Health | Fault | CueEvent | Pong | ProfileApplied | Error
+EngineMessage = (
+    Hello | Strike | Health | Fault | CueEvent | Pong | ProfileApplied | Error | PerformanceEvent
+)
 Command = (
-    Welcome | Ack | ForceCommand | StrokeCommand | NoteCommand | CueCommand | Profile | Ping | Error
+    Welcome
+    | Ack
+    | ForceCommand
+    | StrokeCommand
+    | NoteCommand
+    | CueCommand
+    | Profile
+    | Ping
+    | Error
+    | PerformCommand
+    | StopPerformance
 )
 ENGINE_MESSAGES: tuple[type[Message], ...] = (
     Hello,
@@ -381,6 +442,7 @@ ENGINE_MESSAGES: tuple[type[Message], ...] = (
     Pong,
     ProfileApplied,
     Error,
+    PerformanceEvent,
 )
 COMMANDS: tuple[type[Message], ...] = (
     Welcome,
@@ -392,6 +454,8 @@ COMMANDS: tuple[type[Message], ...] = (
     Profile,
     Ping,
     Error,
+    PerformCommand,
+    StopPerformance,
 )
 _engine_decoder = msgspec.json.Decoder(EngineMessage)
 _command_decoder = msgspec.json.Decoder(Command)

@@ -16,6 +16,7 @@ from server.app.fanout import Outbox
 from server.app.link_server import LinkServer, LinkSink
 from server.app.rooms.clients import Client, Clients
 from server.app.rooms.engine_link import EngineClock, EngineLink
+from server.app.rooms.performance import Performances
 from server.app.rooms.profile import Profile
 from server.app.rooms.recording import Recorder
 from server.app.rooms.view import RoomView
@@ -72,6 +73,9 @@ class Room:
             room_id, recordings, self.engine_link, self.fanout.broadcast, self.publish_strike
         )
         self.view = RoomView(scene_factory)
+        self.performances = Performances(
+            room_id, self.engine_link, self.fanout.broadcast, self.engine_link.clock.now
+        )
 
     # -- what the rest of the server reads ------------------------------------------------------
     @property
@@ -145,6 +149,7 @@ class Room:
     def _on_disconnected(self) -> None:
         self.engine_link.on_disconnected()
         self.fanout.broadcast(M.EngineChanged(connected=False, sched=None))
+        self.performances.engine_gone()
 
     def _on_strike(self, msg: Strike, now: float) -> None:
         self.publish_strike(msg, "engine")
@@ -184,6 +189,10 @@ class Room:
             self.profile.engine_reply(msg)  # type: ignore[arg-type]
             if kind == "profile_applied":
                 self.fanout.broadcast(msg)
+            else:
+                self.performances.engine_reply(msg)  # type: ignore[arg-type]
+        elif kind == "performance":  # a piece started, finished or stopped (Performances)
+            self.performances.engine_event(msg)  # type: ignore[arg-type]
 
     def select(self, bell: int) -> None:
         """A bell clicked in the 3D view: every page of the room selects it."""
@@ -191,8 +200,9 @@ class Room:
 
     # -- clients --------------------------------------------------------------------------------
     def join(self, who: Principal, outbox: Outbox) -> Client:
-        """Add a client: its welcome first, then the current state."""
-        return self.fanout.join(
+        """Add a client: its welcome first, then the current state (and a performance that
+        plays, with its notes)."""
+        client = self.fanout.join(
             who,
             outbox,
             M.welcome(
@@ -206,6 +216,8 @@ class Room:
                 self.fanout.limits(),
             ),
         )
+        self.performances.joined(outbox)
+        return client
 
     def leave(self, client: Client) -> None:
         self.fanout.leave(client)
