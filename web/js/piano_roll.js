@@ -7,8 +7,14 @@
 //   roll.visible   // what the last draw showed: [{seq, bell, x, y}] in CSS pixels
 //
 // The roll's clock is whatever the caller uses for `atS` and `now` (the listener: local time at
-// which each strike is heard; a teacher could use engine time). A strike drawn but not played
+// which each strike is heard; the teacher: engine time). A strike drawn but not played
 // (history from a resync, or heard before the Listen button) is drawn hollow.
+//
+// A reference lane (a performance's notes, the teacher's page):
+//   roll.setReference([{ bell, atS }]);   // drawn as pale bars in each bell's row, behind
+//   roll.add({ ..., atS })                // a strike then carries `offsetMs` against the nearest
+//                                         // reference note of its bell (+ late), drawn beside it
+//   roll.visibleReference                 // [{bell, x, y}] of the last draw
 
 const SHARP_NAMES = ["C", "C#", "D", "D#", "E", "F", "F#", "G", "G#", "A", "A#", "B"];
 
@@ -35,6 +41,21 @@ export function velocityColour(v, [lo, hi] = VELOCITY_RANGE) {
   return `rgb(${c[0]}, ${c[1]}, ${c[2]})`;
 }
 
+// The reference note of `bell` nearest `atS` (s) among `reference` ([{bell, atS}]), within
+// `windowS`; its offset in ms (+: the strike came late), or null when there is none that near.
+export const REFERENCE_WINDOW_S = 1.0;
+export function nearestReference(reference, bell, atS, windowS = REFERENCE_WINDOW_S) {
+  let best = null;
+  for (const r of reference) {
+    if (r.bell !== bell) continue;
+    const d = atS - r.atS;
+    if (Math.abs(d) <= windowS && (best === null || Math.abs(d) < Math.abs(best.offsetS))) {
+      best = { atS: r.atS, offsetS: d };
+    }
+  }
+  return best && { atS: best.atS, offsetMs: best.offsetS * 1000 };
+}
+
 export class PianoRoll {
   // bells: [{bell, midi, note?}] (welcome.instrument.bells); spanS: seconds across the roll;
   // aheadS: seconds of future at the right of the "now" line (strikes waiting in the buffer);
@@ -57,6 +78,8 @@ export class PianoRoll {
     this.velocityRange = velocityRange;
     this.strikes = [];
     this.visible = [];
+    this.reference = [];
+    this.visibleReference = [];
     this.frame = null;
     this.setBells(bells);
   }
@@ -69,7 +92,19 @@ export class PianoRoll {
 
   add({ seq = null, bell, atS, velocity_m_s, played = true }) {
     if (!Number.isFinite(atS)) throw new RangeError(`PianoRoll.add: atS must be a finite number, got ${atS}`);
-    this.strikes.push({ seq, bell, atS, velocity: velocity_m_s, played });
+    const near = this.reference.length ? nearestReference(this.reference, bell, atS) : null;
+    const s = { seq, bell, atS, velocity: velocity_m_s, played, offsetMs: near ? near.offsetMs : null,
+      referenceS: near ? near.atS : null };
+    this.strikes.push(s);
+    return s;
+  }
+
+  // The reference lane: [{bell, atS}] (a performance's notes), in place of any before.
+  setReference(notes) {
+    for (const n of notes) {
+      if (!Number.isFinite(n.atS)) throw new RangeError(`PianoRoll.setReference: atS must be a finite number, got ${n.atS}`);
+    }
+    this.reference = [...notes].sort((a, b) => a.atS - b.atS);
   }
 
   clear() { this.strikes = []; }
@@ -147,6 +182,24 @@ export class PianoRoll {
     }
     const markH = Math.max(2, Math.min(12, rowH * 0.9));
     const markW = Math.max(3, (this.noteS / this.spanS) * plotW);
+    // the reference lane: pale bars the height of the row, behind what is played
+    this.visibleReference = [];
+    ctx.fillStyle = "rgba(232, 220, 196, 0.22)";
+    ctx.strokeStyle = "rgba(232, 220, 196, 0.7)";
+    for (const r of this.reference) {
+      const row = this.rowOf.get(r.bell);
+      if (row === undefined) continue;
+      const x = xOf(r.atS);
+      if (x + markW < left || x > W) continue;
+      const y = yOf(row);
+      const h = Math.max(markH + 2, Math.min(rowH, 16));
+      ctx.fillRect(x, y - h / 2, markW, h);
+      ctx.beginPath();
+      ctx.moveTo(Math.round(x) + 0.5, y - h / 2);
+      ctx.lineTo(Math.round(x) + 0.5, y + h / 2);
+      ctx.stroke();
+      this.visibleReference.push({ bell: r.bell, x, y });
+    }
     this.visible = [];
     for (const s of this.strikes) {
       const row = this.rowOf.get(s.bell);
@@ -164,7 +217,20 @@ export class PianoRoll {
         ctx.strokeRect(x + 0.75, y - markH / 2 + 0.75, markW - 1.5, markH - 1.5);
         ctx.lineWidth = 1;
       }
-      this.visible.push({ seq: s.seq, bell: s.bell, x: x + markW / 2, y, played: s.played });
+      if (s.offsetMs !== null) {  // the strike's timing against its reference note
+        const xr = xOf(s.referenceS);
+        ctx.strokeStyle = "#e8dcc4";
+        ctx.beginPath();
+        ctx.moveTo(xr, y);
+        ctx.lineTo(x, y);
+        ctx.stroke();
+        ctx.fillStyle = "#e8dcc4";
+        ctx.font = "9px system-ui, sans-serif";
+        ctx.textBaseline = "bottom";
+        ctx.fillText(`${s.offsetMs >= 0 ? "+" : ""}${Math.round(s.offsetMs)}`, x + markW + 2, y);
+      }
+      this.visible.push({ seq: s.seq, bell: s.bell, x: x + markW / 2, y, played: s.played,
+        offsetMs: s.offsetMs });
     }
   }
 

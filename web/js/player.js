@@ -6,6 +6,7 @@ import { BellSound } from "./bell_sound.js";
 import { Clavier, showKey } from "./clavier.js";
 import { api, connect, roomOf, token } from "./connection.js";
 import { HealthLights } from "./health.js";
+import { PerformancePanel } from "./performance_panel.js";
 import { velocityColour } from "./piano_roll.js";
 import { CLOSE_CODES, MAX_FORCE_N } from "./protocol.js";
 import { embedView } from "./view3d.js";
@@ -514,6 +515,13 @@ $("rec-button").addEventListener("click", () => {
   send({ type: "recording", action: "start", ...(title ? { title } : {}) });
 });
 
+// -- a MIDI file played into the room (performance_panel.js) --------------------------------------
+const performancePanel = new PerformancePanel({
+  file: $("perf-file"), transpose: $("perf-transpose"), fold: $("perf-fold"), play: $("perf-play"),
+  stop: $("perf-stop"), state: $("perf-state"), outside: $("perf-outside"), error: $("perf-error"),
+}, room, () => (instrument ? instrument.id : "the instrument"));
+carillon.performance = performancePanel;
+
 function travelIn(frame, bell) {
   return Math.min(1, Math.max(0, frame.baton[column.get(bell)]
     / (fullStroke.get(bell) || DEFAULT_FULL_STROKE_RAD)));
@@ -578,6 +586,7 @@ conn = connect({
     if (sound) sound.reload().catch((err) => showError(`sound: ${err.message}`));
   },
   select: (m) => { carillon.selected = m.bell; clavier.select(m.bell); },
+  performance: (m) => performancePanel.show(m),
   error: (m) => showError(m.message),
   cue: () => {},
   pong: () => {},

@@ -8,6 +8,7 @@ import {
   isRebound, loopOf, meanSd, tipArms,
 } from "./strokes.js";
 import { LoopChart, TimingChart, TraceChart, VelocityChart } from "./teacher_plots.js";
+import { PianoRoll } from "./piano_roll.js";
 import { embedView } from "./view3d.js";
 
 const TRACE_WINDOW_S = 5;   // the rolling trace shows this much
@@ -70,12 +71,18 @@ const traceChart = new TraceChart($("trace-chart"));
 const loopChart = new LoopChart($("loop-chart"), { strokes: LOOPS_SHOWN });
 const velocityChart = new VelocityChart($("velocity-chart"));
 const timingChart = new TimingChart($("timing-chart"));
+// the performance's reference lane and the strikes, on engine time (its notes ahead at the right)
+const ROLL_SPAN_S = 12;
+const ROLL_AHEAD_S = 4;
+const roll = new PianoRoll($("performance-roll"), { spanS: ROLL_SPAN_S, aheadS: ROLL_AHEAD_S });
+const performanceShown = { id: null, state: null, notes: 0, by: null, offsets: [] };
 
 async function loadInstrument(instrument) {
   const profile = await api(`/api/profiles/${encodeURIComponent(instrument.id)}`);
   const live = makeSource("live", instrument.bells, tipArms(profile));
   page.instrument = instrument;
   page.live = live;
+  roll.setBells(instrument.bells);
   page.selected = page.selected.filter((b) => live.index.has(b));
   if (!page.review) buildStrip(live.bells);
   markAll();
@@ -134,6 +141,7 @@ const link = connect({
   profile_applied(m) {
     if (m.instrument) loadInstrument(m.instrument).catch((e) => fail(`profile: ${e.message}`));
   },
+  performance(m) { showPerformance(m); },
   health(m) { page.health = m; showHealth(); },
   fault(m) {
     if (m.raised?.length) { page.lastFaultAt = performance.now(); page.lastFault = m.raised.join(", "); }
@@ -155,10 +163,46 @@ function liveStrike(m) {
   const live = page.live;
   if (!live) return;
   takeStrike(live, m, live.metronome.offset(m.t));
+  const drawn = roll.add({ seq: m.seq, bell: m.bell, atS: m.t, velocity_m_s: m.velocity_m_s });
+  if (drawn.offsetMs !== null && performanceShown.id !== null) {
+    performanceShown.offsets.push({ seq: m.seq, bell: m.bell, t: m.t, offset_ms: drawn.offsetMs });
+    showPerformanceTiming();
+  }
   if (page.review) return;  // kept for when the page is back to live
   if (page.follow) follow(m.bell);
   flashBell(m.bell, m.velocity_m_s);
   dirty.velocity = dirty.timing = dirty.strikes = dirty.loops = true;
+}
+
+// -- a performance (a MIDI file the performer plays into the room) -----------------------------
+function showPerformance(m) {
+  if (m.state === "playing") {
+    if (performanceShown.id !== m.id) performanceShown.offsets = [];
+    roll.setReference((m.notes ?? []).map((n) => ({ bell: n.bell, atS: n.t })));
+  }
+  Object.assign(performanceShown, { id: m.id, state: m.state, notes: m.strokes, by: m.by });
+  const what = `performance ${m.id}: ${m.strokes} note${m.strokes === 1 ? "" : "s"}, `
+    + `${m.duration_s.toFixed(1)} s, by the ${m.by}`;
+  $("performance-state").textContent = m.state === "playing" ? `${what}: playing`
+    : m.state === "finished" ? `${what}: finished`
+      : `${what}: stopped after ${m.played} note${m.played === 1 ? "" : "s"}`
+        + (m.stopped_by ? ` (by the ${m.stopped_by})` : "");
+  showPerformanceTiming();
+}
+
+function showPerformanceTiming() {
+  const ms = performanceShown.offsets.slice(-TIMED_SHOWN).map((o) => o.offset_ms);
+  const { n, mean, sd } = meanSd(ms);
+  $("performance-timing").textContent = performanceShown.id === null
+    ? "no performance: against its notes, once one plays"
+    : n ? `against the performance: ${n} note${n > 1 ? "s" : ""}, mean ${mean >= 0 ? "+" : ""}${mean.toFixed(1)} ms, `
+      + `SD ${sd === null ? "–" : sd.toFixed(1)} ms (+ late)`
+      : `against the performance: no note played near its notes yet`;
+}
+
+function drawRoll() {
+  const now = link.clock.engineNow();
+  if (now !== null && !page.review) roll.draw(now);
 }
 
 function note(text) {
@@ -389,6 +433,7 @@ function frame(now) {
     if (dirty.velocity) { dirty.velocity = false; drawVelocity(); }
     if (dirty.timing) { dirty.timing = false; drawTiming(); }
     if (dirty.strikes) { dirty.strikes = false; drawStrikes(); }
+    drawRoll();
   } catch (e) {
     fail(`drawing: ${e.message}`);
     throw e;
@@ -618,6 +663,12 @@ window.carillon = {
     const timed = src ? src.timings.filter((s) => src.kind !== "review" || s.t <= src.now + 1e-9) : [];
     return { ...meanSd(timed.slice(-TIMED_SHOWN).map((s) => s.offset_s * 1000)),
              offsets: timed.map((s) => ({ seq: s.seq, bell: s.bell, t: s.t, offset_ms: s.offset_s * 1000 })) };
+  },
+  get performance() {
+    const { n, mean, sd } = meanSd(performanceShown.offsets.map((o) => o.offset_ms));
+    return { ...performanceShown, offsets: performanceShown.offsets.slice(), n, mean, sd,
+             reference: roll.reference.length, drawn: roll.visible, drawnReference: roll.visibleReference,
+             text: $("performance-timing").textContent, stateText: $("performance-state").textContent };
   },
   get recording() { return page.recording; },
   get recordings() { return page.recordings; },
