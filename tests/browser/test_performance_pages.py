@@ -12,7 +12,7 @@ from typing import Any
 
 import httpx
 import pytest
-from playwright.sync_api import Browser, Page, expect
+from playwright.sync_api import Browser, FilePayload, Page, expect
 
 from server.tools.serve_process import ServeProcess
 from tests.browser.conftest import OpenPage, PageErrors, new_context
@@ -55,7 +55,7 @@ def teaching(open_page: OpenPage) -> Page:
 
 def choose(page: Page, body: bytes, name: str = "piece.mid") -> None:
     page.set_input_files(
-        "#perf-file", files=[{"name": name, "mimeType": "audio/midi", "buffer": body}]
+        "#perf-file", files=FilePayload(name=name, mimeType="audio/midi", buffer=body)
     )
 
 

@@ -7,6 +7,7 @@ notes outside Canberra. Waits are on messages, never sleeps."""
 
 from __future__ import annotations
 
+import io
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -202,9 +203,9 @@ def _no_notes() -> bytes:
     track.append(mido.MetaMessage("track_name", name="silence", time=0))
     track.append(mido.Message("program_change", program=14, time=10))
     track.append(mido.Message("note_on", note=60, velocity=0, time=10))  # an off, not a note
-    path_bytes = __import__("io").BytesIO()
-    mid.save(file=path_bytes)
-    return path_bytes.getvalue()
+    buf = io.BytesIO()
+    mid.save(file=buf)
+    return buf.getvalue()
 
 
 def test_refusals_name_what_is_wrong(site: Site) -> None:
