@@ -262,3 +262,38 @@ def test_without_its_engine_a_room_refuses_a_performance(tmp_path: Path) -> None
         r = httpx.post(url(s), content=midi_bytes([60], 0.1), headers=headers(s))
         assert r.status_code == 503, r.text
         assert r.json()["detail"] == "room 'main': the engine is not connected (it is starting)"
+
+
+def test_the_recording_keeps_its_strikes_and_its_notes(site: Site) -> None:
+    teacher = headers(site, "teacher", kind="application/json")
+    started = httpx.post(
+        f"{site.base_url}/api/rooms/main/recording",
+        json={"action": "start", "title": "quarters"},
+        headers=teacher,
+    )
+    assert started.status_code == 200, started.text
+    rec_id = started.json()["recording"]["id"]
+    listener = site.peer("listener")
+    try:
+        listener.wait_for("welcome")
+        r = post(site, midi_bytes([60, 64, 67], 0.3))
+        assert r.status_code == 201, r.text
+        ended(listener, r.json()["id"])
+        listener.round_trip()
+        heard = [s["seq"] for s in listener.of("strike") if s["t"] >= r.json()["start_t"]]
+    finally:
+        listener.close()
+    stopped = httpx.post(
+        f"{site.base_url}/api/rooms/main/recording", json={"action": "stop"}, headers=teacher
+    )
+    assert stopped.status_code == 200, stopped.text
+    base = f"{site.base_url}/api/recordings/{rec_id}"
+    strikes = httpx.get(f"{base}/strikes", headers=teacher).json()
+    assert [s["seq"] for s in strikes][-3:] == heard
+    assert [s["bell"] for s in strikes][-3:] == [5, 9, 12]  # C4 E4 G4
+    kept = [
+        i for i in httpx.get(f"{base}/inputs", headers=teacher).json() if i["kind"] == "performance"
+    ]
+    assert [i["msg"]["state"] for i in kept] == ["playing", "finished"]
+    assert [n["bell"] for n in kept[0]["msg"]["notes"]] == [5, 9, 12]
+    assert kept[0]["t"] == pytest.approx(kept[0]["msg"]["t"])

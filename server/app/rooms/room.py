@@ -20,6 +20,7 @@ from server.app.rooms.performance import Performances
 from server.app.rooms.profile import Profile
 from server.app.rooms.recording import Recorder
 from server.app.rooms.view import RoomView
+from server.link import protocol as link
 from server.link.protocol import EngineMessage, Health, Hello, Message, StateFrame, Strike
 
 if TYPE_CHECKING:
@@ -74,7 +75,7 @@ class Room:
         )
         self.view = RoomView(scene_factory)
         self.performances = Performances(
-            room_id, self.engine_link, self.fanout.broadcast, self.engine_link.clock.now
+            room_id, self.engine_link, self._performance_told, self.engine_link.clock.now
         )
 
     # -- what the rest of the server reads ------------------------------------------------------
@@ -193,6 +194,13 @@ class Room:
                 self.performances.engine_reply(msg)  # type: ignore[arg-type]
         elif kind == "performance":  # a piece started, finished or stopped (Performances)
             self.performances.engine_event(msg)  # type: ignore[arg-type]
+
+    def _performance_told(self, msg: link.Message) -> None:
+        """A performance started or ended: every client is told, and the recording keeps it
+        (an input of kind ``performance``, its reference notes with it)."""
+        self.fanout.broadcast(msg)
+        t = msg.get("t")
+        self.recorder.input(t if t is not None else self.clock.now() or 0.0, "performance", msg)
 
     def select(self, bell: int) -> None:
         """A bell clicked in the 3D view: every page of the room selects it."""
