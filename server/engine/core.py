@@ -476,8 +476,10 @@ class Engine:
     def _performance_command(self, cmd: link.PerformCommand | link.StopPerformance) -> None:
         current = self._performance_id
         if isinstance(cmd, link.StopPerformance):
-            if current is None or (cmd.id is not None and cmd.id != current):
-                raise ValueError(f"stop_performance: {cmd.id or 'no performance'} is not playing")
+            if current is None:
+                raise ValueError("stop_performance: no performance is playing")
+            if cmd.id is not None and cmd.id != current:
+                raise ValueError(f"stop_performance: {cmd.id} is not playing ({current} is)")
             self._end_performance("stopped")
             return
         if current is not None:

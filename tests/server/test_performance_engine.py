@@ -122,7 +122,7 @@ def test_a_second_performance_and_a_foreign_bell_are_refused(
     errors = [e for e in t.events if isinstance(e, Error)]
     assert [(e.command, e.message) for e in errors] == [
         ("perform", "perform: performance a is playing; stop it first"),
-        ("stop_performance", "stop_performance: b is not playing"),
+        ("stop_performance", "stop_performance: b is not playing (a is)"),
     ]
     t.engine.submit(StopPerformance(id="a"))
     t.engine.submit(
@@ -131,6 +131,13 @@ def test_a_second_performance_and_a_foreign_bell_are_refused(
     t.engine.tick()
     assert t.performance_events()[-1].state == "stopped"
     assert "lacks: [99]" in [e for e in t.events if isinstance(e, Error)][-1].message
+    t.engine.submit(StopPerformance())
+    t.engine.tick()
+    last = [e for e in t.events if isinstance(e, Error)][-1]
+    assert (last.command, last.message) == (
+        "stop_performance",
+        "stop_performance: no performance is playing",
+    )
 
 
 def test_the_largest_performance_fits_one_link_message() -> None:
