@@ -56,6 +56,8 @@ WRITERS = {
     ("POST", "/api/rooms/{room}/invites/revoke"): {"performer", "editor"},
     ("POST", "/api/rooms/{room}/profile"): {"editor"},
     ("POST", "/api/rooms/{room}/recording"): {"performer", "teacher"},
+    ("POST", "/api/rooms/{room}/performances"): {"performer", "editor"},
+    ("DELETE", "/api/rooms/{room}/performances"): {"performer", "editor"},
     ("PUT", "/api/profiles/{name}"): {"editor"},
     ("PATCH", "/api/profiles/{name}"): {"editor"},
     ("DELETE", "/api/profiles/{name}"): {"editor"},
