@@ -121,6 +121,15 @@ def test_stop_ends_it_at_once_and_lets_go_of_every_baton(site: Site) -> None:
         assert r.status_code == 201, r.text
         perf = r.json()["id"]
         teacher.wait_for("strike", lambda m: m["t"] > r.json()["start_t"] + 0.5)
+        # a page that joins while it plays is given it, notes and all, after its welcome
+        late = site.peer("listener")
+        try:
+            late.wait(lambda: len(late.messages) >= 2)
+            assert [m["type"] for m in late.messages[:2]] == ["welcome", "performance"]
+            joined = late.messages[1]
+            assert (joined["id"], joined["state"], len(joined["notes"])) == (perf, "playing", 60)
+        finally:
+            late.close()
         # a second one while it plays: 409, naming the one that plays
         again = post(site, long, role="editor")
         assert again.status_code == 409
