@@ -20,7 +20,6 @@ from server.app.rooms.performance import Performances
 from server.app.rooms.profile import Profile
 from server.app.rooms.recording import Recorder
 from server.app.rooms.view import RoomView
-from server.link import protocol as link
 from server.link.protocol import EngineMessage, Health, Hello, Message, StateFrame, Strike
 
 if TYPE_CHECKING:
@@ -195,7 +194,7 @@ class Room:
         elif kind == "performance":  # a piece started, finished or stopped (Performances)
             self.performances.engine_event(msg)  # type: ignore[arg-type]
 
-    def _performance_told(self, msg: link.Message) -> None:
+    def _performance_told(self, msg: Message) -> None:
         """A performance started or ended: every client is told, and the recording keeps it
         (an input of kind ``performance``, its reference notes with it)."""
         self.fanout.broadcast(msg)
