@@ -199,7 +199,9 @@ class Room:
         (an input of kind ``performance``, its reference notes with it)."""
         self.fanout.broadcast(msg)
         t = msg.get("t")
-        self.recorder.input(t if t is not None else self.clock.now() or 0.0, "performance", msg)
+        self.recorder.input(
+            t if t is not None else self.clock.now() or 0.0, "performance", dict(msg)
+        )
 
     def select(self, bell: int) -> None:
         """A bell clicked in the 3D view: every page of the room selects it."""
