@@ -174,6 +174,17 @@ function liveStrike(m) {
   dirty.velocity = dirty.timing = dirty.strikes = dirty.loops = true;
 }
 
+function note(text) {
+  page.errors.push(text);
+  $("page-error").textContent = text;
+}
+
+function fail(text) {
+  page.errors.push(text);
+  statusEl.textContent = text;
+  statusEl.classList.add("error-text");
+}
+
 // -- a performance (a MIDI file the performer plays into the room) -----------------------------
 function showPerformance(m) {
   if (m.state === "playing") {
@@ -203,17 +214,6 @@ function showPerformanceTiming() {
 function drawRoll() {
   const now = link.clock.engineNow();
   if (now !== null && !page.review) roll.draw(now);
-}
-
-function note(text) {
-  page.errors.push(text);
-  $("page-error").textContent = text;
-}
-
-function fail(text) {
-  page.errors.push(text);
-  statusEl.textContent = text;
-  statusEl.classList.add("error-text");
 }
 
 // -- the bell strip and selection ---------------------------------------------------------------
