@@ -428,15 +428,20 @@ class UdpChannel(Channel):
             self._sock.sendto(data, self.peer_address)
 
     def _recv(self, timeout_s: float) -> bytes:
-        ready, _, _ = select.select([self._sock], [], [], timeout_s)
-        if not ready:
+        if timeout_s > 0.0:  # (only looking: one non-blocking read, no select, each tick)
+            ready, _, _ = select.select([self._sock], [], [], timeout_s)
+            if not ready:
+                return b""
+        try:
+            if self._role == "host":
+                return self._sock.recv(_READ_SIZE, socket.MSG_DONTWAIT)
+            data, self.peer_address = self._sock.recvfrom(_READ_SIZE, socket.MSG_DONTWAIT)
+        except BlockingIOError:
             return b""
-        if self._role == "host":
-            try:
-                return self._sock.recv(_READ_SIZE)
-            except ConnectionRefusedError as exc:
+        except ConnectionRefusedError as exc:
+            if self._role == "host":
                 raise self._unreachable(exc) from exc
-        data, self.peer_address = self._sock.recvfrom(_READ_SIZE)
+            raise
         return data
 
     def _unreachable(self, exc: OSError) -> ChannelClosed:

@@ -165,23 +165,26 @@ def cobs_encode(data: bytes) -> bytes:
 def _cobs_decode(frame: bytes) -> bytes | None:
     """The inverse of ``cobs_encode``, or None if ``frame`` is not a COBS encoding."""
     n = len(frame)
-    if n == 0:
+    if n == 0 or 0 in frame:  # (no byte of an encoding is zero, its code bytes neither)
         return None
-    out = bytearray()
+    runs = []  # the zero-free runs, each followed by a zero but the last
+    run = b""
     i = 0
     while i < n:
         code = frame[i]
         end = i + code
-        if code == 0 or end > n:
+        if end > n:
             return None
         block = frame[i + 1 : end]
-        if 0 in block:
-            return None
-        out += block
+        if code == 0xFF:  # a full block: the run goes on into the next one
+            run += block
+        else:
+            runs.append(run + block if run else block)
+            run = b""
         i = end
-        if code != 0xFF and i < n:
-            out.append(0)
-    return bytes(out)
+    if run:  # (ended on a full block: no zero after it)
+        runs.append(run)
+    return b"\x00".join(runs)
 
 
 def cobs_decode(frame: bytes) -> bytes:

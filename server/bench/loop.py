@@ -8,7 +8,11 @@ and, for the loaded runs, a WebSocket load (a broadcast server and ``clients`` c
 loaded. Figures: the engine's tick lateness (p50/p99/p99.9/max, µs), missed ticks, and the
 latency (ms) from a force step at the device to the strike reaching the link's client: the
 strike's arrival time minus (the stroke's start on the device's clock + the time the model
-alone takes from that force to the strike). Everything is bounded in count and time.
+alone takes from that force to the strike); and from the impact (the engine's own time of it, on
+the machine's monotonic clock) to the strike at the client: the chain after the model, without
+the haptic loop's own differences of timing from the model driven by the force alone. Every
+stroke of the finger must sound exactly once (``every_stroke_once``). Everything is bounded in
+count and time.
 """
 
 from __future__ import annotations
@@ -106,6 +110,19 @@ def _read_until(proc: subprocess.Popen[str], word: str, timeout_s: float) -> lis
     raise RuntimeError(f"no '{word}' within {timeout_s} s")
 
 
+def _end(procs: list[subprocess.Popen[str]]) -> None:
+    """Stop the run's children (SIGTERM, then SIGKILL after 10 s) and reap them."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    for p in procs:
+        try:
+            p.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.communicate()
+
+
 def run_once(seconds: float, realtime: bool, clients: int) -> dict[str, Any]:
     """One run; returns its figures."""
     import profiles
@@ -195,17 +212,11 @@ def run_once(seconds: float, realtime: bool, clients: int) -> dict[str, Any]:
                     "its threads' stacks are on its stderr"
                 ) from None
         finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.terminate()
-            for p in procs:
-                try:
-                    p.communicate(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.communicate()
+            _end(procs)
         summary = next(json.loads(x) for x in out.splitlines() if x.startswith('{"type": "summ'))
         latencies, made = _match(server.strikes, strokes, origin, delay)
+        t0 = float(summary["monotonic_at_t0"])  # the engine's clock on this machine's
+        from_impact = np.array([(arrived - (t0 + s.t)) * 1e3 for s, arrived in server.strikes])
     return {
         "sched": summary["sched"],
         "load_clients": clients,
@@ -215,6 +226,8 @@ def run_once(seconds: float, realtime: bool, clients: int) -> dict[str, Any]:
         "strikes": len(server.strikes),
         "strokes": len(strokes),
         "strike_latency_ms": _pcts(latencies),
+        # the chain after the model: the clapper meets the bell → the strike at the client
+        "impact_latency_ms": _pcts(from_impact),
         # every stroke of the finger sounds exactly once, or the run fails
         "strokes_sounded_once": made.count(1),
         "strokes_silent": made.count(0),
@@ -316,14 +329,7 @@ def idle_cpu(seconds: float) -> dict[str, Any]:
                 else:
                     out[name] = pct[0]
             finally:
-                for p in procs:
-                    p.terminate()
-                for p in procs:
-                    try:
-                        p.communicate(timeout=10)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
-                        p.communicate()
+                _end(procs)
     return out
 
 
@@ -343,6 +349,7 @@ def bench_loop(seconds: float = 10.0, clients: int = 200) -> dict[str, Any]:
         "lateness_us": main["lateness_us"],
         "missed_ticks": main["missed_ticks"],
         "strike_latency_ms": {k: main["strike_latency_ms"][k] for k in ("p50", "p99")},
+        "impact_latency_ms": {k: main["impact_latency_ms"][k] for k in ("p50", "p99")},
         "sched": main["sched"],
         "seconds": seconds,
         "runs": runs,

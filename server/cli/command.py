@@ -436,6 +436,7 @@ def run_bench_loop(args: argparse.Namespace) -> int:
     rows = []
     for r in result["runs"]:
         late, lat, step = r["lateness_us"], r["strike_latency_ms"], r["step_us"]
+        impact = r["impact_latency_ms"]
         rows.append(
             (
                 r["sched"],
@@ -449,6 +450,8 @@ def run_bench_loop(args: argparse.Namespace) -> int:
                 f"{step['p99']:.0f}",
                 f"{lat['p50']:.2f}",
                 f"{lat['p99']:.2f}",
+                f"{impact['p50']:.2f}",
+                f"{impact['p99']:.2f}",
                 f"{r['strikes']}/{r['strokes']}",
                 f"{r['strokes_sounded_once']}/{r['strokes']}",
             )
@@ -464,7 +467,7 @@ def run_bench_loop(args: argparse.Namespace) -> int:
             f"{late['p999']:.1f}",
             f"{late['max']:.0f}",
             str(bare["missed_ticks"]),
-            *("-",) * 6,
+            *("-",) * 8,
         )
     )
     print(
@@ -484,6 +487,8 @@ def run_bench_loop(args: argparse.Namespace) -> int:
                 "step p50 µs",
                 "p99",
                 "strike ms p50",
+                "p99",
+                "impact ms p50",
                 "p99",
                 "strikes",
                 "once",

@@ -198,7 +198,15 @@ def run(args: argparse.Namespace) -> int:
             sim.stop()
     with out_lock:
         print(
-            json.dumps({"type": "summary", **summary.as_dict(), "strikes": engine.strike_seq}),
+            json.dumps(
+                {
+                    "type": "summary",
+                    **summary.as_dict(),
+                    "strikes": engine.strike_seq,
+                    # CLOCK_MONOTONIC (s) at engine time 0: one machine's processes share it
+                    "monotonic_at_t0": engine.wall_start,
+                }
+            ),
             flush=True,
         )
     return 0

@@ -26,6 +26,9 @@ def test_bench_loop_json_shape(capsys: pytest.CaptureFixture[str]) -> None:
     for run in doc["runs"]:
         assert run["strokes"] >= 3 and run["strikes"] >= 0
         assert set(run["strike_latency_ms"]) >= {"p50", "p99"}
+        # from the impact (the engine's time of it) to the client: after it, and not long
+        assert run["impact_latency_ms"]["n"] == run["strikes"]
+        assert run["strikes"] == 0 or 0.0 < run["impact_latency_ms"]["p50"] < 1000.0
         assert (
             run["strokes_sounded_once"] + run["strokes_silent"] + run["strokes_doubled"]
             == (run["strokes"])
