@@ -290,6 +290,7 @@ def test_the_recording_keeps_its_strikes_and_its_notes(site: Site) -> None:
         ended(listener, r.json()["id"])
         listener.round_trip()
         heard = [s["seq"] for s in listener.of("strike") if s["t"] >= r.json()["start_t"]]
+        ends = {e["seq"]: e for e in listener.of("strike_end") if e["seq"] in heard}
     finally:
         listener.close()
     stopped = httpx.post(
@@ -300,6 +301,11 @@ def test_the_recording_keeps_its_strikes_and_its_notes(site: Site) -> None:
     strikes = httpx.get(f"{base}/strikes", headers=teacher).json()
     assert [s["seq"] for s in strikes][-3:] == heard
     assert [s["bell"] for s in strikes][-3:] == [5, 9, 12]  # C4 E4 G4
+    # recorded at the impact, made whole by the end that followed each (what the exports use)
+    assert sorted(ends) == heard
+    for s in strikes[-3:]:
+        assert s["contact_s"] == ends[s["seq"]]["contact_s"] > 0.0
+        assert s["resting"] == ends[s["seq"]]["resting"]
     kept = [
         i for i in httpx.get(f"{base}/inputs", headers=teacher).json() if i["kind"] == "performance"
     ]

@@ -15,6 +15,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -457,3 +458,27 @@ def test_a_bell_a_frame_lacks_is_null_not_a_failure() -> None:
 
     nan = float("nan")
     assert _nulls(np.array([[0.1, nan]], dtype=np.float32)) == [[pytest.approx(0.1), None]]
+
+
+def test_a_strike_recorded_at_its_impact_is_completed_by_its_end(store: RecordingStore) -> None:
+    """Live strikes come at their impact, their contact to come: recorded then (in the order
+    of the impacts), each completed by its end, an end that comes just after the stop too."""
+    rid = store.start("hall", "canberra", PROFILE, "performer", t0=10.0)
+    impacts = [msgspec.structs.replace(strike(k), contact_s=None, resting=None) for k in (1, 2, 3)]
+    for s in impacts:
+        store.add_strike(rid, s)
+    store.end_strike(rid, 2, 0.0012, False)  # the second left the bell first
+    store.end_strike(rid, 1, 0.02, True)  # the first rests on it
+    store.stop(rid, t=11.0)
+    store.end_strike(rid, 3, 0.0009, False)  # its end after the stop
+    store.flush()
+    got = store.strikes(rid)
+    assert [s.seq for s in got] == [1, 2, 3]
+    assert [(s.contact_s, s.resting) for s in got] == [
+        (0.02, True),
+        (0.0012, False),
+        (0.0009, False),
+    ]
+    store.end_strike(rid, 9, 0.001, False)  # of no strike recorded: nothing changes
+    store.flush()
+    assert store.strikes(rid) == got
