@@ -275,6 +275,28 @@ def first_impacts(
     With ``after_s`` the press is a repeated note: a previous press of the same length and
     ``previous_n`` peak (N) starts at 0 and this one ``after_s`` s later; only strikes from
     then on count."""
+    return _first_strikes(params, index, peak_n, press_s, dt_s, settle_s, after_s, previous_n)[0]
+
+
+def first_strike_times(
+    params: np.ndarray, index: int, peak_n: np.ndarray, press_s: np.ndarray | float
+) -> np.ndarray:
+    """Time (s) from the start of each press, from rest, to its first strike's impact (NaN if
+    none): how far ahead of its note a stroke must start to sound on it."""
+    return _first_strikes(params, index, peak_n, press_s)[1]
+
+
+def _first_strikes(
+    params: np.ndarray,
+    index: int,
+    peak_n: np.ndarray,
+    press_s: np.ndarray | float,
+    dt_s: float = REALTIME_STEP_S,
+    settle_s: float = 0.4,
+    after_s: float | None = None,
+    previous_n: np.ndarray | float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``first_impacts``'s velocities, and the strikes' times from the press's start (NaN)."""
     p = _column(params, index)
     peak = np.asarray(peak_n, dtype=np.float64).ravel()
     press = np.broadcast_to(np.asarray(press_s, dtype=np.float64), peak.shape).copy()
@@ -284,6 +306,7 @@ def first_impacts(
     previous = np.broadcast_to(np.asarray(previous_n, dtype=np.float64), peak.shape)
     action = at_rest(p, dt_s=dt_s, columns=peak.size)
     velocity = np.zeros(peak.size)
+    times = np.full(peak.size, np.nan)
     struck = np.zeros(peak.size, dtype=bool)
     end = start + float(press.max()) + settle_s
     t = 0.0
@@ -297,8 +320,9 @@ def first_impacts(
             if not struck[s.index] and s.time_s >= start:
                 struck[s.index] = True
                 velocity[s.index] = s.impact_velocity_m_s
+                times[s.index] = s.time_s - start
         t += TICK_S
-    return velocity
+    return velocity, times
 
 
 def sounding_thresholds(

@@ -4,17 +4,23 @@
 moved by ``transpose`` semitones and with ``fold`` by octaves onto the clavier, becomes a stroke
 of the bell that key plays (``server.music.score``: the engine's own MIDI mapping), and the
 whole piece goes to the room's engine as one command; the answer says what falls outside the
-instrument. ``GET`` (any role): what plays, and where it is. ``DELETE`` (performer, editor):
-stop it at once, every baton let go. ``docs/api.md`` has the answers and the refusals.
+instrument. With ``on_time`` (the default) each stroke starts ahead of its note by the model's
+own press-to-strike time, so that the bells sound on the file's rhythm (a bass bell's press
+takes four times a treble bell's). ``GET`` (any role): what plays, and where it is.
+``DELETE`` (performer, editor): stop it at once, every baton let go. ``docs/api.md`` has the
+answers and the refusals.
 """
 
 from __future__ import annotations
 
 import asyncio
+from collections.abc import Callable
 from typing import Annotated, Any
 
+import numpy as np
 from fastapi import APIRouter, HTTPException, Query, Request
 
+from dynamics.analysis import first_strike_times
 from server.app.api_profiles import bounded_body
 from server.app.auth import Principal, require
 from server.app.rooms import Room, RoomManager
@@ -25,11 +31,13 @@ from server.music.score import (
     Clavier,
     MidiMapping,
     Placement,
+    Stroke,
     notes_of,
     place,
     read_midi,
     strokes,
 )
+from server.music.score import on_time as on_time_strokes
 
 router = APIRouter(prefix="/api/rooms", tags=["performances"])
 
@@ -76,6 +84,23 @@ def _placed(body: bytes, clavier: Clavier, transpose: int, fold: bool) -> Placem
     return place(notes, clavier, transpose, fold)
 
 
+def _on_time(
+    played: list[Stroke], params: np.ndarray, column_of: Callable[[int], int]
+) -> list[Stroke]:
+    """The strokes started ahead of their notes by the model's own time from a press to its
+    strike (each bell's distinct presses simulated at once, from rest: at most one column per
+    velocity a bell is played at), so that the bells sound on the file's rhythm."""
+    leads: dict[tuple[int, float, float], float] = {}
+    by_bell: dict[tuple[int, float], set[float]] = {}
+    for s in played:
+        by_bell.setdefault((s.bell, s.press_s), set()).add(s.peak_n)
+    for (bell, press), peaks in by_bell.items():
+        ordered = sorted(peaks)
+        times = first_strike_times(params, column_of(bell), np.array(ordered), press)
+        leads.update({(bell, press, p): float(t) for p, t in zip(ordered, times, strict=True)})
+    return on_time_strokes(played, lambda s: leads[(s.bell, s.press_s, s.peak_n)])
+
+
 @router.post("/{room}/performances", status_code=201, openapi_extra=MIDI_BODY)
 async def start_performance(
     room: str,
@@ -83,6 +108,7 @@ async def start_performance(
     who: Player,
     transpose: Annotated[int, Query(ge=-MAX_TRANSPOSE, le=MAX_TRANSPOSE)] = 0,
     fold: bool = False,
+    on_time: bool = True,
 ) -> dict[str, Any]:
     """Play a MIDI file into the room's engine, through the model."""
     found = _room(request, room)
@@ -113,8 +139,12 @@ async def start_performance(
     if any(p.bell not in hold for p in placement.played):
         raise HTTPException(503, f"room {room!r} is starting (its bells' forces are not ready)")
     mapping = MidiMapping()  # the engine's own, as its MIDI notes are played
+    played = strokes(placement, hold, mapping)
+    if on_time:
+        params = instrument.params()
+        played = await asyncio.to_thread(_on_time, played, params, instrument.bell_index)
     try:
-        started, event = await found.performances.start(who.role, strokes(placement, hold, mapping))
+        started, event = await found.performances.start(who.role, played)
     except PerformanceRefused as e:
         raise HTTPException(e.status, str(e)) from None
     answer: dict[str, Any] = jsonable(
@@ -130,6 +160,7 @@ async def start_performance(
             "start_t": event["start_s"],
             "transpose": transpose,
             "fold": fold,
+            "on_time": on_time,
             "outside": placement.outside_report(),
         }
     )

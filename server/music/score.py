@@ -11,7 +11,7 @@ Times in s from the file's start (its tempo map applied), forces in N at the bat
 from __future__ import annotations
 
 import io
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -217,12 +217,34 @@ def place(
 @dataclass(frozen=True)
 class Stroke:
     """A stroke of a performance: at ``t_s`` (s from its start), bell ``bell``, a half-sine
-    press of ``peak_n`` (N) lasting ``press_s`` (s)."""
+    press of ``peak_n`` (N) lasting ``press_s`` (s); ``sounds_s``: when its bell is to sound
+    (its note's time, on the same clock), where known (``on_time``)."""
 
     t_s: float
     bell: int
     peak_n: float
     press_s: float
+    sounds_s: float | None = None
+
+    @property
+    def note_s(self) -> float:
+        """When it is meant to be heard: ``sounds_s``, or else its start."""
+        return self.t_s if self.sounds_s is None else self.sounds_s
+
+
+def on_time(strokes: list[Stroke], lead_s: Callable[[Stroke], float]) -> list[Stroke]:
+    """The strokes started ahead of their notes so that each bell sounds on its note: a bass
+    bell's heavy action takes 0.2 s from the start of a press to its strike, a treble bell's
+    0.05 s, and a piece played at the notes' times would drag in the bass. ``lead_s`` is that
+    time for a stroke (the model's, from rest; NaN or 0 leaves it at its note). All move later
+    together, by the longest lead, so that none starts before 0."""
+    leads = [lead_s(s) for s in strokes]
+    leads = [x if x == x and x > 0.0 else 0.0 for x in leads]  # (NaN: it did not strike)
+    shift = max(leads, default=0.0)
+    return [
+        Stroke(s.t_s + shift - lead, s.bell, s.peak_n, s.press_s, sounds_s=s.t_s + shift)
+        for s, lead in zip(strokes, leads, strict=True)
+    ]
 
 
 def strokes(

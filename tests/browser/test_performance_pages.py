@@ -96,11 +96,13 @@ def test_the_teacher_sees_the_performances_notes_and_the_timing_of_what_sounds(
     shown = performance(teacher)
     assert shown["state"] == "finished" and shown["notes"] == 8
     assert {o["bell"] for o in shown["offsets"]} == {1, 2}  # G3 and A3
-    # the engine's own strokes sound late by the model's press-to-strike time, never early
-    assert all(0.0 < o["offset_ms"] < 400.0 for o in shown["offsets"]), shown["offsets"]
-    assert 0.0 < shown["mean"] < 400.0
+    # on time: each stroke began its press-to-strike time (the model's, from rest) ahead of
+    # its note; a bass bell struck again while it still moves sounds some 20 ms sooner
+    assert all(abs(o["offset_ms"]) < 40.0 for o in shown["offsets"]), shown["offsets"]
+    assert abs(shown["mean"]) < 40.0
+    sign = "+" if shown["mean"] >= 0 else ""
     expect(teacher.locator("#performance-timing")).to_contain_text(
-        f"against the performance: {shown['n']} notes, mean +"
+        f"against the performance: {shown['n']} notes, mean {sign}{shown['mean']:.1f} ms"
     )
     assert nothing_plays(served)
 

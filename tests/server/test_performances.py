@@ -62,9 +62,25 @@ def ended(peer: Peer, perf_id: str) -> dict[str, Any]:
     )
 
 
+def still(peer: Peer) -> None:
+    """Until the room's engine has rested through most of a health period: every bell asleep,
+    nothing pressed."""
+
+    def rested() -> bool:
+        ticks = [h["loop"]["rested_ticks"] for h in peer.of("health")]
+        return any(b - a >= 400 for a, b in zip(ticks, ticks[1:], strict=False))
+
+    assert peer.wait(rested, 30.0)
+
+
+@pytest.mark.parametrize("on_time", [True, False])
 def test_a_file_is_played_to_a_listener_note_for_note_on_time(
-    site: Site, canberra: profiles.Instrument
+    site: Site, canberra: profiles.Instrument, on_time: bool
 ) -> None:
+    """Every note a strike, in order. On time (the default), each stroke starts ahead of its
+    note by the model's press-to-strike time, so the bells sound on the notes (all later by
+    the longest such lead); with ``on_time=false`` each stroke starts at its note and sounds
+    that long after it."""
     bells = [28, 55, 4, 40, 12, 50]  # each from rest
     keys = {k["bell"]: k["key_midi"] for k in profiles.keyboard(canberra)}
     velocities = [1, 127, 64, 90, 30, 110]
@@ -73,21 +89,34 @@ def test_a_file_is_played_to_a_listener_note_for_note_on_time(
     try:
         listener.wait_for("welcome")
         teacher.wait_for("welcome")
-        r = post(site, body)
+        still(teacher)  # (the other case's bells at rest again: each stroke from rest)
+        r = post(site, body, on_time=str(on_time).lower())
         assert r.status_code == 201, r.text
         answer = r.json()
         assert answer["notes"] == 6 and answer["file_notes"] == 6
         assert answer["bells"] == sorted(bells)
         assert answer["outside"] == {"count": 0, "dropped": [], "folded": []}
         assert (answer["transpose"], answer["fold"], answer["by"]) == (0, False, "performer")
-        assert answer["duration_s"] == pytest.approx(0.1 + 5 * 0.3 + 0.2)
+        assert answer["on_time"] is on_time
+        expected = strokes(
+            place(notes_of(read_midi(body)), Clavier.of(canberra)),
+            {b["bell"]: b["hold_force_n"] for b in teacher.of("welcome")[0]["instrument"]["bells"]},
+            MidiMapping(),
+        )
+        model = [press_to_strike_s(canberra, s.bell, s.peak_n, s.press_s) for s in expected]
+        shift = max(model) if on_time else 0.0
+        notes = [shift + 0.1 + 0.3 * i for i in range(6)]
+        if on_time:
+            assert answer["duration_s"] >= notes[-1]
+        else:
+            assert answer["duration_s"] == pytest.approx(0.1 + 5 * 0.3 + 0.2)
         start = answer["start_t"]
-        # the teacher is given the reference notes, on engine time
+        # the teacher is given the reference notes (when each is to sound), on engine time
         shown = teacher.wait_for("performance", lambda m: m["state"] == "playing")
         assert shown["id"] == answer["id"] and shown["start_t"] == start
         assert [n["bell"] for n in shown["notes"]] == bells
         assert [n["t"] for n in shown["notes"]] == pytest.approx(
-            [start + 0.1 + 0.3 * i for i in range(6)], abs=1e-6
+            [start + t for t in notes], abs=2 * TICK_S
         )
         status = httpx.get(url(site), headers=headers(site, "listener")).json()
         assert status["id"] == answer["id"] and status["state"] == "playing"
@@ -97,15 +126,11 @@ def test_a_file_is_played_to_a_listener_note_for_note_on_time(
         listener.round_trip()
         heard = [s for s in listener.of("strike") if s["t"] >= start]
         assert [s["bell"] for s in heard] == bells  # every note a strike, in order, no more
-        expected = strokes(
-            place(notes_of(read_midi(body)), Clavier.of(canberra)),
-            {b["bell"]: b["hold_force_n"] for b in teacher.of("welcome")[0]["instrument"]["bells"]},
-            MidiMapping(),
-        )
-        for strike, stroke in zip(heard, expected, strict=True):
-            due = start + stroke.t_s
-            model = press_to_strike_s(canberra, stroke.bell, stroke.peak_n, stroke.press_s)
-            assert abs(strike["t"] - (due + model)) <= TICK_S, (stroke, strike["t"], due + model)
+        for strike, note, lead in zip(heard, notes, model, strict=True):
+            # on time: on its note; else its press time after it. To within two ticks: a
+            # stroke due between two ticks begins at the next, its half sine sampled there
+            due = start + note + (0.0 if on_time else lead)
+            assert abs(strike["t"] - due) <= 2 * TICK_S, (strike["t"], due)
         assert httpx.get(url(site), headers=headers(site, "listener")).json() is None
     finally:
         listener.close()

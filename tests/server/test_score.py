@@ -174,3 +174,18 @@ def test_the_engine_command_prints_the_count_and_plays_the_rest(tmp_path: Path) 
     run = _engine("--midi-file", str(path), "--transpose", "-60", "--seconds", "1")
     assert run.returncode == 2
     assert "--transpose must be within ±48 semitones" in run.stderr
+
+
+def test_on_time_starts_each_stroke_ahead_of_its_note_by_its_lead() -> None:
+    from server.music.score import Stroke, on_time
+
+    played = [Stroke(0.0, 1, 60.0, 0.2), Stroke(0.5, 55, 3.0, 0.2), Stroke(1.0, 9, 20.0, 0.2)]
+    leads = {1: 0.21, 55: 0.05, 9: float("nan")}  # (bell 9's press did not strike: at its note)
+    out = on_time(played, lambda s: leads[s.bell])
+    assert [s.sounds_s for s in out] == pytest.approx([0.21, 0.71, 1.21])  # all 0.21 s later
+    assert [s.t_s for s in out] == pytest.approx([0.0, 0.66, 1.21])  # each its lead ahead
+    assert [s.note_s for s in out] == [s.sounds_s for s in out]
+    assert [(s.bell, s.peak_n, s.press_s) for s in out] == [
+        (s.bell, s.peak_n, s.press_s) for s in played
+    ]
+    assert on_time([], lambda s: 1.0) == []

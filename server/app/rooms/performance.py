@@ -58,9 +58,10 @@ class Playing:
         )
 
     def notes(self) -> list[dict[str, Any]]:
-        """The reference notes: each stroke's bell and the engine time it starts."""
+        """The reference notes: each stroke's bell and the engine time it is to sound (its
+        note's; its start where that is not known)."""
         start = self.start_t or 0.0
-        return [{"t": start + s.t_s, "bell": s.bell} for s in self.strokes]
+        return [{"t": start + s.note_s, "bell": s.bell} for s in self.strokes]
 
 
 class Performances:
@@ -95,7 +96,7 @@ class Performances:
             raise PerformanceRefused(
                 f"room {self.room_id!r}: the engine is not connected (it is starting)", 503
             )
-        duration = max(s.t_s + s.press_s for s in strokes)
+        duration = max(max(s.t_s + s.press_s, s.note_s) for s in strokes)
         playing = Playing(secrets.token_urlsafe(8), by, strokes, duration)
         self.current = playing
         command = link.PerformCommand(
