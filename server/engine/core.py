@@ -147,6 +147,7 @@ class Engine:
         self._still = False  # the last frame sent shows the idle action: no more until it moves
         self._frame_tick = -1  # the tick that sent the last state frame
         self._rest_ticks = 0  # the ticks the loop was told it may rest through
+        self._wake_frame = False  # an input woke a still engine: a frame before it acts
         self._tick_from = 0  # the tick count before the loop's latest call
         self._warm = False
         self._rest()
@@ -272,6 +273,9 @@ class Engine:
         """One control tick: inputs, model, strikes, device, state, health."""
         cfg = self.config
         t = self.time_s
+        if self._wake_frame:
+            self._wake_frame = False
+            self._publish_state()
         self._drain()
         if self.performance is not None:
             self._perform(t)
@@ -431,19 +435,27 @@ class Engine:
         """Queue a server command (thread-safe): a link message (``ForceCommand`` ...) or its
         dict, validated when it is taken; it takes effect at the next tick."""
         self.inbox.put(msg)
-        self._still = False  # an input: frames at the full rate from the next tick
+        self._wake_input()
         self.wake.set()
 
     def note_on(self, key: int, velocity: int) -> None:
         """A MIDI note-on (thread-safe): the key is the written key of the clavier."""
         self.inbox.put(("note_on", key, velocity))
-        self._still = False  # an input: frames at the full rate from the next tick
+        self._wake_input()
         self.wake.set()
 
     def note_off(self, key: int) -> None:
         self.inbox.put(("note_off", key, 0))
-        self._still = False  # an input: frames at the full rate from the next tick
+        self._wake_input()
         self.wake.set()
+
+    def _wake_input(self) -> None:
+        """An input for a still engine: the next tick first sends a frame of the action at
+        rest as the input finds it (pages draw a stroke from where it began, not from the
+        still frame of up to 0.5 s before), then frames at the full rate again."""
+        if self._still:
+            self._wake_frame = True
+        self._still = False
 
     def _drain(self) -> None:
         for _ in range(self.config.inbox_per_tick):

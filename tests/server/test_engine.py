@@ -585,9 +585,11 @@ def test_an_idle_engine_rests_yet_keeps_time_frames_and_health(
     assert all(h["loop"]["rested_ticks"] > 0 for h in frames.health[1:])
     before, frames.states = engine.tick_count, 0
     engine.submit({"type": "stroke", "bell": 28, "peak_n": 12.0, "press_s": 0.1})
+    engine.tick()
+    assert frames.states == 1  # the action as the stroke found it, at once
     for _ in range(20 * every[0]):  # moving: a frame every `every[0]` ticks again
         engine.tick()
-    assert frames.states >= (engine.tick_count - before) // every[0]
+    assert frames.states >= 1 + (engine.tick_count - before - 1) // every[0]
 
     r = Running(Engine(canberra, EngineConfig(realtime=False)))
     r.thread.start()
