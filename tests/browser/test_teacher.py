@@ -87,7 +87,8 @@ def test_a_stroke_draws_its_traces_loop_and_velocity(open_page: OpenPage, perfor
     assert page.evaluate("window.carillon.selected") == [bell]
     newest = loops["strokes"][0]
     # as deep as the frames caught it: ~4 cm at 60 Hz, 2.7 cm seen with the cores busy
-    assert_goes_down_and_back(newest, min_depth_m=0.015, min_force_n=20.0)
+    # (its 40 N peak as the frames caught it: 15.5 N seen with the cores busy)
+    assert_goes_down_and_back(newest, min_depth_m=0.015, min_force_n=8.0)
     assert newest["velocity_m_s"] == pytest.approx(strike["velocity_m_s"], rel=1e-9)
     # the 40 N peak as the ~60 Hz state frames caught it (a busy machine drops frames: newest
     # wins, so the sampled peak may fall short of the command, never exceed it)

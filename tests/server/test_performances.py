@@ -89,21 +89,23 @@ def test_a_file_is_played_to_a_listener_note_for_note_on_time(
     try:
         listener.wait_for("welcome")
         teacher.wait_for("welcome")
+        expected = strokes(
+            place(notes_of(read_midi(body)), Clavier.of(canberra)),
+            {b["bell"]: b["hold_force_n"] for b in teacher.of("welcome")[0]["instrument"]["bells"]},
+            MidiMapping(),
+        )
+        # (the model's times first: on a busy machine they take longer than the piece)
+        model = [press_to_strike_s(canberra, s.bell, s.peak_n, s.press_s) for s in expected]
         still(teacher)  # (the other case's bells at rest again: each stroke from rest)
         r = post(site, body, on_time=str(on_time).lower())
         assert r.status_code == 201, r.text
+        status = httpx.get(url(site), headers=headers(site, "listener")).json()
         answer = r.json()
         assert answer["notes"] == 6 and answer["file_notes"] == 6
         assert answer["bells"] == sorted(bells)
         assert answer["outside"] == {"count": 0, "dropped": [], "folded": []}
         assert (answer["transpose"], answer["fold"], answer["by"]) == (0, False, "performer")
         assert answer["on_time"] is on_time
-        expected = strokes(
-            place(notes_of(read_midi(body)), Clavier.of(canberra)),
-            {b["bell"]: b["hold_force_n"] for b in teacher.of("welcome")[0]["instrument"]["bells"]},
-            MidiMapping(),
-        )
-        model = [press_to_strike_s(canberra, s.bell, s.peak_n, s.press_s) for s in expected]
         shift = max(model) if on_time else 0.0
         notes = [shift + 0.1 + 0.3 * i for i in range(6)]
         if on_time:
@@ -118,7 +120,6 @@ def test_a_file_is_played_to_a_listener_note_for_note_on_time(
         assert [n["t"] for n in shown["notes"]] == pytest.approx(
             [start + t for t in notes], abs=2 * TICK_S
         )
-        status = httpx.get(url(site), headers=headers(site, "listener")).json()
         assert status["id"] == answer["id"] and status["state"] == "playing"
         assert status["notes"] == 6 and -0.3 < status["position_s"] < 2.5
         done = ended(listener, answer["id"])
