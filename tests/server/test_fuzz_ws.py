@@ -286,8 +286,9 @@ def test_hand_built_nasties(peers: dict[str, Peer], role: str) -> None:
         if needle:
             assert len(errors) == 1 and needle in errors[0], (text[:80], errors)
             assert all(len(e) < 1000 for e in errors)  # the error does not echo the input
-        else:
-            assert errors == [] and [m["type"] for m in answered] == ["pong"], answered
+        else:  # (what the room sends anyway, a health every 0.5 s, is no answer)
+            replies = [m["type"] for m in answered if m["type"] in ("pong", "error")]
+            assert errors == [] and replies == ["pong"], answered
 
 
 def test_unicode_titles_are_kept_and_the_room_plays_on(site: Site, peers: dict[str, Peer]) -> None:

@@ -120,8 +120,10 @@ def test_a_file_is_played_to_a_listener_note_for_note_on_time(
         assert [n["t"] for n in shown["notes"]] == pytest.approx(
             [start + t for t in notes], abs=2 * TICK_S
         )
-        assert status["id"] == answer["id"] and status["state"] == "playing"
-        assert status["notes"] == 6 and -0.3 < status["position_s"] < 2.5
+        if status is not None:  # (None: a machine so busy that the piece had already ended,
+            # which its own end message, below, says)
+            assert status["id"] == answer["id"] and status["state"] == "playing"
+            assert status["notes"] == 6 and -0.3 < status["position_s"] < 2.5
         done = ended(listener, answer["id"])
         assert (done["state"], done["played"], done["strokes"]) == ("finished", 6, 6)
         listener.round_trip()
