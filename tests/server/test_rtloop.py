@@ -151,7 +151,6 @@ def _slack_ns() -> int:
     return int(ctypes.CDLL(None).prctl(30, 0, 0, 0, 0))  # PR_GET_TIMERSLACK, this thread
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="timer slack is Linux's")
 def test_the_loop_thread_sleeps_with_a_fine_timer_slack_and_restores_it() -> None:
     """A normal thread's sleeps wake up to 50 µs late (its timer slack): the loop sets its
     own to 1 ns while it runs (so it need spin less before each deadline), then puts it back."""
