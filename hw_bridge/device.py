@@ -1,8 +1,10 @@
 """A simulated actuator controller: the device end of the wire, with the physics of its batons.
 
 ``SimulatedDevice`` speaks the same bytes as the real controller over any ``Channel``
-(``sim://``, ``udp://``, a pty). It runs a real-time loop on the monotonic clock: it receives
-host frames until the next 1 ms tick's deadline (``channel.recv(timeout)``: it never spins),
+(``sim://``, ``udp://``, a pty). It runs a real-time loop on the monotonic clock: it sleeps
+until the next 1 ms tick (it never spins), takes the host frames that arrived meanwhile, as
+received at that tick (a controller's loop reads its receive buffer so: a host's datagram does
+not wake the device's thread, which on a shared machine costs the host's send some 50 µs),
 then advances every baton's ``Actuator`` by the wall time elapsed (in the actuator's 0.2 ms
 internal steps, catching up if the loop fell behind), applies the safety rules and sends one
 ``State`` for all batons. States flow from the first ``Hello`` on (before a session there is
@@ -66,6 +68,8 @@ from .messages import (
 from .protocol import Decoder, DecoderStats, SequenceTracker, encode
 
 TICK_S = 1e-3
+# frames taken at one tick at most (a flood waits for the next: the tick is never starved)
+MAX_READS_A_TICK = 64
 LOCKSTEP_IDLE_S = 0.01  # lockstep, uncommanded: a tick after this long waiting (wall s)
 DEFAULT_WATCHDOG_MS = 5
 HAND_FORCE_N = 0.5
@@ -295,18 +299,15 @@ class SimulatedDevice:
         while not stop_event.is_set():
             now = self.clock()
             if now < deadline:
-                try:
-                    data = self.channel.recv(deadline - now)
-                except ChannelError:
-                    if self.channel.closed:
-                        return
-                    # the other end hung up: keep the physics going, and never spin
-                    self._counts["receive_errors"] += 1
-                    stop_event.wait(max(0.0, deadline - self.clock()))
-                    continue
-                if data:
-                    self.handle(data, self.clock())
+                time.sleep(deadline - now)
                 continue
+            try:
+                self._drain(now)
+            except ChannelError:
+                if self.channel.closed:
+                    return
+                # the other end hung up: keep the physics going, and never spin
+                self._counts["receive_errors"] += 1
             late = now - deadline > TICK_S
             self.tick(now, late=late)
             if late:
@@ -315,6 +316,14 @@ class SimulatedDevice:
                 deadline = now + TICK_S  # skip the missed ticks: one State, not a burst
             else:
                 deadline += TICK_S
+
+    def _drain(self, now_s: float) -> None:
+        """Take every frame that arrived since the last tick, as received at this tick."""
+        for _ in range(MAX_READS_A_TICK):
+            data = self.channel.recv(0.0)
+            if not data:
+                return
+            self.handle(data, now_s)
 
     def _run_lockstep(self, stop_event: threading.Event) -> None:
         """One tick per Command received, on the device's own clock (see the module

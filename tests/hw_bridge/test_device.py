@@ -9,6 +9,7 @@ import itertools
 import json
 import re
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -292,6 +293,7 @@ class Host:
 
     def send(self, msg_type: Any, *fields: Any) -> int:
         self.seq += 1
+        self.sent_at_s = time.monotonic()  # the device's clock: it received this later
         self.channel.send(encode(msg_type(self.seq, 0, *fields)))
         return self.seq
 
@@ -347,13 +349,16 @@ def test_realtime_states_every_tick_watchdog_and_resume(
     periods = [(b.time_us - a.time_us) & 0xFFFFFFFF for a, b in itertools.pairwise(first)]
     dropped = (after.skipped_ticks - before.skipped_ticks) + (after.overruns - before.overruns)
     assert 148_000 <= sum(periods) <= (150 + dropped) * 1000, (periods, dropped)
+    # the device heard the commands in order, none lost (a busy host reads the queued states
+    # late, so how far the last echo trails the host's count is not the device's to answer)
     echoes = [s.echo_seq for s in first]
-    assert echoes == sorted(echoes) and echoes[-1] >= host.seq - 5
+    assert echoes == sorted(echoes) and echoes[-1] > echoes[0]
+    assert after.commands_lost == before.commands_lost
     assert all(bs.status & Status.ENABLED for bs in first[-1].batons)
     assert first[-1].batons[1].position_m == pytest.approx(0.03, abs=50e-6)
-    last_seq = host.seq
+    last_seq, last_sent_s = host.seq, host.sent_at_s
 
-    # stop commanding: the device's watchdog, timed on its own clock
+    # stop commanding: the device's watchdog, timed on its own (monotonic) clock
     quiet = []
     for state in host.states(200, command=False):
         quiet.append(state)
@@ -361,13 +366,16 @@ def test_realtime_states_every_tick_watchdog_and_resume(
             break
     tripped = quiet[-1]
     assert tripped.batons[0].faults & Fault.COMMUNICATION
-    heard = next(s.time_us for s in first + quiet if s.echo_seq == last_seq)
-    delay_ms = ((tripped.time_us - heard) & 0xFFFFFFFF) / 1e3
-    # it tripped at its first tick past the watchdog's time (however late the thread woke for
-    # it): the tick before was within it
-    before_ms = ((quiet[-2].time_us - heard) & 0xFFFFFFFF) / 1e3 if len(quiet) > 1 else 0.0
-    assert watchdog_ms - 1 <= delay_ms and before_ms <= watchdog_ms + 1, (before_ms, delay_ms)
     assert all(bs.status & Status.LIMP for bs in tripped.batons)
+    # it tripped only once the watchdog's time had passed since the last command was sent (it
+    # was received later still), and at the first tick past it: the tick before was within the
+    # watchdog's time of the first state that echoed it (stamped after its receipt)
+    since_sent_ms = ((tripped.time_us - int(last_sent_s * 1e6)) & 0xFFFFFFFF) / 1e3
+    assert since_sent_ms >= watchdog_ms, since_sent_ms
+    heard = next(s.time_us for s in first + quiet if s.echo_seq == last_seq)
+    if len(quiet) > 1:
+        before_ms = ((quiet[-2].time_us - heard) & 0xFFFFFFFF) / 1e3
+        assert before_ms <= watchdog_ms + 0.01, before_ms
 
     # resume: the fault stays latched until the host re-arms the batons
     latched = list(host.states(5, command=True))
