@@ -3,7 +3,7 @@ STAMP := $(VENV)/.installed
 PY := $(VENV)/bin/python
 CHROMIUM := /usr/bin/chromium
 
-.PHONY: run test bench lint clean chromium screenshots
+.PHONY: run test bench lint clean chromium redis screenshots
 
 $(STAMP): pyproject.toml
 	@py=""; \
@@ -26,6 +26,22 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/carillon serve
 
+# The Redis tests (issue 17: rooms shared by several server processes) start Debian's
+# redis-server on a loopback port of their own: installed the same way. `make run` needs none.
+REDIS := /usr/bin/redis-server
+
+redis:
+	@if [ -x $(REDIS) ]; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "Installing Debian's redis-server for the tests of rooms shared through Redis"; \
+		export DEBIAN_FRONTEND=noninteractive; \
+		apt-get update -qq && apt-get install -y -qq redis-server; \
+	else \
+		echo "error: the tests need Debian's redis-server at $(REDIS);" \
+		     "install it as root: apt-get install redis-server" >&2; \
+		exit 1; \
+	fi
+
 # The browser tests drive Debian's chromium (never a downloaded build): installed with apt-get
 # when missing and running as root, else a clear message of what to install.
 chromium:
@@ -46,7 +62,7 @@ chromium:
 # so they hold on a busy machine and beside another run.
 WORKERS ?= 2
 
-test: $(STAMP) chromium
+test: $(STAMP) chromium redis
 	$(PY) -m pytest -q -n $(WORKERS) --dist loadfile
 	NUMBA_DISABLE_JIT=1 $(PY) -m pytest -q -n $(WORKERS) -m nojit_ok tests/dynamics
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 
 import numpy as np
@@ -40,6 +41,19 @@ LONGEST_FIRST = (
     "tests/server/test_rooms_inprocess.py",
     "tests/server/test_trust.py",
 )
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under pytest-xdist, the controller compiles (or loads from Numba's cache) the engine's
+    kernels once before the workers start: on a fresh clone each worker and each engine child
+    started in the first minute would otherwise compile the same kernels side by side, some
+    14 s of a core each."""
+    workers = config.getoption("numprocesses", None)
+    if hasattr(config, "workerinput") or not workers or os.environ.get("NUMBA_DISABLE_JIT"):
+        return
+    from server.engine.core import Engine, EngineConfig
+
+    Engine(profiles.load("canberra"), EngineConfig(realtime=False)).warm_up()
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
