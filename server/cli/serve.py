@@ -2,7 +2,7 @@
 
     carillon serve [--host 127.0.0.1] [--port 8000] [--profile canberra] [--device URL]
                    [--device-bells 1,4,28,55] [--data-dir data] [--no-viser] [--no-realtime]
-                   [--outbox-events 4096]
+                   [--outbox-events 4096] [--redis URL [--workers N]]
 
 Binds loopback unless told otherwise (and then warns that TLS should front it), spawns the
 default room's engine (browser and MIDI input; ``--device`` adds a haptic actuator), starts
@@ -61,8 +61,15 @@ def add_parser(sub: Any) -> None:
         default=4096,
         help="strikes and other events a client may fall behind before it is cut off (close 4408)",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="server processes sharing the port and, through --redis, the rooms (default 1)",
+    )
+    p.add_argument("--fd", type=int, help=argparse.SUPPRESS)  # a worker's inherited socket
     p.add_argument("--log-level", default="warning")
-    p.set_defaults(run=run)
+    p.set_defaults(run=run, serve_parser=p)
 
 
 def _is_loopback(host: str) -> bool:
@@ -94,10 +101,22 @@ def run(args: argparse.Namespace) -> int:
     secret = os.environ.get("CARILLON_SECRET") or None
     if secret is not None and len(secret) < 16:
         raise CommandError("CARILLON_SECRET must be at least 16 characters")
+    if not 1 <= args.workers <= 64:
+        raise CommandError(f"--workers must be within 1..64, got {args.workers}")
+    if args.workers > 1 and not getattr(args, "redis", None):
+        raise CommandError("--workers above 1 needs --redis: the processes share rooms through it")
     try:
-        sock = listening_socket(args.host, args.port)
+        sock = (
+            socket.socket(fileno=args.fd)
+            if args.fd is not None
+            else listening_socket(args.host, args.port)
+        )
     except OSError as e:
         raise CommandError(f"cannot bind {args.host}:{args.port}: {e.strerror}") from None
+    if args.workers > 1:
+        from server.cli.workers import supervise
+
+        return supervise(args, args.serve_parser, sock)
     try:  # the app needs the bound port; a refusal before serving closes the socket
         app = _app(args, sock.getsockname()[1], secret)
     except BaseException:
