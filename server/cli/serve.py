@@ -67,7 +67,7 @@ def add_parser(sub: Any) -> None:
         default=1,
         help="server processes sharing the port and, through --redis, the rooms (default 1)",
     )
-    p.add_argument("--fd", type=int, help=argparse.SUPPRESS)  # a worker's inherited socket
+    p.add_argument("--reuse-port", action="store_true", help=argparse.SUPPRESS)  # a worker's
     p.add_argument("--log-level", default="warning")
     p.set_defaults(run=run, serve_parser=p)
 
@@ -106,11 +106,7 @@ def run(args: argparse.Namespace) -> int:
     if args.workers > 1 and not getattr(args, "redis", None):
         raise CommandError("--workers above 1 needs --redis: the processes share rooms through it")
     try:
-        sock = (
-            socket.socket(fileno=args.fd)
-            if args.fd is not None
-            else listening_socket(args.host, args.port)
-        )
+        sock = listening_socket(args.host, args.port, args.reuse_port or args.workers > 1)
     except OSError as e:
         raise CommandError(f"cannot bind {args.host}:{args.port}: {e.strerror}") from None
     if args.workers > 1:
@@ -186,14 +182,17 @@ def _app(args: argparse.Namespace, port: int, secret: str | None) -> Any:
     return app
 
 
-def listening_socket(host: str, port: int) -> socket.socket:
+def listening_socket(host: str, port: int, reuse_port: bool = False) -> socket.socket:
     """The server's socket. IPPROTO_TCP is named: asyncio sets TCP_NODELAY only on sockets made
     so, and without it a strike written behind an unacknowledged state frame waits for the
-    peer's delayed ACK (40 ms)."""
+    peer's delayed ACK (40 ms). ``reuse_port``: the workers of ``--workers`` each listen on a
+    socket of their own on the one port, and the kernel spreads the connections over them."""
     sock = socket.socket(
         socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP
     )
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    if reuse_port:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
     try:
         sock.bind((host, port))
     except OSError:

@@ -1,8 +1,9 @@
 """``carillon serve --workers N --redis URL``: N server processes on one port, sharing rooms.
 
-The command binds the port once and starts N ``carillon serve`` children that all accept on
-that one listening socket (``--fd``: the kernel hands each new connection to one of them), so a
-listener, teacher or performer lands on any of them; through Redis each sees exactly what one
+The command binds the port (it holds it, not listening) and starts N ``carillon serve``
+children that each listen on a socket of their own on that port (SO_REUSEPORT: the kernel
+spreads new connections over them by their addresses), so a listener, teacher or performer
+lands on any of them; through Redis each sees exactly what one
 process would show (``server/app/cluster/``). The children sign and check invites with one
 secret (``CARILLON_SECRET``, or one made here for the run), so a link works on every process.
 
@@ -30,13 +31,13 @@ RESTART_PAUSE_S = (0.5, 10.0)  # the first pause before a dead child is started 
 YOUNG_S = 30.0  # a child that dies younger than this doubles the next pause
 
 
-def child_argv(args: argparse.Namespace, parser: argparse.ArgumentParser, fd: int) -> list[str]:
+def child_argv(args: argparse.Namespace, parser: argparse.ArgumentParser, port: int) -> list[str]:
     """The command line of one child: every option of ``args`` that differs from its default,
-    written back, with ``--fd`` for the shared socket instead of ``--port`` and ``--workers``."""
-    argv = [sys.executable, "-m", "server.cli", "serve", "--fd", str(fd)]
+    written back, with the bound ``port`` shared (``--reuse-port``) instead of ``--workers``."""
+    argv = [sys.executable, "-m", "server.cli", "serve", "--port", str(port), "--reuse-port"]
     for action in parser._actions:  # (argparse keeps no raw argv: the options, read back)
         dest = action.dest
-        if not action.option_strings or dest in ("help", "port", "workers", "fd"):
+        if not action.option_strings or dest in ("help", "port", "workers", "reuse_port"):
             continue
         value = getattr(args, dest, action.default)
         if value == action.default or value is None:
@@ -52,11 +53,9 @@ def child_argv(args: argparse.Namespace, parser: argparse.ArgumentParser, fd: in
 class _Child:
     """One child process, its stdout read on a thread: the lines before ``ready`` kept."""
 
-    def __init__(self, argv: list[str], env: dict[str, str], fd: int) -> None:
+    def __init__(self, argv: list[str], env: dict[str, str]) -> None:
         self.started = time.monotonic()
-        self.proc = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, text=True, env=env, pass_fds=(fd,), bufsize=1
-        )
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True, env=env, bufsize=1)
         self.lines: list[str] = []
         self.ready = threading.Event()
         self.ended = threading.Event()
@@ -74,19 +73,17 @@ class _Child:
 
 
 def supervise(args: argparse.Namespace, parser: argparse.ArgumentParser, sock: Any) -> int:
-    """Run ``args.workers`` children on the listening socket ``sock`` until a signal."""
+    """Run ``args.workers`` children on the port of ``sock`` (bound with SO_REUSEPORT, held
+    here so that nothing else takes the port) until a signal."""
     from server.tools.report import CommandError
 
-    sock.listen(2048)
-    fd = sock.fileno()
-    os.set_inheritable(fd, True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env.setdefault("CARILLON_SECRET", secrets.token_urlsafe(32))
-    argv = child_argv(args, parser, fd)
+    argv = child_argv(args, parser, sock.getsockname()[1])
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    children = [_Child(argv, env, fd) for _ in range(args.workers)]
+    children = [_Child(argv, env) for _ in range(args.workers)]
     try:
         for child in children:
             while not (child.ready.wait(0.1) or child.ended.is_set() or stop.is_set()):
@@ -116,7 +113,7 @@ def supervise(args: argparse.Namespace, parser: argparse.ArgumentParser, sock: A
                 )
                 if stop.wait(pause):
                     break
-                children[k] = _Child(argv, env, fd)
+                children[k] = _Child(argv, env)
         return 0
     finally:
         _stop(children)
