@@ -73,17 +73,22 @@ def raise_open_files(need: int) -> int:
 
 
 @contextlib.contextmanager
-def serving(viser: bool = False, need: int = 0) -> Iterator[ServeProcess]:
-    """A ``carillon serve --no-realtime`` (``--no-viser`` unless ``viser``) in a fresh
-    directory, ready; allowed ``need`` open files if given (this process's limit raised first:
-    the server inherits it)."""
+def serving(
+    viser: bool = False, need: int = 0, workers: int = 1, redis: str | None = None
+) -> Iterator[ServeProcess]:
+    """A ``carillon serve --no-realtime`` (``--no-viser`` unless ``viser``; ``--workers``
+    processes sharing rooms through ``--redis`` if given) in a fresh directory, ready; allowed
+    ``need`` open files if given (this process's limit raised first: the server inherits it)."""
     from server.tools.serve_process import ServeProcess
 
     if need:
         raise_open_files(need)
+    extra = ["--no-realtime", *(() if viser else ("--no-viser",))]
+    if redis is not None:
+        extra += ["--redis", redis, "--workers", str(workers)]
     with (
         tempfile.TemporaryDirectory() as tmp,
-        ServeProcess(Path(tmp), "--no-realtime", *(() if viser else ("--no-viser",))) as server,
+        ServeProcess(Path(tmp), *extra) as server,
     ):
         if need and open_files_limit(server.proc.pid) < need:
             raise RuntimeError(

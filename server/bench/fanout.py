@@ -92,10 +92,17 @@ def bench_fanout(
     rate: float = 8.0,
     viser: bool = True,
     client: str = "light",
+    workers: int = 1,
+    redis: str | None = None,
 ) -> dict[str, Any]:
     """One run: ``listeners`` and ``viewers`` connections, ``rate`` notes a second for
     ``seconds`` (s), the server with or without its viser scene, ``client`` one of
-    ``CLIENTS``. Returns the figures: latencies in ms, CPU in % of one core, times in s."""
+    ``CLIENTS``. Returns the figures: latencies in ms, CPU in % of one core, times in s.
+
+    With ``redis`` (a URL), the server is ``workers`` processes sharing the room through it,
+    and the same load is first run against one process without Redis, the peer measured in
+    the same run: its figures are ``single_process``, and ``p99_ratio`` is the workers' p99
+    over its."""
 
     if client not in CLIENTS:
         raise ValueError(f"client {client!r}: one of {', '.join(CLIENTS)}")
@@ -109,12 +116,36 @@ def bench_fanout(
             f"listeners 1..{MAX_LISTENERS}, viewers 0..{MAX_VIEWERS}, seconds "
             f"up to {MAX_SECONDS:g}, rate up to {MAX_RATE:g} notes a second"
         )
+    if workers != 1 and redis is None:
+        raise ValueError("workers above 1 share the room through Redis: give its URL")
     need = listeners + viewers + 512  # sockets, plus the server's own files and viser's
-    with serving(viser, need) as server:
+    single = None
+    if redis is not None:
+        with serving(viser, need) as server:
+            single = asyncio.run(_drive(server, listeners, viewers, seconds, rate, client))
+    with serving(viser, need, workers, redis) as server:
         result = asyncio.run(_drive(server, listeners, viewers, seconds, rate, client))
     result["viser"] = viser
     result["client"] = client
+    result["workers"] = workers
+    if single is not None:
+        result["single_process"] = {k: single[k] for k in _PEER_KEYS}
+        result["p99_ratio"] = result["latency_ms"]["p99"] / single["latency_ms"]["p99"]
     return result
+
+
+# the peer's figures a run with workers reports beside its own
+_PEER_KEYS = ("strikes", "delivered", "lost", "duplicated", "latency_ms", "server_cpu_pct")
+
+
+def server_pids(pid: int) -> list[int]:
+    """The server's processes: ``pid``, or with ``--workers`` its workers (its children that
+    are ``carillon serve`` themselves; their engines are counted apart)."""
+    kids = []
+    for tid in Path(f"/proc/{pid}/task").iterdir():
+        kids += [int(k) for k in (tid / "children").read_text().split()]
+    workers = [k for k in kids if b"serve" in Path(f"/proc/{k}/cmdline").read_bytes().split(b"\0")]
+    return workers or [pid]
 
 
 async def _drive(
@@ -127,7 +158,8 @@ async def _drive(
             performer.hear()
             connect_s = await loads.connect()
 
-            pids = {"server": server.proc.pid, "engine": engine_pid, **loads.pids()}
+            workers = {f"server{i}": p for i, p in enumerate(server_pids(server.proc.pid))}
+            pids = {**workers, "engine": engine_pid, **loads.pids()}
             cpu0 = {k: cpu_s(p) for k, p in pids.items()}
             notes = performance(performer.keys, seconds, rate)
             t0 = await performer.play(notes)
@@ -164,7 +196,8 @@ async def _drive(
         "viewer_frames_hz": float(np.mean(hz)) if hz else math.nan,
         "viewer_frames_hz_min": float(np.min(hz)) if hz else math.nan,
         "closed_early": total(reports, "closed_early"),
-        "server_cpu_pct": cpu["server"],
+        "server_cpu_pct": sum(cpu[k] for k in workers),
+        "server_cpu_pct_each": [cpu[k] for k in workers],
         "engine_cpu_pct": cpu["engine"],
         "clients_cpu_pct": sum(v for k, v in cpu.items() if k.startswith("client")),
         "client_processes": len(loads),

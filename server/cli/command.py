@@ -237,6 +237,19 @@ def _bench_parsers(sub: Any) -> None:
     )
     p.add_argument("--no-viser", action="store_true", help="serve without the 3D view")
     p.add_argument(
+        "--redis",
+        metavar="URL",
+        help="serve with --workers processes sharing the room through this Redis (its keys "
+        "for the room are written), after the same load on one process, the peer",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        metavar="N",
+        help="server processes with --redis (default 2)",
+    )
+    p.add_argument(
         "--client",
         choices=("light", "asyncio"),
         default="light",
@@ -348,6 +361,8 @@ def run_bench_fanout(args: argparse.Namespace) -> int:
         raise CommandError(f"--viewers must be within 0..{MAX_VIEWERS}, got {args.viewers}")
     if args.seconds > MAX_SECONDS or args.rate > MAX_RATE:
         raise CommandError(f"--seconds at most {MAX_SECONDS:g}, --rate at most {MAX_RATE:g}")
+    if not 1 <= args.workers <= 16:
+        raise CommandError(f"--workers must be within 1..16, got {args.workers}")
     r = bench_fanout(
         args.listeners,
         args.viewers,
@@ -355,6 +370,8 @@ def run_bench_fanout(args: argparse.Namespace) -> int:
         args.rate,
         viser=not args.no_viser,
         client=args.client,
+        workers=args.workers if args.redis else 1,
+        redis=args.redis,
     )
     if args.json:
         print_json(r)
@@ -409,10 +426,20 @@ def run_bench_fanout(args: argparse.Namespace) -> int:
             f"state frames per viewer: {r['viewer_frames_hz']:.1f} Hz "
             f"(least {r['viewer_frames_hz_min']:.1f})"
         )
+    each = " + ".join(f"{c:.0f}" for c in r["server_cpu_pct_each"])
     print(
-        f"CPU, % of one core: server {r['server_cpu_pct']:.0f}, engine "
+        f"CPU, % of one core: server {r['server_cpu_pct']:.0f}"
+        f"{f' ({each})' if r['workers'] > 1 else ''}, engine "
         f"{r['engine_cpu_pct']:.0f}, load generators {r['clients_cpu_pct']:.0f}"
     )
+    peer = r.get("single_process")
+    if peer is not None:
+        print(
+            f"one process, same load (the peer): p99 {peer['latency_ms']['p99']:.1f} ms, "
+            f"lost {peer['lost']}, duplicated {peer['duplicated']}, server CPU "
+            f"{peer['server_cpu_pct']:.0f} %; {r['workers']} workers' p99 / its: "
+            f"{r['p99_ratio']:.2f}"
+        )
     print(
         f"connect: {r['connect_s']:.2f} s for {r['listeners'] + r['viewers']} clients; "
         f"closed early: {r['closed_early']}"
