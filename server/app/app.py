@@ -33,6 +33,7 @@ from server.app import (
     wire,
 )
 from server.app.auth import Authority, Principal, require
+from server.app.cluster import Cluster
 from server.app.profile_library import ProfileLibrary
 from server.app.ratelimit import RestLimiter
 from server.app.recordings import RecordingStore
@@ -76,6 +77,12 @@ def create_app(settings: Settings) -> FastAPI:
         )
         app.state.recordings = store
         scene_factory = _make_scene if settings.viser else None
+        cluster = (
+            await Cluster.open(settings.redis_url, settings.redis_lease_s)
+            if settings.redis_url
+            else None
+        )
+        app.state.cluster = cluster
         app.state.rooms = RoomManager(
             lambda room_id, inst: Room(
                 room_id,
@@ -91,6 +98,7 @@ def create_app(settings: Settings) -> FastAPI:
                 settings.outbox_bytes,
             ),
             app.state.authority,
+            cluster,
         )
         try:
             room = await app.state.rooms.create(
@@ -104,6 +112,8 @@ def create_app(settings: Settings) -> FastAPI:
             yield
         finally:
             await app.state.rooms.stop()
+            if cluster is not None:
+                await cluster.close()
             store.close()
 
     # No interactive docs pages (they would be pages without a token); the OpenAPI document is

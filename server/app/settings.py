@@ -32,6 +32,8 @@ class Settings:
     outbox_events: int = 4096  # events a client may fall behind before it is cut off
     outbox_bytes: int = 2 * 1024 * 1024  # and the bytes of text those events may hold
     recording_commit_s: float = 0.2  # a killed server loses at most about this much
+    redis_url: str | None = None  # rooms shared with other processes through this Redis
+    redis_lease_s: float = 3.0  # a room's owner that stops renewing loses it after this
 
     @property
     def base_url(self) -> str:

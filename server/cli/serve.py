@@ -2,7 +2,7 @@
 
     carillon serve [--host 127.0.0.1] [--port 8000] [--profile canberra] [--device URL]
                    [--device-bells 1,4,28,55] [--data-dir data] [--no-viser] [--no-realtime]
-                   [--outbox-events 4096]
+                   [--outbox-events 4096] [--redis redis://HOST:PORT/DB]
 
 Binds loopback unless told otherwise (and then warns that TLS should front it), spawns the
 default room's engine (browser and MIDI input; ``--device`` adds a haptic actuator), starts
@@ -11,6 +11,8 @@ viser, prints one invite link per role, exactly ``performer: URL``, ``teacher: U
 the app answers on its port. SIGINT or SIGTERM stops the engines, flushes any recording and
 exits with status 0. Invite tokens are signed with a fresh secret each run, unless
 ``CARILLON_SECRET`` (16 characters or more) gives one: then links survive a restart.
+``--redis``: the rooms are shared with the other processes given the same Redis
+(``docs/scaling.md``); a Redis that does not answer at start: exit status 2, naming the URL.
 """
 
 from __future__ import annotations
@@ -61,6 +63,12 @@ def add_parser(sub: Any) -> None:
         default=4096,
         help="strikes and other events a client may fall behind before it is cut off (close 4408)",
     )
+    p.add_argument(
+        "--redis",
+        metavar="URL",
+        help="share the rooms with other carillon serve processes through this Redis "
+        "(redis://HOST:PORT/DB; docs/scaling.md)",
+    )
     p.add_argument("--log-level", default="warning")
     p.set_defaults(run=run)
 
@@ -91,6 +99,13 @@ def run(args: argparse.Namespace) -> int:
         )
     if not 16 <= args.outbox_events <= 1_000_000:
         raise CommandError(f"--outbox-events must be within 16..1000000, got {args.outbox_events}")
+    if args.redis:
+        from server.app.cluster import RedisUnreachable, check
+
+        try:
+            check(args.redis)
+        except RedisUnreachable as e:
+            raise CommandError(str(e)) from None
     secret = os.environ.get("CARILLON_SECRET") or None
     if secret is not None and len(secret) < 16:
         raise CommandError("CARILLON_SECRET must be at least 16 characters")
@@ -153,6 +168,7 @@ def _app(args: argparse.Namespace, port: int, secret: str | None) -> Any:
         realtime=not args.no_realtime,
         token_ttl_s=args.token_ttl_h * 3600,
         outbox_events=args.outbox_events,
+        redis_url=args.redis,
     )
     if secret:
         settings = dataclasses.replace(settings, secret=secret)

@@ -11,7 +11,7 @@ import asyncio
 import logging
 import socket
 import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
@@ -115,6 +115,15 @@ class Site:
 
         async def run() -> T:
             return fn()
+
+        return asyncio.run_coroutine_threadsafe(run(), self._server.loop).result(timeout_s)
+
+    def run(self, make: Callable[[], Awaitable[T]], timeout_s: float = 30.0) -> T:
+        """``await make()`` on the server's event loop; its result."""
+        assert self._server.loop is not None
+
+        async def run() -> T:
+            return await make()
 
         return asyncio.run_coroutine_threadsafe(run(), self._server.loop).result(timeout_s)
 

@@ -13,7 +13,7 @@ import itertools
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import msgspec
 
@@ -31,6 +31,21 @@ class Client:
     joined: float = field(default_factory=time.monotonic)
 
 
+class Relay(Protocol):
+    """Where the owner of a room shared by several processes (``server.app.cluster``) sends
+    what its clients get: numbered strikes and their ends (delivered back to every process,
+    this one included, by the room's stream), state frames and broadcasts (delivered here at
+    once, and to the other processes)."""
+
+    def strike(self, seq: int, text: str) -> None: ...
+
+    def strike_end(self, seq: int, text: str, whole: str) -> None: ...
+
+    def state(self, raw: bytes) -> None: ...
+
+    def event(self, text: str, roles: tuple[str, ...] | None) -> None: ...
+
+
 class Clients:
     """The room's connections, its strike numbering and the strikes still held for resync."""
 
@@ -39,7 +54,9 @@ class Clients:
         self.outbox_events = outbox_events
         self.outbox_bytes = outbox_bytes
         self.members: set[Client] = set()
-        self.seq = 0
+        self.seq = 0  # the latest strike delivered (and kept for resync)
+        self.numbered = 0  # the latest number given to a strike (here, or by the owner before)
+        self.relay: Relay | None = None  # a room owned by this process of a cluster
         # the texts of the latest strikes, numbered self.seq - len + 1 … self.seq
         self.recent: collections.deque[str] = collections.deque(maxlen=M.RESYNC_KEPT)
         self.latest_state: bytes | None = None
@@ -68,31 +85,43 @@ class Clients:
             c.outbox.close()
 
     def strike(self, engine_msg: link.Strike | Mapping[str, Any], source: str) -> M.Strike:
-        """Number a strike, fan it out (framed once, the same bytes for every client) and keep
-        its text for resync; the message sent. One without its contact yet (a live impact)
-        waits for ``strike_end``."""
-        self.seq += 1
-        out = M.strike(self.room_id, self.seq, engine_msg, time.monotonic(), source)
+        """Number a strike and deliver it (``deliver_strike``), or hand it to the ``relay`` of a
+        room shared by several processes (whose stream brings it back to each process, this one
+        included); the message sent. One without its contact yet (a live impact) waits for
+        ``strike_end``."""
+        self.numbered = max(self.numbered, self.seq) + 1
+        out = M.strike(self.room_id, self.numbered, engine_msg, time.monotonic(), source)
         text = M.dumps(out)
-        frame = wire.text_frame(text)
-        self.recent.append(text)
         if out.contact_s is None and out.engine_seq is not None:
             self._open[out.engine_seq] = out
-        for c in self.members:
-            c.outbox.event(text, frame)
+        if self.relay is not None:
+            self.relay.strike(out.seq, text)
+        else:
+            self.deliver_strike(out.seq, text)
         return out
 
+    def deliver_strike(self, seq: int, text: str) -> None:
+        """A numbered strike to every client (framed once, the same bytes for every client),
+        its text kept for resync. One delivered already is not delivered again; after a gap
+        (a stream trimmed past what this process had read) the ring restarts at ``seq``."""
+        if seq <= self.seq:
+            return
+        if seq != self.seq + 1:
+            self.recent.clear()
+        self.seq = seq
+        self.recent.append(text)
+        frame = wire.text_frame(text)
+        for c in self.members:
+            c.outbox.event(text, frame)
+
     def strike_end(self, end: link.StrikeEnd) -> tuple[M.Strike, M.StrikeEnd] | None:
-        """The end of an engine strike sent at its impact: fanned out, and the strike held
-        for resync made whole. The whole strike and the end sent; None for an end of no open
-        strike (another engine run's)."""
+        """The end of an engine strike sent at its impact: delivered (``deliver_end``) or
+        relayed as the strike was. The whole strike and the end sent; None for an end of no
+        open strike (another engine run's)."""
         out = self._open.pop(end.seq, None)
         if out is None:
             return None
         whole = msgspec.structs.replace(out, contact_s=end.contact_s, resting=end.resting)
-        k = out.seq - (self.seq - len(self.recent) + 1)
-        if 0 <= k < len(self.recent):
-            self.recent[k] = M.dumps(whole)  # a resync hands it out whole
         msg = M.StrikeEnd(
             room=self.room_id,
             seq=out.seq,
@@ -102,11 +131,21 @@ class Clients:
             resting=end.resting,
             engine_seq=end.seq,
         )
-        text = M.dumps(msg)
+        text, whole_text = M.dumps(msg), M.dumps(whole)
+        if self.relay is not None:
+            self.relay.strike_end(out.seq, text, whole_text)
+        else:
+            self.deliver_end(out.seq, text, whole_text)
+        return whole, msg
+
+    def deliver_end(self, seq: int, text: str, whole: str) -> None:
+        """A strike's end to every client, and the strike held for resync made whole."""
+        k = seq - (self.seq - len(self.recent) + 1)
+        if 0 <= k < len(self.recent):
+            self.recent[k] = whole  # a resync hands it out whole
         frame = wire.text_frame(text)
         for c in self.members:
             c.outbox.event(text, frame)
-        return whole, msg
 
     def engine_restarted(self) -> None:
         """A new engine run numbers its strikes from 1: the old run's open ones end no more."""
@@ -116,9 +155,17 @@ class Clients:
         self.latest_state = raw
         for c in self.members:
             c.outbox.state(raw)
+        if self.relay is not None:
+            self.relay.state(raw)
 
     def broadcast(self, msg: link.Message, roles: tuple[str, ...] | None = None) -> None:
         text = M.dumps(msg)
+        self.send_event(text, roles)
+        if self.relay is not None:
+            self.relay.event(text, roles)
+
+    def send_event(self, text: str, roles: tuple[str, ...] | None = None) -> None:
+        """An event's text to this process's clients of ``roles`` (None: all)."""
         for c in self.members:
             if roles is None or c.who.role in roles:
                 c.outbox.event(text)

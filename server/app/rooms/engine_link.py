@@ -126,6 +126,7 @@ class EngineLink:
         """The pings, then the engine child process."""
         for t in self._tasks:
             t.cancel()
+        self._tasks.clear()
         if self.process is not None:
             await self.process.stop()
 

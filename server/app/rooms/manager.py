@@ -4,13 +4,22 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 import profiles
 from server.app.auth import Authority
 from server.app.rooms.room import Room
 
 ROOM_ID = r"^[a-z0-9][a-z0-9_-]{0,31}$"
+
+
+class Sharing(Protocol):
+    """Rooms shared with other server processes (``server.app.cluster.Cluster``): a room
+    opened here starts its engine only when this process owns it."""
+
+    async def attach(self, room: Room) -> None: ...
+
+    async def detach(self, room: Room) -> None: ...
 
 
 class RoomManager:
@@ -21,9 +30,11 @@ class RoomManager:
         self,
         make_room: Callable[[str, profiles.Instrument], Room],
         authority: Authority | None = None,
+        sharing: Sharing | None = None,
     ) -> None:
         self._make = make_room
         self._authority = authority
+        self._sharing = sharing
         self.rooms: dict[str, Room] = {}
 
     def get(self, room_id: str) -> Room | None:
@@ -41,10 +52,14 @@ class RoomManager:
             room.instance = self._authority.open_room(room_id, first)
         self.rooms[room_id] = room
         try:
-            await room.start()
+            await room.start(engine=self._sharing is None)
+            if self._sharing is not None:
+                await self._sharing.attach(room)
         except Exception:
             self._forget(room_id)
             with contextlib.suppress(Exception):
+                if self._sharing is not None:
+                    await self._sharing.detach(room)
                 await room.stop()
             raise
         return room
@@ -57,6 +72,8 @@ class RoomManager:
     async def delete(self, room_id: str) -> None:
         room = self.rooms[room_id]
         self._forget(room_id)
+        if self._sharing is not None:
+            await self._sharing.detach(room)
         await room.stop()
 
     async def apply_profile(self, room_id: str, instrument: profiles.Instrument) -> dict[str, Any]:

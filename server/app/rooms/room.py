@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import profiles
 from server.app import messages as M
@@ -39,6 +39,17 @@ if TYPE_CHECKING:
 PLAYERS = ("performer", "teacher")
 
 
+class Owner(Protocol):
+    """The room's owner when it is another process of a cluster (``server.app.cluster``):
+    its engine's account, and the way a command goes to its engine."""
+
+    def engine_status(self) -> dict[str, Any]: ...
+
+    async def engine_connected(self) -> bool: ...
+
+    async def command(self, role: str, text: str) -> None: ...
+
+
 class Room:
     """Its parts: ``fanout`` (``Clients``), ``engine_link`` (``EngineLink``), ``profile``
     (``Profile``), ``recorder`` (``Recorder``) and ``view`` (``RoomView``). What the rest of
@@ -60,6 +71,8 @@ class Room:
     ) -> None:
         self.id = room_id
         self.instance = ""  # the Authority's instance of this name (RoomManager.create)
+        self.elsewhere: Owner | None = None  # in a cluster, another process runs the engine
+        self.owner: str | None = None  # in a cluster, the process that runs it (its id)
         self.fanout = Clients(room_id, outbox_events, outbox_bytes)
         self._engine_run = ""  # the connected engine's hello name: a new one is a new run
         self.engine_link = EngineLink(
@@ -129,20 +142,33 @@ class Room:
         return self.view.scene
 
     # -- life ---------------------------------------------------------------------------------
-    async def start(self) -> None:
+    async def start(self, engine: bool = True) -> None:
         """The link, then the engine's process (it takes seconds to start), then what the room
         works out for itself meanwhile: the holding forces (Numba loads its kernels) and the
-        scene."""
+        scene. ``engine`` False: the engine starts when this process owns the room
+        (``start_engine``, in a cluster)."""
         await self.engine_link.listen()
         if self.engine_link.spawns:
             await self.profile.save()
-        self.engine_link.start(self.profile.path)
+        if engine:
+            self.engine_link.start(self.profile.path)
         await self.profile.start()
         await self.view.start(self.instrument, self.select)
 
     async def wait_ready(self, timeout_s: float) -> None:
-        """Until the engine is connected over the link (and so answers)."""
-        await self.engine_link.wait_ready(timeout_s)
+        """Until the engine is connected over the link (and so answers); at once where
+        another process of the cluster runs it."""
+        if self.elsewhere is None:
+            await self.engine_link.wait_ready(timeout_s)
+
+    def start_engine(self) -> None:
+        """This process has taken the room (a cluster's lease): its engine starts here, from
+        the room's profile."""
+        self.engine_link.start(self.profile.path)
+
+    async def stop_engine(self) -> None:
+        """This process no longer owns the room: its engine stops (the new owner's runs)."""
+        await self.engine_link.stop()
 
     async def stop(self) -> None:
         self.recorder.shutdown()
@@ -253,7 +279,14 @@ class Room:
         return self.profile.describe()
 
     def engine_status(self) -> dict[str, Any]:
-        return self.engine_link.status()
+        """The engine's account (``connected``, ``t``, ``sched``, ``pid``, ``starts``); in a
+        cluster the owner's, with ``owner``, the process that runs it."""
+        if self.elsewhere is not None:
+            return self.elsewhere.engine_status()
+        status = self.engine_link.status()
+        if self.owner is not None:
+            status["owner"] = self.owner
+        return status
 
     def resync(self, from_seq: int) -> tuple[str, int]:
         """One page of the strikes from ``from_seq`` still held (``Clients.resync``)."""
@@ -264,6 +297,8 @@ class Room:
         kind = msg.type
         if kind == "ping":
             return M.pong(msg.id, msg.client_t, time.monotonic(), self.clock.now())
+        if self.elsewhere is not None:
+            return await self._to_owner(who, msg)
         if kind == "recording":
             if msg.action == "start":
                 return self.start_recording(who.role, msg.title)
@@ -280,6 +315,21 @@ class Room:
                 roles=PLAYERS,
             )
         self.recorder.input(self.clock.now() or 0.0, kind, msg.model_dump())
+        return None
+
+    async def _to_owner(self, who: Principal, msg: Any) -> Message | None:
+        """A command for the engine (or the recording) of another process: refusals that
+        need no engine are answered here, the rest goes to the owner, which validates it
+        again and plays it as its own clients' (``server.app.cluster``)."""
+        assert self.elsewhere is not None
+        kind = msg.type
+        if kind != "recording":
+            refused = self.profile.refusal(msg)
+            if refused is not None:
+                return refused
+            if not await self.elsewhere.engine_connected():
+                return M.error(f"{kind}: the engine is not connected (it is starting)", kind)
+        await self.elsewhere.command(who.role, msg.model_dump_json())
         return None
 
     # -- recording --------------------------------------------------------------------------------
