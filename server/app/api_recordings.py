@@ -154,8 +154,11 @@ async def replay(
     rec_id: int, request: Request, who: Annotated[Principal, require(*_PLAYERS)]
 ) -> dict[str, Any]:
     _recording(request, rec_id, who)
+    room = _room(request, who.room)
+    if room.elsewhere is not None:  # only the owner numbers the room's strikes (a cluster)
+        raise HTTPException(409, f"room {who.room!r} is played by another server process")
     strikes = await asyncio.to_thread(_store(request).strikes, rec_id)
-    _room(request, who.room).replay(strikes)
+    room.replay(strikes)
     return {"room": who.room, "recording": rec_id, "strikes": len(strikes)}
 
 

@@ -27,7 +27,7 @@ from .redis_server import free_port
 from .serving import play
 from .wsclient import Peer
 
-LEASE_S = 1.0  # a lease of a second: a takeover in a few
+LEASE_S = 1.5  # a lease of a second and a half: a takeover in a few
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -37,6 +37,10 @@ def shared(redis_url: str) -> dict[str, Any]:
 
 def strike_seqs(peer: Peer) -> list[int]:
     return [m["seq"] for m in peer.of("strike")]
+
+
+def heard(peer: Peer, seq: int) -> Callable[[], bool]:
+    return lambda: seq in strike_seqs(peer)
 
 
 def publish(site: Site, first: int, n: int) -> None:
@@ -80,7 +84,7 @@ def test_listeners_on_two_processes_hear_every_strike_once_in_order(
             publish(a, 1, 200)
             publish(a, 201, 1)  # the last: after it, nothing more is on its way
             for p in (la, lb):
-                assert p.wait(lambda p=p: 201 in strike_seqs(p)), strike_seqs(p)[-5:]
+                assert p.wait(heard(p, 201)), strike_seqs(p)[-5:]
                 assert strike_seqs(p) == list(range(1, 202))
             assert la.of("strike") == lb.of("strike")  # the same texts everywhere
             # the resync rings are the stream's: the same answer on both
@@ -122,7 +126,7 @@ def test_a_performer_on_the_other_process_plays_the_owners_engine(
             teacher_b.send({"type": "cue", "kind": "tick"})
             assert performer_b.wait_for("cue", lambda m: bool(m.get("announce")))["by"] == "teacher"
             assert performer_b.wait_for("cue", lambda m: not m.get("announce"))["t"] > 0
-            # a refusal that needs no engine is answered where the sender is
+            # a refusal that needs no engine (a bell the profile lacks) is answered where it is sent
             performer_b.send({"type": "force", "bell": 99, "action": "press", "force_n": 10.0})
             assert performer_b.wait_for("error")["in_reply_to"] == "force"
         finally:
@@ -222,5 +226,7 @@ def test_serve_exits_when_redis_does_not_answer(tmp_path: Path) -> None:
     )
     assert done.returncode == 2, (done.returncode, done.stderr)
     lines = done.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"carillon: error: cannot reach Redis at {url}: "), lines
+    assert len(lines) == 1 and lines[0].startswith(
+        f"carillon: error: cannot reach Redis at {url}: "
+    ), lines
     assert not (tmp_path / "data").exists()  # nothing was started

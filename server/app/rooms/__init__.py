@@ -15,7 +15,8 @@ A ``Room`` (``room.py``) is a composition of small parts, each a module here:
 * ``view.py``, ``RoomView``: the room's 3D view (its viser scene), when the server has one.
 
 The room routes what arrives from the engine (its ``LinkSink``) and from its clients to them.
-``RoomManager`` (``manager.py``) holds the rooms.
+``RoomManager`` (``manager.py``) holds the rooms; with a ``Sharing`` (``server.app.cluster``)
+a room's engine runs only on the process that owns it.
 """
 
 from server.app.rooms.clients import Client, Clients

@@ -4,6 +4,11 @@ A strike is numbered by the room (``seq`` runs on across engine restarts and rep
 seen by a client always means a missed strike), serialised once, framed once and appended to
 every client's outbox; a state frame is offered to every client that wants it (the newest
 replaces an unsent older one). Nothing here awaits a client's socket.
+
+A room shared by several server processes (``server.app.cluster``): its owner hands what it
+numbers to its ``relay`` (the room's Redis stream), and every process delivers what the stream
+brings back (``deliver_strike``, ``deliver_end``), so each strike is framed once per process
+and the resync ring is the same everywhere.
 """
 
 from __future__ import annotations
