@@ -2,7 +2,7 @@
 
     carillon serve [--host 127.0.0.1] [--port 8000] [--profile canberra] [--device URL]
                    [--device-bells 1,4,28,55] [--data-dir data] [--no-viser] [--no-realtime]
-                   [--outbox-events 4096] [--redis redis://HOST:PORT/DB]
+                   [--outbox-events 4096] [--redis redis://HOST:PORT/DB [--redis-lease-s 3]]
 
 Binds loopback unless told otherwise (and then warns that TLS should front it), spawns the
 default room's engine (browser and MIDI input; ``--device`` adds a haptic actuator), starts
@@ -29,6 +29,8 @@ import socket
 import sys
 from pathlib import Path
 from typing import Any
+
+from server.cli.common import positive_float
 
 READY_TIMEOUT_S = 60.0  # a cold Numba cache compiles for a while; warm, it takes a few s
 
@@ -68,6 +70,13 @@ def add_parser(sub: Any) -> None:
         metavar="URL",
         help="share the rooms with other carillon serve processes through this Redis "
         "(redis://HOST:PORT/DB; docs/scaling.md)",
+    )
+    p.add_argument(
+        "--redis-lease-s",
+        type=positive_float,
+        default=3.0,
+        help="with --redis: a room's owner that stops renewing its lease loses the room after "
+        "this many seconds (default 3)",
     )
     p.add_argument("--log-level", default="warning")
     p.set_defaults(run=run)
@@ -169,6 +178,7 @@ def _app(args: argparse.Namespace, port: int, secret: str | None) -> Any:
         token_ttl_s=args.token_ttl_h * 3600,
         outbox_events=args.outbox_events,
         redis_url=args.redis,
+        redis_lease_s=args.redis_lease_s,
     )
     if secret:
         settings = dataclasses.replace(settings, secret=secret)

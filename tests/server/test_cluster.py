@@ -21,10 +21,11 @@ from typing import Any
 import redis
 
 from server.app.cluster.keys import RoomKeys
+from server.tools.serve_process import ServeProcess
 
 from .inprocess import Site, engine_strike, serve, serve_with_engine
 from .redis_server import free_port
-from .serving import play
+from .serving import SECRET, peer, play, tracebacks
 from .wsclient import Peer
 
 LEASE_S = 1.5  # a lease of a second and a half: a takeover in a few
@@ -211,6 +212,40 @@ def test_fenced_publish_adds_nothing_without_the_lease(tmp_path: Path, redis_url
         eventually(lambda: a.call(lambda: a.room().owner) is None)
         assert client.xlen(key.strikes) == 0
         assert a.run(lambda: asyncio.sleep(0, result=share.owning)) is False
+
+
+def test_sigkill_of_the_owning_process(tmp_path: Path, redis_url: str) -> None:
+    """Two real ``carillon serve --redis``: the owner is killed mid-performance, the other
+    owns the room within a few leases, its engine plays on, numbered on from the stream."""
+    flags = ("--no-realtime", "--no-viser", "--redis", redis_url, "--redis-lease-s", "2")
+    with ServeProcess(tmp_path / "a", *flags, secret=SECRET) as a:
+        with ServeProcess(tmp_path / "b", *flags, secret=SECRET) as b:
+            listener = peer(b, "listener")
+            player_a = peer(a, "performer")
+            try:
+                assert listener.wait_for("welcome")["engine"]["connected"]
+                play(player_a, 4)
+                assert listener.wait_for("strike", timeout_s=30.0)["seq"] == 1
+                client = redis.Redis.from_url(redis_url)
+                owner_a = client.get(RoomKeys("main").owner)
+                a.kill()  # SIGKILL: no release, the lease runs out
+                player_b = peer(b, "performer")
+                try:  # once b owns the room and its engine is up, a note is heard
+                    eventually(
+                        lambda: client.get(RoomKeys("main").owner) not in (None, owner_a), 20.0
+                    )
+                    player_b.wait_for("engine", lambda m: bool(m["connected"]), timeout_s=60.0)
+                    play(player_b, 10)
+                    struck = listener.wait_for("strike", lambda m: m["bell"] == 10, 30.0)
+                finally:
+                    player_b.close()
+                assert struck["seq"] == 2 and struck["source"] == "engine"
+                assert strike_seqs(listener) == [1, 2]
+                assert resync_seqs(listener) == [1, 2]
+            finally:
+                listener.close()
+                player_a.close()
+        assert not tracebacks(b), b.stderr_lines[-40:]
 
 
 def test_serve_exits_when_redis_does_not_answer(tmp_path: Path) -> None:
