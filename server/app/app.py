@@ -1,7 +1,9 @@
 """``create_app(settings)``: the FastAPI application.
 
 Its lifespan opens the recording database, the profile library and the default room (which
-spawns its engine and its viser scene), and closes them in the reverse order: a stopped server
+spawns its engine and its viser scene; with ``Settings.redis_url``, the connection to the Redis
+the rooms are shared through first, and the engine only where this process owns the room,
+``server.app.cluster``), and closes them in the reverse order: a stopped server
 leaves every recording flushed and marked stopped. Every route checks Origin, token and role
 (``server.app.auth``); the pages are the invite links' targets.
 """
@@ -71,18 +73,19 @@ def create_app(settings: Settings) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        data_dir.mkdir(parents=True, exist_ok=True)
-        store = RecordingStore(
-            data_dir / "recordings.sqlite3", commit_interval_s=settings.recording_commit_s
-        )
-        app.state.recordings = store
-        scene_factory = _make_scene if settings.viser else None
+        # rooms shared with other processes: a Redis that does not answer starts nothing
         cluster = (
             await Cluster.open(settings.redis_url, settings.redis_lease_s)
             if settings.redis_url
             else None
         )
         app.state.cluster = cluster
+        data_dir.mkdir(parents=True, exist_ok=True)
+        store = RecordingStore(
+            data_dir / "recordings.sqlite3", commit_interval_s=settings.recording_commit_s
+        )
+        app.state.recordings = store
+        scene_factory = _make_scene if settings.viser else None
         app.state.rooms = RoomManager(
             lambda room_id, inst: Room(
                 room_id,

@@ -170,22 +170,26 @@ def test_the_owner_stops_and_the_other_process_takes_the_room(
         assert engine is not None and b.call(lambda: (engine.starts, engine.exits)) == (1, [])
 
 
-def test_a_process_whose_lease_is_taken_stops_numbering(tmp_path: Path, redis_url: str) -> None:
+def test_a_process_whose_lease_is_taken_stops_its_engine(tmp_path: Path, redis_url: str) -> None:
     with (
-        serve(tmp_path / "a", **shared(redis_url)) as a,
+        serve(tmp_path / "a", spawn_engines=True, **shared(redis_url)) as a,
         serve(tmp_path / "b", **shared(redis_url)) as b,
     ):
+        engine = a.call(lambda: a.room().engine_link.process)
+        assert engine is not None and engine.proc is not None  # a owns the room, its engine up
         listener = b.peer("listener")
         try:
             listener.wait_for("welcome")
             publish(a, 1, 3)
             assert listener.wait(lambda: strike_seqs(listener) == [1, 2, 3])
             # another holder (a stalled owner's lease expired and was taken): a finds it at its
-            # next renewal and steps down
+            # next renewal, steps down and stops its engine
             client = redis.Redis.from_url(redis_url)
             client.set(RoomKeys("main").owner, "someone-else", px=60_000)
             eventually(lambda: a.call(lambda: a.room().owner) is None)
             assert a.call(lambda: a.room().fanout.relay) is None
+            eventually(lambda: a.call(lambda: bool(engine.exits)))  # stopped, not restarted
+            assert a.call(lambda: (engine.starts, engine._stopping)) == (1, True)
             # the holder goes: one of the two takes the room, and numbers on from 3
             client.delete(RoomKeys("main").owner)
             eventually(lambda: client.get(RoomKeys("main").owner) not in (None, b"someone-else"))
