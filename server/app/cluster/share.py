@@ -38,6 +38,7 @@ log = logging.getLogger("carillon.cluster")
 STREAM_KEPT = 2 * M.RESYNC_KEPT + 1000
 READ_BLOCK_MS = 1000
 READ_COUNT = 512
+STOP_TIMEOUT_S = 2.0
 
 PUBLISH = """
 if redis.call('get', KEYS[1]) ~= ARGV[1] then
@@ -71,6 +72,7 @@ class RoomShare:
         self.lease = Lease(client, self.keys.owner, me, max(1, round(lease_s * 1000)))
         self._publish = client.register_script(PUBLISH)
         self.owning = False
+        self._stopping = False
         self._renewed = 0.0  # monotonic time of the latest renewal
         self._last_id = b"0-0"  # the latest stream entry read
         self._remote: dict[str, Any] = {"connected": False, "t": None, "sched": None}
@@ -100,23 +102,26 @@ class RoomShare:
     async def stop(self) -> None:
         """A clean stop: what is still to publish goes, the lease is released at once (the
         next process takes the room without waiting for it to expire), the tasks end."""
+        self._stopping = True
         for task in self._tasks:
             task.cancel()
         if self.owning:
             with contextlib.suppress(RedisError, OSError):
-                await self._flush()
-                await self.lease.release()
+                await asyncio.wait_for(self._flush(), STOP_TIMEOUT_S)
+                await asyncio.wait_for(self.lease.release(), STOP_TIMEOUT_S)
         self._stop_owning()
-        for task in [*self._tasks, *self._owner_tasks]:
+        tasks = [*self._tasks, *self._owner_tasks]
+        for task in tasks:
             task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await task
+        if tasks:  # (a Redis call cancelled may end as a connection error: the loops see
+            # ``_stopping`` and end; none is waited for longer than this)
+            await asyncio.wait(tasks, timeout=STOP_TIMEOUT_S)
         self._tasks.clear()
         self._owner_tasks.clear()
 
     # -- the lease ------------------------------------------------------------------------------
     async def _keep(self) -> None:
-        while True:
+        while not self._stopping:
             await asyncio.sleep(self.period_s)  # the lease's rhythm: a third of its time
             await self._tick()
 
@@ -206,7 +211,7 @@ class RoomShare:
     async def _commands(self) -> None:
         """The owner plays what other processes' players sent, as its own clients'."""
         room = self.room
-        while True:
+        while self.owning and not self._stopping:
             try:
                 item: Any = await self.client.blpop([self.keys.input], timeout=self.period_s)
             except (RedisError, OSError) as e:
@@ -244,7 +249,7 @@ class RoomShare:
         self._pending.set()
 
     async def _send(self) -> None:
-        while True:
+        while self.owning and not self._stopping:
             await self._pending.wait()
             self._pending.clear()
             try:
@@ -300,7 +305,7 @@ class RoomShare:
             self.room.fanout.deliver_end(entry.seq, entry.text, entry.whole)
 
     async def _read_strikes(self) -> None:
-        while True:
+        while not self._stopping:
             try:
                 got: Any = await self.client.xread(
                     {self.keys.strikes: self._last_id}, count=READ_COUNT, block=READ_BLOCK_MS
@@ -318,11 +323,11 @@ class RoomShare:
         """State frames and broadcasts of the owner, to this process's clients (the owner's
         own have them already)."""
         fanout = self.room.fanout
-        while True:
+        while not self._stopping:
             try:
                 async with self.client.pubsub() as channels:
                     await channels.subscribe(self.keys.state, self.keys.events)
-                    while True:
+                    while not self._stopping:
                         msg: Any = await channels.get_message(
                             ignore_subscribe_messages=True, timeout=READ_BLOCK_MS / 1000
                         )
