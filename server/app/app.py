@@ -1,7 +1,9 @@
 """``create_app(settings)``: the FastAPI application.
 
 Its lifespan opens the recording database, the profile library and the default room (which
-spawns its engine and its viser scene), and closes them in the reverse order: a stopped server
+spawns its engine and its viser scene; with ``Settings.redis_url``, the connection to the Redis
+the rooms are shared through first, and the engine only where this process owns the room,
+``server.app.cluster``), and closes them in the reverse order: a stopped server
 leaves every recording flushed and marked stopped. Every route checks Origin, token and role
 (``server.app.auth``); the pages are the invite links' targets.
 """
@@ -33,6 +35,7 @@ from server.app import (
     wire,
 )
 from server.app.auth import Authority, Principal, require
+from server.app.cluster import Cluster
 from server.app.profile_library import ProfileLibrary
 from server.app.ratelimit import RestLimiter
 from server.app.recordings import RecordingStore
@@ -70,6 +73,13 @@ def create_app(settings: Settings) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # rooms shared with other processes: a Redis that does not answer starts nothing
+        cluster = (
+            await Cluster.open(settings.redis_url, settings.redis_lease_s)
+            if settings.redis_url
+            else None
+        )
+        app.state.cluster = cluster
         data_dir.mkdir(parents=True, exist_ok=True)
         store = RecordingStore(
             data_dir / "recordings.sqlite3", commit_interval_s=settings.recording_commit_s
@@ -91,6 +101,7 @@ def create_app(settings: Settings) -> FastAPI:
                 settings.outbox_bytes,
             ),
             app.state.authority,
+            cluster,
         )
         try:
             room = await app.state.rooms.create(
@@ -104,6 +115,8 @@ def create_app(settings: Settings) -> FastAPI:
             yield
         finally:
             await app.state.rooms.stop()
+            if cluster is not None:
+                await cluster.close()
             store.close()
 
     # No interactive docs pages (they would be pages without a token); the OpenAPI document is
