@@ -107,7 +107,7 @@ class EngineProcess:
                     stdout=asyncio.subprocess.PIPE,
                     env=env,
                     start_new_session=True,
-                    preexec_fn=functools.partial(_die_with_parent, os.getpid()),
+                    preexec_fn=functools.partial(die_with_parent, os.getpid()),
                 )
             finally:  # (a failure to start is the room's wait_ready's to report)
                 self.spawned.set()
@@ -138,7 +138,7 @@ class EngineProcess:
         return was_ready
 
 
-def _die_with_parent(server_pid: int) -> None:
+def die_with_parent(server_pid: int) -> None:
     """In the child before exec: SIGTERM it if the server dies (even by SIGKILL), so no engine
     is left running without its server (Linux; elsewhere the link's back-off just spins). A
     server that died between the fork and this call sends nothing: then the child ends here."""

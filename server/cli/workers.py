@@ -17,6 +17,7 @@ exits with status 0. A child that fails before it is ready fails the whole comma
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import secrets
 import signal
@@ -55,7 +56,16 @@ class _Child:
 
     def __init__(self, argv: list[str], env: dict[str, str]) -> None:
         self.started = time.monotonic()
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True, env=env, bufsize=1)
+        from server.app.engine_process import die_with_parent
+
+        self.proc = subprocess.Popen(
+            argv,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+            bufsize=1,
+            preexec_fn=functools.partial(die_with_parent, os.getpid()),  # none outlives it
+        )
         self.lines: list[str] = []
         self.ready = threading.Event()
         self.ended = threading.Event()

@@ -161,8 +161,9 @@ def serve(data_dir: Path, **settings: Any) -> Iterator[Site]:
     try:
         assert server.ready.wait(120.0), "the in-process server did not start"
         site = Site(config, server, app, thread, records)
-        if config.spawn_engines:
-            room = site.room(config.default_room)
+        room = site.room(config.default_room)
+        if config.spawn_engines and room.elsewhere is None:  # (its own engine: another
+            # process's, in a cluster, is that process's to wait for)
             assert server.loop is not None
             asyncio.run_coroutine_threadsafe(room.wait_ready(120.0), server.loop).result(130.0)
         yield site

@@ -37,6 +37,27 @@ SHAPE = {
 }
 
 
+def test_workers_sharing_the_room_through_redis_and_their_peer(
+    capsys: pytest.CaptureFixture[str], redis_url: str
+) -> None:
+    """``--redis URL --workers 2``: the same load on one process first (the peer), then on two
+    workers; both deliver every strike to every client once."""
+    argv = ["bench", "fanout", "--listeners", "20", "--viewers", "2", "--seconds", "3"]
+    argv += ["--no-viser", "--redis", redis_url, "--workers", "2", "--json"]
+    assert main(argv) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert set(doc) >= SHAPE | {"workers", "single_process", "p99_ratio"}
+    assert doc["workers"] == 2 and len(doc["server_cpu_pct_each"]) == 2
+    assert doc["server_cpu_pct"] == pytest.approx(sum(doc["server_cpu_pct_each"]))
+    for run in (doc, doc["single_process"]):
+        assert run["strikes"] >= 20 and (run["lost"], run["duplicated"]) == (0, 0)
+        assert run["delivered"] == 20 * run["strikes"]
+    assert (doc["viewer_lost"], doc["viewer_duplicated"]) == (0, 0)
+    assert doc["viewer_delivered"] == 2 * doc["strikes"]
+    single = doc["single_process"]["latency_ms"]["p99"]
+    assert doc["p99_ratio"] == pytest.approx(doc["latency_ms"]["p99"] / single)
+
+
 @pytest.mark.parametrize(
     "extra", [(), ("--client", "asyncio", "--no-viser")], ids=["light-viser", "asyncio-no-viser"]
 )

@@ -31,6 +31,7 @@ from server.app.cluster.keys import RoomKeys
 from server.app.cluster.lease import Lease
 from server.app.rooms import Room
 
+ENGINE_CHANGED = '{"type":"engine",'  # (M.EngineChanged as M.dumps writes it)
 log = logging.getLogger("carillon.cluster")
 
 # the stream's length, about (MAXLEN ~): a strike and its end are two entries, and a process
@@ -194,6 +195,12 @@ class RoomShare:
     def engine_status(self) -> dict[str, Any]:
         return dict(self._remote)
 
+    def _engine_changed(self, msg: dict[str, Any]) -> None:
+        """The owner's engine came or went: this process's welcomes say so from now on (its
+        account is otherwise read again only every lease/3, and a client welcomed between
+        the two would be told of an engine gone that is there, and never told again)."""
+        self._remote = {**self._remote, "connected": bool(msg["connected"]), "sched": msg["sched"]}
+
     async def engine_connected(self) -> bool:
         """Whether the owner's engine is connected (asked again if it was not, last seen)."""
         if not self._remote.get("connected"):
@@ -336,7 +343,10 @@ class RoomShare:
                         if msg["channel"] == self.keys.state.encode():
                             fanout.state(msg["data"])
                         else:
-                            fanout.send_event(*entries.read_event(msg["data"]))
+                            text, roles = entries.read_event(msg["data"])
+                            if text.startswith(ENGINE_CHANGED):
+                                self._engine_changed(json.loads(text))
+                            fanout.send_event(text, roles)
             except (RedisError, OSError) as e:
                 log.warning("room %s: Redis: %s", self.room.id, e)
                 await asyncio.sleep(self.period_s)

@@ -4,6 +4,7 @@ wires what arrives from the engine and from the clients to them."""
 
 from __future__ import annotations
 
+import asyncio
 import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -37,6 +38,7 @@ if TYPE_CHECKING:
     from server.app.scene import RoomScene
 
 PLAYERS = ("performer", "teacher")
+OWNER_POLL_S = 0.05  # how often a room waiting for another process's engine asks Redis
 
 
 class Owner(Protocol):
@@ -156,10 +158,21 @@ class Room:
         await self.view.start(self.instrument, self.select)
 
     async def wait_ready(self, timeout_s: float) -> None:
-        """Until the engine is connected over the link (and so answers); at once where
-        another process of the cluster runs it."""
-        if self.elsewhere is None:
-            await self.engine_link.wait_ready(timeout_s)
+        """Until the engine is connected over the link (and so answers); where another
+        process of the cluster runs it, until that process says its engine is connected (read
+        again every ``OWNER_POLL_S``: a welcome here must not say it is gone when it is there),
+        or this process owns the room and its own engine connects."""
+        deadline = time.monotonic() + timeout_s
+        while (other := self.elsewhere) is not None:
+            if await other.engine_connected():
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(
+                    f"room {self.id}: the engine of its owner, another process, did not "
+                    f"connect within {timeout_s:g} s"
+                )
+            await asyncio.sleep(OWNER_POLL_S)
+        await self.engine_link.wait_ready(max(0.0, deadline - time.monotonic()))
 
     def start_engine(self) -> None:
         """This process has taken the room (a cluster's lease): its engine starts here, from
