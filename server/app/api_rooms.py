@@ -12,7 +12,7 @@ from fastapi import APIRouter, HTTPException, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.app.auth import ROLES, AuthError, Authority, Principal, require, revocation_key
-from server.app.rooms import ROOM_ID, RoomManager
+from server.app.rooms import ROOM_ID, RoomExists, RoomManager
 from server.link.protocol import jsonable
 
 router = APIRouter(prefix="/api/rooms", tags=["rooms"])
@@ -76,7 +76,10 @@ async def create_room(
         instrument = library.instrument(body.profile)
     except KeyError:
         raise HTTPException(404, f"there is no profile {body.profile!r}") from None
-    room = await rooms.create(body.id, instrument)
+    try:
+        room = await rooms.create(body.id, instrument)
+    except RoomExists as e:  # (made meanwhile, here or by another process of the cluster)
+        raise HTTPException(409, str(e)) from None
     links = invites_for(request.app, body.id)
     if who.role != "editor":
         del links["editor"]
@@ -108,7 +111,8 @@ async def revoke_invite(
     (4401). A performer names the invite by its token and may not revoke an editor's; an
     editor may name it by token or by id. Only this room's invites: an id names an invite of
     this room's present instance, never another room's. Kept across restarts
-    (``revoked.json``)."""
+    (``revoked.json``). In a cluster (``--redis``) it is refused on every process at once and
+    each closes its own connections of it; ``closed`` counts this process's."""
     authority: Authority = request.app.state.authority
     found = _rooms(request).get(room)
     if found is None:
@@ -138,12 +142,11 @@ async def revoke_invite(
         assert body.id is not None
         token_id, role, expires_at = body.id, None, None
         key = revocation_key(found.instance, body.id)
-    already = authority.is_revoked(key)
     try:
-        closed = authority.revoke(key, expires_at)
-    except OSError as e:
+        closed, already = await authority.revoke_everywhere(key, expires_at)
+    except OSError as e:  # (in a cluster, also a Redis that did not take it)
         raise HTTPException(
-            503, f"the revocation could not be saved ({e.strerror}); it was not made"
+            503, f"the revocation could not be saved ({e.strerror or e}); it was not made"
         ) from None
     return {"revoked": token_id, "role": role, "room": room, "already": already, "closed": closed}
 

@@ -3,7 +3,8 @@
 Its lifespan opens the recording database, the profile library and the default room (which
 spawns its engine and its viser scene; with ``Settings.redis_url``, the connection to the Redis
 the rooms are shared through first, and the engine only where this process owns the room,
-``server.app.cluster``), and closes them in the reverse order: a stopped server
+``server.app.cluster``; there too the invite revocations, the rooms created by REST and the
+REST rate limits are the cluster's), and closes them in the reverse order: a stopped server
 leaves every recording flushed and marked stopped. Every route checks Origin, token and role
 (``server.app.auth``); the pages are the invite links' targets.
 """
@@ -36,6 +37,9 @@ from server.app import (
 )
 from server.app.auth import Authority, Principal, require
 from server.app.cluster import Cluster
+from server.app.cluster.limits import SharedLimiter
+from server.app.cluster.registry import Registry
+from server.app.cluster.revocations import Revocations
 from server.app.profile_library import ProfileLibrary
 from server.app.ratelimit import RestLimiter
 from server.app.recordings import RecordingStore
@@ -103,10 +107,19 @@ def create_app(settings: Settings) -> FastAPI:
             app.state.authority,
             cluster,
         )
+        revocations = registry = None
         try:
+            if cluster is not None:  # revoked on one process, refused on all; one allowance
+                revocations = Revocations(cluster.client, app.state.authority)
+                await revocations.start()
+                app.state.limiter = SharedLimiter(cluster.client)
             room = await app.state.rooms.create(
                 settings.default_room, app.state.library.instrument(settings.profile), first=True
             )
+            if cluster is not None:  # the rooms the other processes created, opened here
+                registry = Registry(cluster.client, app.state.rooms)
+                app.state.rooms.registry = registry
+                await registry.start()
             # the editor's simulations compile while the engine starts, on the other core:
             # once its process exists (begun first, Numba's loading of the cached kernels,
             # which holds the interpreter, kept the server from even starting it for ~1 s)
@@ -114,7 +127,11 @@ def create_app(settings: Settings) -> FastAPI:
             await asyncio.to_thread(api_profiles.warm_up)
             yield
         finally:
+            if registry is not None:
+                await registry.stop()
             await app.state.rooms.stop()
+            if revocations is not None:
+                await revocations.stop()
             if cluster is not None:
                 await cluster.close()
             store.close()

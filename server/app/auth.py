@@ -15,7 +15,11 @@ revoking by id through one room's route never touches another room's invites. Th
 ``revoked.json`` in the data directory, written atomically (temporary file, fsync, rename), so a
 restart with the same ``CARILLON_SECRET`` keeps them; entries are dropped once the token they
 name has expired anyway. Open connections register with ``Authority.watching`` and are told
-when their token is revoked or expires (they close 4401).
+when their token is revoked or expires (they close 4401). With a Redis (``Settings.redis_url``)
+the revocations are also shared with every other process of the cluster (``Authority.shared``,
+``server.app.cluster.revocations``): a revocation made on one is written there before it is
+answered, every process's ``Authority.confirm`` asks there on each connect and request, and
+each closes its own connections of the token as soon as it hears of it (``revoked_elsewhere``).
 Every REST route's ``require`` dependency also takes one request from the caller's bucket in
 ``server.app.ratelimit`` (429 with ``Retry-After`` past it).
 
@@ -39,7 +43,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Protocol
 
 from fastapi import Depends, HTTPException
 from itsdangerous import BadSignature, SignatureExpired, URLSafeTimedSerializer
@@ -81,6 +85,18 @@ def revocation_key(instance: str, token_id: str) -> str:
     return f"{instance}:{token_id}"
 
 
+class SharedRevocations(Protocol):
+    """The revocations of every process of a cluster (``server.app.cluster.revocations``)."""
+
+    async def revoke(self, key: str, expires_at: float | None) -> bool:
+        """Refused on every process from now on; whether it was not revoked already."""
+        ...
+
+    async def is_revoked(self, key: str) -> bool | None:
+        """Whether any process revoked it (None: the cluster could not be asked)."""
+        ...
+
+
 class Authority:
     """Issues and checks the invite tokens of one server (one secret)."""
 
@@ -92,6 +108,7 @@ class Authority:
         self._watchers: dict[str, set[Callable[[], None]]] = {}
         self._instances: dict[str, str] = {}  # open room: its instance
         self._path = revoked_path
+        self.shared: SharedRevocations | None = None  # the cluster's (with a Redis)
         if revoked_path is not None and revoked_path.exists():
             self._revoked = _load_revoked(revoked_path)
 
@@ -101,10 +118,11 @@ class Authority:
         (the default room): the same across restarts."""
         return hmac.new(self._secret, f"room:{room}".encode(), hashlib.sha256).hexdigest()[:16]
 
-    def open_room(self, room: str, first: bool = False) -> str:
-        """A new instance of ``room`` (``first``: the one derived from the secret); the
-        invites of any earlier instance are refused from now on."""
-        inst = self.first_instance(room) if first else secrets.token_hex(8)
+    def open_room(self, room: str, first: bool = False, instance: str | None = None) -> str:
+        """A new instance of ``room`` (``first``: the one derived from the secret; ``instance``:
+        this one, made by another process of the cluster); the invites of any earlier
+        instance are refused from now on."""
+        inst = instance or (self.first_instance(room) if first else secrets.token_hex(8))
         self._instances[room] = inst
         return inst
 
@@ -172,6 +190,36 @@ class Authority:
 
     def is_revoked(self, key: str) -> bool:
         return key in self._revoked
+
+    async def confirm(self, who: Principal) -> None:
+        """In a cluster, ``AuthError`` if another process has revoked ``who``'s invite (asked
+        of the cluster itself, not of what this process has heard so far: refused at once).
+        A cluster that cannot be asked leaves what this process knows."""
+        if self.shared is None or who.key in self._revoked:
+            return
+        if await self.shared.is_revoked(who.key):
+            self.revoked_elsewhere(who.key, who.expires_at)
+            raise AuthError("the token has been revoked")
+
+    async def revoke_everywhere(
+        self, key: str, expires_at: float | None = None
+    ) -> tuple[int, bool]:
+        """``revoke``, first made in the cluster's (if any: an exception there and nothing is
+        revoked); this process's connections closed, and whether it was revoked already."""
+        already = key in self._revoked
+        if self.shared is not None:
+            already = not await self.shared.revoke(key, expires_at) or already
+        return self.revoke(key, expires_at), already
+
+    def revoked_elsewhere(self, key: str, expires_at: float | None) -> int:
+        """Another process revoked ``key``: refused here too (in memory: the cluster keeps
+        it), and this process's connections of it told; how many."""
+        if key not in self._revoked:
+            self._revoked[key] = expires_at
+        watchers = list(self._watchers.get(key, ()))
+        for tell in watchers:
+            tell()
+        return len(watchers)
 
     def revoke(self, key: str, expires_at: float | None = None) -> int:
         """Refuse the invite ``key`` (``Principal.key``) from now on (kept on disk first, so a
@@ -314,13 +362,14 @@ def require(*roles: str) -> Any:
     route's ``room`` path parameter when it has one), else 401/403 with the reason."""
     allowed = roles or ROLES
 
-    def dependency(
+    async def dependency(
         conn: HTTPConnection,
         settings: Annotated[Settings, Depends(get_settings)],
         authority: Annotated[Authority, Depends(get_authority)],
     ) -> Principal:
         try:
             who = authorize(conn, settings, authority, allowed, conn.path_params.get("room"))
+            await authority.confirm(who)
         except AuthError as e:
             raise HTTPException(e.status, str(e)) from None
         rooms = getattr(conn.app.state, "rooms", None)
@@ -330,7 +379,7 @@ def require(*roles: str) -> Any:
             raise HTTPException(401, f"the token is for room {who.room!r}, which is closed")
         limiter = getattr(conn.app.state, "limiter", None)
         if limiter is not None:
-            limiter.check(who, conn)
+            await limiter.acquire(who, conn)
         return who
 
     return Depends(dependency)

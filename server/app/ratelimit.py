@@ -8,6 +8,11 @@ editor runs two or three debounced simulations per edit, a page load makes a han
 requests) and stop a script hammering the server. Requests refused for their token never reach
 a bucket (their cost is one HMAC). The WebSockets have their own per-connection buckets, of the
 same ``TokenBucket`` (``server.app.streams``, ``server.app.viser_relay``).
+
+With a Redis (``Settings.redis_url``) the REST buckets are the cluster's, kept there
+(``server.app.cluster.limits.SharedLimiter``, the same rates and answers): a client spreading
+its requests over several processes has one allowance, not one per process. A WebSocket's
+buckets stay its process's (a connection lives on one).
 """
 
 from __future__ import annotations
@@ -98,18 +103,32 @@ class RestLimiter:
         self.refused = 0
         self._lock = threading.Lock()  # sync routes' dependencies run on the thread pool
 
-    def check(self, who: Principal, conn: HTTPConnection) -> None:
-        """Take this request from ``who``'s buckets, or raise 429."""
+    async def acquire(self, who: Principal, conn: HTTPConnection) -> None:
+        """``check``, as the route dependency calls it (a cluster's limiter asks its Redis)."""
+        self.check(who, conn)
+
+    @staticmethod
+    def kinds(conn: HTTPConnection) -> list[str]:
+        """The buckets a request takes from: ``general``, and ``costly`` for a costly route."""
         method = conn.scope.get("method", "GET")
         path = conn.url.path
         kinds = ["general"]
         if any(method == m and pattern.match(path) for m, pattern in _COSTLY_ROUTES):
             kinds.append("costly")
+        return kinds
+
+    def check(self, who: Principal, conn: HTTPConnection) -> None:
+        """Take this request from ``who``'s buckets, or raise 429."""
+        kinds = self.kinds(conn)
         with self._lock:
             now = self.clock()
             waits = [
                 (kind, self._wait(self._bucket(who.token_id, kind, now), now)) for kind in kinds
             ]
+        self.refuse(waits)
+
+    def refuse(self, waits: list[tuple[str, float]]) -> None:
+        """429 for the first bucket that had no token (its wait > 0), naming its limit."""
         for kind, wait in waits:
             if wait > 0.0:
                 self.refused += 1

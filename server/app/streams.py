@@ -47,6 +47,7 @@ async def stream(websocket: WebSocket, room: str) -> None:
     rooms: RoomManager = websocket.app.state.rooms
     try:
         who = authorize(websocket, settings, authority, M.ROLES, room)
+        await authority.confirm(who)  # (revoked by another process of a cluster)
     except AuthError as e:
         await _refuse(websocket, e.close_code, str(e))
         return

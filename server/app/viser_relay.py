@@ -200,6 +200,7 @@ async def view_stream(websocket: WebSocket, room: str) -> None:
     offered = requested[0] if requested else None
     try:
         who = authorize(websocket, app.state.settings, app.state.authority, ROLES, room)
+        await app.state.authority.confirm(who)  # (revoked by another process of a cluster)
     except AuthError as e:
         await _refuse(websocket, e.close_code, str(e), offered)
         return

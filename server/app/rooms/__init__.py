@@ -21,7 +21,7 @@ a room's engine runs only on the process that owns it.
 
 from server.app.rooms.clients import Client, Clients
 from server.app.rooms.engine_link import CLOCK_PINGS_S, EngineClock, EngineLink
-from server.app.rooms.manager import ROOM_ID, RoomManager
+from server.app.rooms.manager import ROOM_ID, RoomExists, RoomManager
 from server.app.rooms.profile import PROFILE_APPLY_TIMEOUT_S, Profile, describe, hold_forces
 from server.app.rooms.recording import Recorder
 from server.app.rooms.room import Room
@@ -38,6 +38,7 @@ __all__ = [
     "Profile",
     "Recorder",
     "Room",
+    "RoomExists",
     "RoomManager",
     "RoomView",
     "describe",
