@@ -373,6 +373,8 @@ def require(*roles: str) -> Any:
         except AuthError as e:
             raise HTTPException(e.status, str(e)) from None
         rooms = getattr(conn.app.state, "rooms", None)
+        if rooms is not None:  # (in a cluster: a room just made elsewhere, opened here first)
+            await rooms.find(conn.path_params.get("room") or who.room)
         if "room" not in conn.path_params and rooms is not None and rooms.get(who.room) is None:
             # a deleted room's invites open nothing, not even the routes that name no room (a
             # route naming the room answers 404 for it)

@@ -51,7 +51,7 @@ async def stream(websocket: WebSocket, room: str) -> None:
     except AuthError as e:
         await _refuse(websocket, e.close_code, str(e))
         return
-    the_room = rooms.get(room)
+    the_room = await rooms.find(room)
     if the_room is None:
         await _refuse(websocket, M.CLOSE_CODES["no_room"], f"there is no room {room!r}")
         return

@@ -142,26 +142,27 @@ def test_a_room_created_on_one_process_opens_and_closes_on_the_other(
         assert made.status_code == 201, made.text
         token = made.json()["invites"]["listener"].split("token=")[1]
         editor = made.json()["invites"]["editor"].split("token=")[1]
-        eventually(has_room(b, "second"))
-        instance = a.call(lambda: a.room("second").instance)
-        assert b.call(lambda: b.room("second").instance) == instance
-        owner = a.call(lambda: a.room("second").owner)
-        assert owner is not None and b.call(lambda: b.room("second").owner) is None
-        # the same id again, on either: refused
-        again = HTTP.post(
-            f"{b.base_url}/api/rooms",
-            json={"id": "second", "profile": b.settings.profile},
-            headers=bearer(b.token("editor")),
-        )
-        assert again.status_code == 409, again.text
-        # a's invite verifies on b, REST and WebSocket; b's listener hears a's strikes
-        got = HTTP.get(f"{b.base_url}/api/rooms/second", headers=bearer(token))
-        assert got.status_code == 200 and got.json()["profile"] == a.settings.profile
-        on_a = a.peer("listener", "second", token=token)
+        # a's invite, at once on b (which opens the room from the registry if it has not
+        # heard of it yet): welcomed, the owner a
         on_b = b.peer("listener", "second", token=token)
+        on_a = a.peer("listener", "second", token=token)
         try:
+            owner = a.call(lambda: a.room("second").owner)
+            assert owner is not None and b.call(lambda: b.room("second").owner) is None
             welcome = on_b.wait_for("welcome")
             assert welcome["engine"].get("owner") == owner, welcome
+            instance = a.call(lambda: a.room("second").instance)
+            assert b.call(lambda: b.room("second").instance) == instance
+            # the same id again, on either: refused
+            again = HTTP.post(
+                f"{b.base_url}/api/rooms",
+                json={"id": "second", "profile": b.settings.profile},
+                headers=bearer(b.token("editor")),
+            )
+            assert again.status_code == 409, again.text
+            # a's invite verifies on b's REST too; b's listener hears a's strikes
+            got = HTTP.get(f"{b.base_url}/api/rooms/second", headers=bearer(token))
+            assert got.status_code == 200 and got.json()["profile"] == a.settings.profile
             on_a.wait_for("welcome")
             publish_in(a, "second", 1, 3)
             for p in (on_a, on_b):
@@ -184,17 +185,24 @@ def test_a_room_created_on_one_process_opens_and_closes_on_the_other(
                 headers=bearer(b.token("editor")),
             )
             assert made.status_code == 201, made.text
-            eventually(has_room(a, "second"))
-            assert a.call(lambda: a.room("second").instance) not in ("", instance)
-            old = a.peer("listener", "second", token=token)  # the earlier instance's invite
-            assert old.wait_closed() == 4401 and "earlier room" in (old.close_reason or "")
-            old.close()
             fresh = made.json()["invites"]["listener"].split("token=")[1]
-            late = a.peer("listener", "second", token=fresh)
+            late = a.peer("listener", "second", token=fresh)  # at once on a too
             try:
                 assert late.wait_for("welcome")["last_seq"] == 0
             finally:
                 late.close()
+            assert a.call(lambda: a.room("second").instance) not in ("", instance)
+            old = a.peer("listener", "second", token=token)  # the earlier instance's invite
+            assert old.wait_closed() == 4401 and "earlier room" in (old.close_reason or "")
+            old.close()
+            # a Redis that lost everything (restarted empty): the rooms are registered again
+            # by the processes that have them, not closed
+            with redis.Redis.from_url(redis_url) as client:
+                client.flushall()
+                for site in (a, b):
+                    site.run(site.app.state.rooms.registry.reconcile)
+                    assert has_room(site, "second")()
+                assert client.hexists(ROOMS, "second")
         finally:
             on_a.close()
             on_b.close()

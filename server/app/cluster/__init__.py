@@ -16,6 +16,12 @@ child and its link:
   frames and the room's broadcasts go by pub/sub; a player on another process plays the owner's
   engine through the room's input list.
 * ``cluster.py``, ``Cluster``: this process's connection and the rooms it shares.
+* ``registry.py``, ``Registry``: the rooms created by REST on any process (id, instance,
+  instrument), opened and closed on every process.
+* ``revocations.py``, ``Revocations``: invite revocations, refused on every process at once,
+  their connections closed everywhere.
+* ``limits.py``, ``SharedLimiter``: the REST rate limit, one allowance per token across the
+  processes.
 
 ``docs/scaling.md`` has the design as built and what is not done yet.
 """

@@ -3,7 +3,9 @@ them (the default room is every process's from its settings, and is not in it).
 
 ``carillon:rooms`` is a hash: a room's id and ``{"profile", "instance", "instrument"}`` (the
 instrument as it was opened, so that a process whose library lacks an edited profile opens the
-same room, and the instance, so that the room's invites verify on every process). A room is
+same room, and the instance, so that the room's invites verify on every process), and the field
+``~`` from its first room on: a hash without it is one Redis lost (restarted empty), and every
+process registers its rooms again rather than closing them. A room is
 claimed there (``HSETNX``: one creator, whichever process) before it opens on its creator, and
 removed (only its own instance) after it closed there; either is then published on
 ``carillon:rooms:changes``. Every process reconciles its rooms with the hash when told, on every
@@ -30,6 +32,7 @@ from server.app.cluster.keys import RoomKeys
 from server.app.rooms import RoomManager
 
 ROOMS = "carillon:rooms"
+SINCE = "~"  # a field in the hash from its first room on (no room id): absent, Redis lost it
 CHANGES = "carillon:rooms:changes"
 LISTEN_TIMEOUT_S = 1.0
 RESCAN_S = 5.0
@@ -81,7 +84,11 @@ class Registry:
                 "instrument": instrument.model_dump_json(),
             }
         )
-        return bool(await self.client.hsetnx(ROOMS, room_id, entry))
+        async with self.client.pipeline(transaction=True) as pipe:
+            pipe.hsetnx(ROOMS, room_id, entry)
+            pipe.hset(ROOMS, SINCE, "1")
+            claimed, _ = await pipe.execute()
+        return bool(claimed)
 
     async def announce(self, room_id: str) -> None:
         """The room claimed is open here: the others open it now."""
@@ -96,6 +103,13 @@ class Registry:
         )
 
     # -- every process: the rooms of the others -----------------------------------------------
+    async def catch_up(self, room_id: str) -> None:
+        try:
+            if await self.client.hexists(ROOMS, room_id):
+                await self.reconcile()
+        except (RedisError, OSError) as e:
+            log.warning("rooms registry: Redis: %s", e)
+
     async def start(self) -> None:
         """Open what the others have opened, then keep up with them."""
         await self.reconcile()
@@ -110,6 +124,10 @@ class Registry:
     async def reconcile(self) -> None:
         """This process's rooms as the registry has them."""
         every: Any = await self.client.hgetall(ROOMS)
+        if SINCE.encode() not in every and self.rooms.registered:
+            await self._register_again()
+            every = await self.client.hgetall(ROOMS)
+        every.pop(SINCE.encode(), None)
         wanted: dict[str, dict[str, Any]] = {}
         for raw_id, raw in every.items():
             with contextlib.suppress(ValueError, KeyError, TypeError):
@@ -132,6 +150,15 @@ class Registry:
                     log.exception("room %s: could not open it as another process made it", room_id)
                 else:
                     log.info("room %s: opened here, as another process made it", room_id)
+
+    async def _register_again(self) -> None:
+        """The registry is gone (a Redis restarted empty), not its rooms: this process's go
+        back in (as it opened them: instance, instrument), not closed everywhere."""
+        for room_id in list(self.rooms.registered):
+            room = self.rooms.get(room_id)
+            if room is not None:
+                await self.claim(room_id, room.instance, room.instrument)
+        log.warning("rooms registry: lost by Redis; this process's rooms registered again")
 
     async def _watch(self) -> None:
         while not self._stopping:

@@ -37,6 +37,10 @@ class Registry(Protocol):
 
     async def announce(self, room_id: str) -> None: ...
 
+    async def catch_up(self, room_id: str) -> None:
+        """If the room is registered and not open here yet, open it now."""
+        ...
+
     async def remove(self, room_id: str, instance: str) -> None: ...
 
 
@@ -63,6 +67,16 @@ class RoomManager:
 
     def get(self, room_id: str) -> Room | None:
         return self.rooms.get(room_id)
+
+    async def find(self, room_id: str) -> Room | None:
+        """``get``; in a cluster, a room another process has just created and this one has not
+        heard of yet is opened from the registry first (a client given its invite is let in
+        on any process at once)."""
+        room = self.rooms.get(room_id)
+        if room is None and self.registry is not None:
+            await self.registry.catch_up(room_id)
+            room = self.rooms.get(room_id)
+        return room
 
     async def create(
         self, room_id: str, instrument: profiles.Instrument, first: bool = False
@@ -130,7 +144,9 @@ class RoomManager:
     async def delete(self, room_id: str) -> None:
         """Close the room here and, in a cluster, on every process (it leaves the registry)."""
         async with self.lock:
-            room = self.rooms[room_id]
+            room = self.rooms.get(room_id)
+            if room is None:  # (closed meanwhile: deleted by another process)
+                return
             registered = room_id in self.registered
             await self.close_here(room_id)
             if registered and self.registry is not None:
