@@ -7,6 +7,7 @@ closes there when it is deleted; the REST rate limit is one allowance across the
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable, Iterator
 from functools import partial
 from pathlib import Path
@@ -15,7 +16,11 @@ from typing import Any
 import httpx
 import pytest
 import redis
+import redis.asyncio as aioredis
+from fastapi import HTTPException
+from starlette.requests import Request
 
+from server.app.auth import Principal
 from server.app.cluster.keys import RoomKeys
 from server.app.cluster.limits import SharedLimiter
 from server.app.cluster.registry import ROOMS
@@ -23,6 +28,7 @@ from server.app.cluster.revocations import REVOKED
 from server.app.ratelimit import GENERAL
 
 from .inprocess import Site, engine_strike, serve
+from .redis_server import free_port
 from .test_cluster import eventually, shared, strike_seqs
 from .wsclient import Peer
 
@@ -250,3 +256,57 @@ def test_the_rest_rate_limit_is_one_allowance_across_the_processes(
             ).status_code
             == 200
         )
+
+
+def _get(path: str) -> Request:
+    return Request(
+        {
+            "type": "http",
+            "method": "GET",
+            "path": path,
+            "query_string": b"",
+            "headers": [],
+            "scheme": "http",
+            "server": ("test", 80),
+            "root_path": "",
+        }
+    )
+
+
+def test_shared_buckets_on_redis_own_clock_and_each_process_its_own_without_redis(
+    redis_url: str,
+) -> None:
+    """Two limiters (two processes) on Redis's clock (``TIME``, as served): one bucket for a
+    token between them; a Redis gone, each counts on its own (no request is refused for it)."""
+    who = Principal("editor", "main", "tok", expires_at=1e12)
+    get = _get("/api/rooms/main")
+
+    async def go() -> tuple[list[int], list[int]]:
+        client = aioredis.Redis.from_url(redis_url)
+        gone = aioredis.Redis.from_url(f"redis://127.0.0.1:{free_port()}/0")
+        try:
+            one, two = (SharedLimiter(client, general=(0.001, 3)) for _ in range(2))
+            shared_codes = []
+            for i in range(6):
+                try:
+                    await (one if i % 2 else two).acquire(who, get)
+                    shared_codes.append(200)
+                except HTTPException as e:
+                    shared_codes.append(e.status_code)
+                    assert e.headers == {"Retry-After": "1000"}  # 1/0.001 s
+            alone = SharedLimiter(gone, general=(0.001, 3))
+            local_codes = []
+            for _ in range(4):
+                try:
+                    await alone.acquire(who, get)
+                    local_codes.append(200)
+                except HTTPException as e:
+                    local_codes.append(e.status_code)
+            return shared_codes, local_codes
+        finally:
+            await client.aclose()
+            await gone.aclose()
+
+    shared_codes, local_codes = asyncio.run(go())
+    assert shared_codes == [200, 200, 200, 429, 429, 429], shared_codes
+    assert local_codes == [200, 200, 200, 429], local_codes
