@@ -20,15 +20,17 @@ import redis.asyncio as aioredis
 from fastapi import HTTPException
 from starlette.requests import Request
 
-from server.app.auth import Principal
+from server.app.auth import Authority, Principal
 from server.app.cluster.keys import RoomKeys
 from server.app.cluster.limits import SharedLimiter
 from server.app.cluster.registry import ROOMS
 from server.app.cluster.revocations import REVOKED
 from server.app.ratelimit import GENERAL
+from server.tools.serve_process import ServeProcess
 
 from .inprocess import Site, engine_strike, serve
 from .redis_server import free_port
+from .serving import SECRET, tracebacks
 from .test_cluster import eventually, shared, strike_seqs
 from .wsclient import Peer
 
@@ -310,3 +312,52 @@ def test_shared_buckets_on_redis_own_clock_and_each_process_its_own_without_redi
     shared_codes, local_codes = asyncio.run(go())
     assert shared_codes == [200, 200, 200, 429, 429, 429], shared_codes
     assert local_codes == [200, 200, 200, 429], local_codes
+
+
+def test_two_real_servers_share_revocations_and_rooms(tmp_path: Path, redis_url: str) -> None:
+    """Two real ``carillon serve --redis``: a revocation on a closes b's connection of the token
+    and b refuses it; a room created on a is joined on b with a's invite and closed there when
+    a deletes it."""
+    flags = ("--no-realtime", "--no-viser", "--redis", redis_url, "--redis-lease-s", "2")
+    signer = Authority(SECRET, 3600)
+    with (
+        ServeProcess(tmp_path / "a", *flags, secret=SECRET) as a,
+        ServeProcess(tmp_path / "b", *flags, secret=SECRET) as b,
+    ):
+        token = signer.issue("listener", "main")
+        on_b = Peer(f"ws://{b.base_url.removeprefix('http://')}/ws/main?token={token}", b.origin)
+        try:
+            on_b.wait_for("welcome")
+            r = HTTP.post(
+                f"{a.base_url}/api/rooms/main/invites/revoke",
+                json={"token": token},
+                headers=bearer(a.token("performer")),
+            )
+            assert r.status_code == 200, r.text
+            assert on_b.wait_closed() == 4401 and on_b.close_reason == "the token has been revoked"
+            got = HTTP.get(f"{b.base_url}/api/rooms/main", headers=bearer(token))
+            assert got.status_code == 401 and got.json()["detail"] == "the token has been revoked"
+        finally:
+            on_b.close()
+        made = HTTP.post(
+            f"{a.base_url}/api/rooms",
+            json={"id": "lesson", "profile": "canberra"},
+            headers=bearer(a.token("editor")),
+        )
+        assert made.status_code == 201, made.text
+        invites = made.json()["invites"]
+        listener = invites["listener"].split("token=")[1]
+        in_b = Peer(
+            f"ws://{b.base_url.removeprefix('http://')}/ws/lesson?token={listener}", b.origin
+        )
+        try:
+            assert in_b.wait_for("welcome", timeout_s=30.0)["room"] == "lesson"
+            gone = HTTP.delete(
+                f"{a.base_url}/api/rooms/lesson",
+                headers=bearer(invites["editor"].split("token=")[1]),
+            )
+            assert gone.status_code == 204, gone.text
+            assert in_b.wait_closed(30.0) == 1001
+        finally:
+            in_b.close()
+    assert not tracebacks(a) and not tracebacks(b), (a.stderr_lines[-20:], b.stderr_lines[-20:])
