@@ -11,6 +11,7 @@ process its own buckets meanwhile (``RestLimiter.check``), logged.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
 from collections.abc import Callable
@@ -24,6 +25,7 @@ from server.app.auth import Principal
 from server.app.ratelimit import COSTLY, GENERAL, RestLimiter
 
 PREFIX = "carillon:limit"
+ASK_TIMEOUT_S = 1.0  # a request waits at most this for the cluster's buckets (then: its own)
 log = logging.getLogger("carillon.cluster")
 
 # KEYS: the buckets; ARGV[1]: now in s ('' for Redis's TIME), then rate and burst per bucket.
@@ -81,10 +83,11 @@ class SharedLimiter(RestLimiter):
         for kind in kinds:
             args += self.limits[kind]
         try:
-            got: Any = await self._take(
-                keys=[f"{PREFIX}:{who.token_id}:{kind}" for kind in kinds], args=args
+            got: Any = await asyncio.wait_for(
+                self._take(keys=[f"{PREFIX}:{who.token_id}:{kind}" for kind in kinds], args=args),
+                ASK_TIMEOUT_S,
             )
-        except (RedisError, OSError) as e:
+        except (RedisError, OSError, TimeoutError) as e:
             log.warning("rate limits: Redis: %s; this process's own buckets meanwhile", e)
             self.check(who, conn)
             return

@@ -38,6 +38,7 @@ LISTEN_TIMEOUT_S = 1.0
 RESCAN_S = 5.0
 RETRY_S = 1.0
 STOP_TIMEOUT_S = 2.0
+ASK_TIMEOUT_S = 1.0  # a request naming an unknown room waits at most this for the registry
 log = logging.getLogger("carillon.cluster")
 
 # KEYS: the hash, the channel, then the room's keys to delete; ARGV: the room, its instance
@@ -105,9 +106,9 @@ class Registry:
     # -- every process: the rooms of the others -----------------------------------------------
     async def catch_up(self, room_id: str) -> None:
         try:
-            if await self.client.hexists(ROOMS, room_id):
+            if await asyncio.wait_for(self.client.hexists(ROOMS, room_id), ASK_TIMEOUT_S):
                 await self.reconcile()
-        except (RedisError, OSError) as e:
+        except (RedisError, OSError, TimeoutError) as e:
             log.warning("rooms registry: Redis: %s", e)
 
     async def start(self) -> None:

@@ -29,6 +29,7 @@ CHANNEL = "carillon:revocations"
 LISTEN_TIMEOUT_S = 1.0
 RETRY_S = 1.0
 STOP_TIMEOUT_S = 2.0
+ASK_TIMEOUT_S = 1.0  # a request waits at most this for the cluster's answer (then: what is heard)
 log = logging.getLogger("carillon.cluster")
 
 # KEYS: the hash, the channel; ARGV: the key, its expiry ('' unknown), now, the message.
@@ -88,8 +89,8 @@ class Revocations:
 
     async def is_revoked(self, key: str) -> bool | None:
         try:
-            return bool(await self.client.hexists(REVOKED, key))
-        except (RedisError, OSError) as e:
+            return bool(await asyncio.wait_for(self.client.hexists(REVOKED, key), ASK_TIMEOUT_S))
+        except (RedisError, OSError, TimeoutError) as e:
             log.warning("revocations: Redis: %s; what this process has heard meanwhile", e)
             return None
 
