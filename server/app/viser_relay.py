@@ -204,6 +204,9 @@ async def view_stream(websocket: WebSocket, room: str) -> None:
     except AuthError as e:
         await _refuse(websocket, e.close_code, str(e), offered)
         return
+    rooms = getattr(app.state, "rooms", None)
+    if rooms is not None:  # (in a cluster: a room just made elsewhere, opened here first)
+        await rooms.find(room)
     scene = _scene_of(websocket, room)
     if scene is None:
         await _refuse(websocket, CLOSE_NO_SCENE, f"room {room!r} has no 3D view", offered)
