@@ -6,7 +6,9 @@ only that last fraction: a sleep alone wakes late, by the kernel's timer slack (
 normal thread, which the loop sets to 1 ns for its own) and by the scheduler. The spin follows
 how late the sleeps actually wake (1.5 × the latest overshoot, decaying towards it over a few
 hundred ticks, between 20 µs and ``spin_s``): on a quiet host it is some 40 µs of each
-millisecond, not a fixed fifth of it. A tick that starts more
+millisecond, not a fixed fifth of it. Without SCHED_FIFO (a laptop's user, ``--no-realtime``)
+the scheduler may take the core at any moment whatever the loop does, so it spins only the
+20 µs. A tick that starts more
 than a period late is a missed tick: the loop counts it and calls ``tick(n_due)`` with the number
 of periods that have elapsed, so simulated time stays locked to the wall clock. Lateness (wake-up
 minus deadline) and step time go into preallocated rings; ``summary()`` gives p50/p99/p99.9/max.
@@ -300,7 +302,9 @@ class FixedRateLoop:
         deadline = start + period
         end = start + duration_s if duration_s is not None else float("inf")
         k = 0
-        max_spin = self.spin_s
+        # Without SCHED_FIFO the scheduler may preempt the loop at any moment, and a spin buys
+        # no precision worth its CPU (a fifth of a core at 200 µs): it spins the least.
+        max_spin = self.spin_s if sched == "fifo" else min(self.spin_s, MIN_SPIN_S)
         min_spin = min(MIN_SPIN_S, max_spin)
         spin = max_spin  # until the sleeps have shown how late they wake
         decay = 1.0 - 1.0 / 256
