@@ -32,9 +32,9 @@ def test_events_and_commands_read_back() -> None:
 
 def test_a_rooms_keys_and_process_ids() -> None:
     keys = RoomKeys("lesson-2")
-    assert keys.owner == "carillon:room:lesson-2:owner"
-    assert keys.strikes == "carillon:room:lesson-2:strikes"
+    assert keys.owner == "carillon:room:{lesson-2}:owner"
+    assert keys.strikes == "carillon:room:{lesson-2}:strikes"
     assert {keys.state, keys.events, keys.input, keys.engine} == {
-        f"carillon:room:lesson-2:{k}" for k in ("state", "events", "input", "engine")
+        f"carillon:room:{{lesson-2}}:{k}" for k in ("state", "events", "input", "engine")
     }
     assert process_id() != process_id()  # two apps of one process are two owners

@@ -20,7 +20,9 @@ class RoomKeys:
     room: str
 
     def _key(self, what: str) -> str:
-        return f"{PREFIX}:{self.room}:{what}"
+        # the room's id as a hash tag: in a Redis Cluster all of a room's keys share a slot,
+        # so its fenced script (lease and stream) runs on one shard
+        return f"{PREFIX}:{{{self.room}}}:{what}"
 
     @property
     def owner(self) -> str:
