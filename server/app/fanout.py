@@ -58,6 +58,7 @@ class Outbox:
         self._overflow = asyncio.Event()
         self.overflowed = False
         self.closed = False
+        self.close_with: tuple[int, str] | None = None  # a close code and reason, if not 1001
         self._idle = False  # the sender is parked, nothing queued: an event may go at once
         self._stuck: tuple[Coroutine[Any, Any, None], Any] | None = None  # a send that waits
         self._failure: Exception | None = None  # what a send started by event() raised
@@ -114,7 +115,11 @@ class Outbox:
     def backlog(self) -> int:
         return len(self._events)
 
-    def close(self) -> None:
+    def close(self, code: int | None = None, reason: str = "") -> None:
+        """Stop sending; the connection is closed with ``code`` (default: 1001, the room was
+        closed)."""
+        if code is not None and not self.closed:
+            self.close_with = (code, reason)
         self.closed = True
         self._wake.set()
 

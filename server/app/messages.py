@@ -44,6 +44,7 @@ CLOSE_CODES = {
     "forbidden": 4403,  # wrong role, room or Origin
     "no_room": 4404,
     "too_slow": 4408,  # fell too far behind the strikes: reconnect and resync
+    "retracted": 4410,  # strikes after the next welcome's last_seq were retracted: forget them
     "flooding": 4429,  # kept sending far over the rate limit
     "shutdown": 1001,
     "too_big": 1009,  # a frame over the WebSocket layer's limit (1 MiB), before it is read

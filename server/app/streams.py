@@ -92,7 +92,8 @@ async def stream(websocket: WebSocket, room: str) -> None:
         elif receiver in done and isinstance(receiver.exception(), _Flooding):
             await _close(websocket, M.CLOSE_CODES["flooding"], "flooding: too many messages")
         elif sender in done and outbox.closed:
-            await _close(websocket, M.CLOSE_CODES["shutdown"], "the room was closed")
+            code, reason = outbox.close_with or (M.CLOSE_CODES["shutdown"], "the room was closed")
+            await _close(websocket, code, reason)
     finally:
         if client in the_room.clients:
             the_room.leave(client)

@@ -278,6 +278,9 @@ class Health(Message, tag="health", kw_only=True):
     errors: int
     overflows: int
     device: dict[str, Any] | None = None
+    # added by a server sharing its rooms through Redis (``docs/scaling.md``): this process's
+    # link to it, ``connected``, ``since`` (wall-clock time of the latest change), ``lost_count``
+    redis: dict[str, Any] | msgspec.UnsetType = msgspec.UNSET
 
 
 class Fault(Message, tag="fault", kw_only=True):

@@ -1,6 +1,7 @@
 """A real ``redis-server`` for the tests of rooms shared by several processes: on a free
 loopback port, in a temporary directory, with nothing saved; ready once it answers PING (its
-socket polled, no fixed sleep), stopped at the end."""
+socket polled, no fixed sleep), stopped at the end. ``RedisServer`` can be killed (SIGKILL) and
+started again on the same port, as an outage does (empty again: nothing was saved)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import IO
 
 REDIS_SERVER = "/usr/bin/redis-server"
 START_TIMEOUT_S = 20.0
@@ -31,40 +33,80 @@ def answers_ping(port: int) -> bool:
         return False
 
 
+class RedisServer:
+    """One ``redis-server`` on a port of its own, which stays its across restarts."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.port = free_port()
+        self.url = f"redis://127.0.0.1:{self.port}/0"
+        self.starts = 0
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._log: IO[bytes] | None = None
+
+    def start(self) -> None:
+        """Started (again), once it answers PING."""
+        assert self._proc is None, "already running"
+        self.starts += 1
+        log_path = self.tmp / f"redis-server-{self.starts}.log"
+        self._log = log_path.open("wb")
+        self._proc = subprocess.Popen(
+            [
+                REDIS_SERVER,
+                "--port",
+                str(self.port),
+                "--bind",
+                "127.0.0.1",
+                "--dir",
+                str(self.tmp),
+                "--save",
+                "",
+                "--appendonly",
+                "no",
+            ],
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+        )
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while not answers_ping(self.port):
+            assert self._proc.poll() is None, log_path.read_text()
+            assert time.monotonic() < deadline, "redis-server did not answer PING"
+            time.sleep(0.01)  # polling the socket: the server has no event to await
+
+    def kill(self) -> None:
+        """SIGKILL: gone at once, nothing kept."""
+        assert self._proc is not None, "not running"
+        self._proc.kill()
+        self._proc.wait(10.0)
+        self._closed()
+
+    def stop(self) -> None:
+        if self._proc is None:
+            return
+        self._proc.terminate()
+        try:
+            self._proc.wait(10.0)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        self._closed()
+
+    def _closed(self) -> None:
+        self._proc = None
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    def __enter__(self) -> RedisServer:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
 @contextmanager
 def redis_server(tmp: Path) -> Iterator[str]:
     """A running ``redis-server``'s URL (``redis://127.0.0.1:PORT/0``)."""
-    port = free_port()
-    log = (tmp / "redis-server.log").open("wb")
-    proc = subprocess.Popen(
-        [
-            REDIS_SERVER,
-            "--port",
-            str(port),
-            "--bind",
-            "127.0.0.1",
-            "--dir",
-            str(tmp),
-            "--save",
-            "",
-            "--appendonly",
-            "no",
-        ],
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    try:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while not answers_ping(port):
-            assert proc.poll() is None, (tmp / "redis-server.log").read_text()
-            assert time.monotonic() < deadline, "redis-server did not answer PING"
-            time.sleep(0.01)  # polling the socket: the server has no event to await
-        yield f"redis://127.0.0.1:{port}/0"
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        log.close()
+    with RedisServer(tmp) as server:
+        yield server.url

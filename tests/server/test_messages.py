@@ -87,7 +87,15 @@ def test_generated_javascript_carries_every_message_and_its_fields() -> None:
         "announce",
     }
     assert set(server["fault"]) == {"t", "raised", "cleared", "device", "missed_ticks"}
-    assert set(server["health"]) == {"t", "loop", "strikes", "errors", "overflows", "device"}
+    assert set(server["health"]) == {
+        "t",
+        "loop",
+        "strikes",
+        "errors",
+        "overflows",
+        "device",
+        "redis",
+    }
     assert _exported("CLIENT_FIELDS") == {k: ["type", *v] for k, v in client.items()}
 
 

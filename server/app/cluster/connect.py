@@ -7,6 +7,8 @@ from __future__ import annotations
 import asyncio
 
 import redis.asyncio as aioredis
+from redis.asyncio.retry import Retry
+from redis.backoff import NoBackoff
 from redis.exceptions import RedisError
 
 CONNECT_TIMEOUT_S = 2.0
@@ -19,7 +21,14 @@ class RedisUnreachable(Exception):
 async def connect(url: str, timeout_s: float = CONNECT_TIMEOUT_S) -> aioredis.Redis:
     """A client of the Redis at ``url`` that has answered a PING; ``RedisUnreachable`` else."""
     try:
-        client = aioredis.from_url(url, socket_connect_timeout=timeout_s, health_check_interval=30)
+        # one retry at once (a pooled connection found broken, as after a Redis restart):
+        # the loops of ``share`` back off themselves, and see an outage as it starts
+        client = aioredis.from_url(
+            url,
+            socket_connect_timeout=timeout_s,
+            health_check_interval=30,
+            retry=Retry(NoBackoff(), 1),
+        )
     except ValueError as e:  # not a redis:// URL
         raise RedisUnreachable(f"cannot reach Redis at {url}: {e}") from None
     try:

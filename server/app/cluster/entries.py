@@ -2,7 +2,8 @@
 
 * A stream entry: a numbered strike (``kind`` ``strike``, ``seq``, ``text``: the message every
   client gets, as it is sent) or the end of one (``kind`` ``end``, ``seq`` of the strike it ends,
-  ``text`` the ``strike_end``, ``whole`` the strike made whole, as a resync hands it out).
+  ``text`` the ``strike_end``, ``whole`` the strike made whole, as a resync hands it out); ``by``:
+  the process that added it.
 * An event of the room's pub/sub: the text of a broadcast and the roles it is for (None: all).
 * A command for the owner's engine: the sender's role and its message, validated again there.
 """
@@ -21,6 +22,7 @@ class Entry:
     seq: int
     text: str
     whole: str = ""  # of an "end": the strike it ends, whole
+    by: str = ""  # the process that added it (its clients had it at once)
 
     def args(self) -> list[str]:
         """Four arguments of the fenced XADD (``share.PUBLISH``)."""
@@ -34,6 +36,7 @@ class Entry:
             int(fields[b"seq"]),
             _text(fields[b"text"]),
             _text(fields.get(b"whole", b"")),
+            _text(fields.get(b"by", b"")),
         )
 
 

@@ -46,6 +46,11 @@ class RoomKeys:
     def engine(self) -> str:
         return self._key("engine")
 
+    @property
+    def numbered(self) -> str:
+        """The highest strike number added to the stream (the fence of ``share.PUBLISH``)."""
+        return self._key("numbered")
+
 
 def process_id() -> str:
     """This server process among all of the cluster's: host, pid and a random part (two apps

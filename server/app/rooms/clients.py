@@ -5,10 +5,13 @@ seen by a client always means a missed strike), serialised once, framed once and
 every client's outbox; a state frame is offered to every client that wants it (the newest
 replaces an unsent older one). Nothing here awaits a client's socket.
 
-A room shared by several server processes (``server.app.cluster``): its owner hands what it
-numbers to its ``relay`` (the room's Redis stream), and every process delivers what the stream
-brings back (``deliver_strike``, ``deliver_end``), so each strike is framed once per process
-and the resync ring is the same everywhere.
+A room shared by several server processes (``server.app.cluster``): its owner delivers what it
+numbers to its own clients at once, as one process does, and hands it to its ``relay`` (the
+room's Redis stream); every other process delivers what the stream brings (``deliver_strike``,
+``deliver_end``), so each strike is framed once per process and the resync ring is the same
+everywhere. The owner numbers only while its relay says it may (``Relay.numbering``: its lease
+could not have run out); strikes it numbered that the stream then refused (another process
+took the room meanwhile) are retracted (``retract``).
 """
 
 from __future__ import annotations
@@ -38,9 +41,12 @@ class Client:
 
 class Relay(Protocol):
     """Where the owner of a room shared by several processes (``server.app.cluster``) sends
-    what its clients get: numbered strikes and their ends (delivered back to every process,
-    this one included, by the room's stream), state frames and broadcasts (delivered here at
-    once, and to the other processes)."""
+    what its clients get (delivered here at once, and to the other processes): numbered
+    strikes and their ends (by the room's stream), state frames and broadcasts."""
+
+    def numbering(self) -> bool:
+        """Whether this process may number a strike now (it holds the room's lease)."""
+        ...
 
     def strike(self, seq: int, text: str) -> None: ...
 
@@ -89,20 +95,21 @@ class Clients:
         for c in list(self.members):
             c.outbox.close()
 
-    def strike(self, engine_msg: link.Strike | Mapping[str, Any], source: str) -> M.Strike:
-        """Number a strike and deliver it (``deliver_strike``), or hand it to the ``relay`` of a
-        room shared by several processes (whose stream brings it back to each process, this one
-        included); the message sent. One without its contact yet (a live impact) waits for
-        ``strike_end``."""
+    def strike(self, engine_msg: link.Strike | Mapping[str, Any], source: str) -> M.Strike | None:
+        """Number a strike and deliver it (``deliver_strike``), and hand it to the ``relay`` of
+        a room shared by several processes; the message sent. One without its contact yet (a
+        live impact) waits for ``strike_end``. None: not numbered (the relay may not number:
+        this process's lease of the room may have run out)."""
+        if self.relay is not None and not self.relay.numbering():
+            return None
         self.numbered = max(self.numbered, self.seq) + 1
         out = M.strike(self.room_id, self.numbered, engine_msg, time.monotonic(), source)
         text = M.dumps(out)
         if out.contact_s is None and out.engine_seq is not None:
             self._open[out.engine_seq] = out
+        self.deliver_strike(out.seq, text)
         if self.relay is not None:
             self.relay.strike(out.seq, text)
-        else:
-            self.deliver_strike(out.seq, text)
         return out
 
     def deliver_strike(self, seq: int, text: str) -> None:
@@ -137,10 +144,9 @@ class Clients:
             engine_seq=end.seq,
         )
         text, whole_text = M.dumps(msg), M.dumps(whole)
+        self.deliver_end(out.seq, text, whole_text)
         if self.relay is not None:
             self.relay.strike_end(out.seq, text, whole_text)
-        else:
-            self.deliver_end(out.seq, text, whole_text)
         return whole, msg
 
     def deliver_end(self, seq: int, text: str, whole: str) -> None:
@@ -151,6 +157,21 @@ class Clients:
         frame = wire.text_frame(text)
         for c in self.members:
             c.outbox.event(text, frame)
+
+    def retract(self, to_seq: int, numbered: int, reason: str) -> int:
+        """The strikes after ``to_seq`` delivered here are withdrawn (numbers another process
+        gives now): the resync ring and ``seq`` go back to ``to_seq``, numbering goes on after
+        ``numbered``, and every client is closed with ``retracted`` (4410): reconnected, its
+        welcome's ``last_seq`` says from where to forget and resync. How many were withdrawn."""
+        n = max(0, self.seq - to_seq)
+        for _ in range(min(n, len(self.recent))):
+            self.recent.pop()
+        self.seq = min(self.seq, to_seq)
+        self.numbered = max(self.seq, numbered)
+        self._open = {k: v for k, v in self._open.items() if v.seq <= to_seq}
+        for c in list(self.members):
+            c.outbox.close(M.CLOSE_CODES["retracted"], reason)
+        return n
 
     def engine_restarted(self) -> None:
         """A new engine run numbers its strikes from 1: the old run's open ones end no more."""

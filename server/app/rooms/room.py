@@ -10,6 +10,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
+import msgspec
+
 import profiles
 from server.app import messages as M
 from server.app.auth import Principal
@@ -75,6 +77,8 @@ class Room:
         self.instance = ""  # the Authority's instance of this name (RoomManager.create)
         self.elsewhere: Owner | None = None  # in a cluster, another process runs the engine
         self.owner: str | None = None  # in a cluster, the process that runs it (its id)
+        # in a cluster, this process's link to Redis, as each health to its players says it
+        self.redis_status: Callable[[], dict[str, Any]] | None = None
         self.fanout = Clients(room_id, outbox_events, outbox_bytes)
         self._engine_run = ""  # the connected engine's hello name: a new one is a new run
         self.engine_link = EngineLink(
@@ -204,10 +208,14 @@ class Room:
         self.performances.engine_gone()
 
     def _on_strike(self, msg: Strike, now: float) -> None:
+        if self.elsewhere is not None:  # (an engine stopping here: the room is another's now)
+            return
         self.publish_strike(msg, "engine")
 
     def publish_strike(self, engine_msg: Strike | Mapping[str, Any], source: str) -> None:
         out = self.fanout.strike(engine_msg, source)
+        if out is None:  # not numbered: this process may no longer own the room (a cluster)
+            return
         if source == "engine":
             self.recorder.strike(out)
         self.view.strike(out)
@@ -232,7 +240,7 @@ class Room:
             self.clock.pong(msg, now)  # type: ignore[arg-type]
         elif kind == "health":
             self.engine_link.on_health(msg)  # type: ignore[arg-type]
-            self.fanout.broadcast(msg, roles=PLAYERS)
+            self.fanout.broadcast(self.with_redis(msg), roles=PLAYERS)
         elif kind in ("fault", "cue"):
             self.fanout.broadcast(msg, roles=PLAYERS if kind == "fault" else None)
             if kind == "cue":
@@ -250,6 +258,15 @@ class Room:
                 self.performances.engine_reply(msg)  # type: ignore[arg-type]
         elif kind == "performance":  # a piece started, finished or stopped (Performances)
             self.performances.engine_event(msg)  # type: ignore[arg-type]
+
+    def with_redis(self, health: Any) -> Any:
+        """A health message with this process's link to Redis (``redis``), in a cluster."""
+        if self.redis_status is None:
+            return health
+        status = self.redis_status()
+        if isinstance(health, Health):
+            return msgspec.structs.replace(health, redis=status)
+        return {**health, "redis": status}
 
     def _performance_told(self, msg: Message) -> None:
         """A performance started or ended: every client is told, and the recording keeps it
