@@ -107,6 +107,7 @@ export function connect(handlers, { pingEveryMs = 1000 } = {}) {
   let contiguous = 0;  // every strike up to this seq has been handled
   const above = new Set();  // strikes handled beyond a gap
   let asked = 0;  // the from_seq of the last resync asked for
+  let retractedAfter = null;  // closed with 4410: the strikes after this seq were not the room's
   let pingId = 0;
   let timer = null;
   const clock = new EngineClock();
@@ -152,7 +153,12 @@ export function connect(handlers, { pingEveryMs = 1000 } = {}) {
         return;
       }
       if (msg.type === "welcome") {
-        if (!contiguous && !above.size) contiguous = msg.last_seq;  // first visit: no history
+        if (retractedAfter !== null) {  // the strikes past it were never the room's: forget
+          for (const seq of above) if (seq > retractedAfter) above.delete(seq);
+          contiguous = Math.min(contiguous, retractedAfter);
+          retractedAfter = null;
+          if (msg.last_seq > contiguous) resync();  // the room's own, from it on
+        } else if (!contiguous && !above.size) contiguous = msg.last_seq;  // first visit
         else if (msg.last_seq > contiguous) resync();
       }
       if (msg.type === "pong") clock.observe(msg, performance.now() / 1000);
@@ -169,6 +175,10 @@ export function connect(handlers, { pingEveryMs = 1000 } = {}) {
     };
     ws.onclose = (event) => {
       clearInterval(timer);
+      if (event.code === CLOSE_CODES.retracted) {  // reason: "strikes after N were retracted ..."
+        const after = /^strikes after (\d+)/.exec(event.reason ?? "");
+        retractedAfter = after ? Number(after[1]) : 0;
+      }
       handlers.closed?.(event);
       const final = [CLOSE_CODES.unauthorised, CLOSE_CODES.forbidden, CLOSE_CODES.no_room];
       if (!final.includes(event.code)) setTimeout(open, 1000);
