@@ -185,7 +185,8 @@ def test_a_room_created_on_one_process_opens_and_closes_on_the_other(
             assert got.status_code == 404, got.text
             with redis.Redis.from_url(redis_url) as client:
                 assert not client.hexists(ROOMS, "second")
-                assert not client.exists(RoomKeys("second").strikes, RoomKeys("second").owner)
+                gone_keys = RoomKeys("second")
+                assert not client.exists(gone_keys.strikes, gone_keys.owner, gone_keys.numbered)
             # made again under the same name (on b now): a new instance, empty, on both
             made = HTTP.post(
                 f"{b.base_url}/api/rooms",
@@ -197,6 +198,8 @@ def test_a_room_created_on_one_process_opens_and_closes_on_the_other(
             late = a.peer("listener", "second", token=fresh)  # at once on a too
             try:
                 assert late.wait_for("welcome")["last_seq"] == 0
+                publish_in(b, "second", 1, 2)  # its owner, b, numbers from 1 again
+                assert late.wait(heard(late, [1, 2])), strike_seqs(late)
             finally:
                 late.close()
             assert a.call(lambda: a.room("second").instance) not in ("", instance)

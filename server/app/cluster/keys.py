@@ -20,7 +20,9 @@ class RoomKeys:
     room: str
 
     def _key(self, what: str) -> str:
-        return f"{PREFIX}:{self.room}:{what}"
+        # the room's id as a hash tag: in a Redis Cluster all of a room's keys share a slot,
+        # so its fenced script (lease and stream) runs on one shard
+        return f"{PREFIX}:{{{self.room}}}:{what}"
 
     @property
     def owner(self) -> str:
@@ -45,6 +47,11 @@ class RoomKeys:
     @property
     def engine(self) -> str:
         return self._key("engine")
+
+    @property
+    def numbered(self) -> str:
+        """The highest strike number added to the stream (the fence of ``share.PUBLISH``)."""
+        return self._key("numbered")
 
 
 def process_id() -> str:

@@ -13,7 +13,8 @@ removed (only its own instance) after it closed there; either is then published 
 is registered and not open here (each room then shared as the default room is: one owner, its
 lease, ``server.app.cluster.share``), and closes what is open here and no longer registered (its
 clients are closed as the creator's were). Removing a room also deletes its stream, its input
-list, its engine account and its lease: a room made again under the same name starts empty.
+list, its engine account, its fence (``numbered``) and its lease: a room made again under the
+same name starts empty and numbers from 1.
 """
 
 from __future__ import annotations
@@ -99,7 +100,7 @@ class Registry:
         """The room (this instance of it) is gone: the others close it, its keys go."""
         keys = RoomKeys(room_id)
         await self._remove(
-            keys=[ROOMS, CHANGES, keys.strikes, keys.input, keys.engine, keys.owner],
+            keys=[ROOMS, CHANGES, keys.strikes, keys.input, keys.engine, keys.numbered, keys.owner],
             args=[room_id, instance],
         )
 
