@@ -43,6 +43,9 @@ class Rooms:
         """The rooms that are open (a token's room must be)."""
         return self if room == "main" else None
 
+    async def find(self, room: str) -> object | None:  # (a RoomManager's: no cluster here)
+        return self.get(room)
+
     async def apply_profile(self, room: str, instrument: profiles.Instrument) -> dict[str, Any]:
         if room != "main":
             raise KeyError(f"there is no room {room!r}")

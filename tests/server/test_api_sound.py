@@ -35,6 +35,9 @@ class Rooms:
     def get(self, room: str) -> Any:
         return self.rooms.get(room)
 
+    async def find(self, room: str) -> Any:  # (a RoomManager's: no cluster here)
+        return self.get(room)
+
 
 @pytest.fixture(scope="module")
 def canberra() -> profiles.Instrument:
