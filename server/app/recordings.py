@@ -197,6 +197,42 @@ class RecordingStore:
             )
         return rec_id
 
+    def resume(
+        self,
+        rec_id: int,
+        room: str,
+        profile_id: str,
+        profile_doc: Mapping[str, Any],
+        started_by: str,
+        t0: float,
+        started_at: float,
+        title: str | None = None,
+    ) -> None:
+        """Record on into recording ``rec_id``, begun by another process of a cluster: its row
+        is created if this store lacks it, or opened again if it has it (a recording this
+        process had before it lost the room); strikes it has already are not added twice.
+        ``ValueError`` if this store has another recording under that id."""
+        doc = json.dumps(dict(profile_doc), allow_nan=False, separators=(",", ":"))
+        with self._read() as con:
+            row = con.execute(
+                "SELECT room, started_at FROM recordings WHERE id=?", (rec_id,)
+            ).fetchone()
+        if row is not None and (row["room"] != room or abs(row["started_at"] - started_at) > 1.0):
+            raise ValueError(f"recording {rec_id}: this store has another under that id")
+        with self._lock:
+            self._check()
+            if rec_id in self._recording:
+                raise ValueError(f"recording {rec_id} is recording already")
+            self._next_id = max(self._next_id, rec_id + 1)
+            self._recording.add(rec_id)
+            self._queue.put(
+                (
+                    "resume",
+                    rec_id,
+                    (room, profile_id, doc, title, float(started_at), started_by, float(t0)),
+                )
+            )
+
     def add_strike(self, rec_id: int, msg: Strike | Mapping[str, Any]) -> None:
         """Record a strike message (seq, bell, t, velocity_m_s, contact_s, still_moving,
         resting)."""
@@ -303,7 +339,7 @@ class RecordingStore:
             if pending_since is None:
                 pending_since = time.monotonic()
             result = self._write(live, kind, rec_id, payload)
-            if kind in ("start", "stop", "delete") or (
+            if kind in ("start", "resume", "stop", "delete") or (
                 time.monotonic() >= pending_since + self.commit_interval_s
             ):
                 self._commit(live)
@@ -333,6 +369,24 @@ class RecordingStore:
                 (rec_id, room, profile_id, doc, title, started_at, started_by, t0, t0),
             )
             live[rec_id] = _Live(end_t=t0)
+            return True
+        if kind == "resume":
+            room, profile_id, doc, title, started_at, started_by, t0 = payload
+            con.execute(
+                "INSERT OR IGNORE INTO recordings (id, room, profile_id, profile_json, title, "
+                "started_at, started_by, t0, status, end_t) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'recording', ?)",
+                (rec_id, room, profile_id, doc, title, started_at, started_by, t0, t0),
+            )
+            con.execute(
+                "UPDATE recordings SET status='recording', stopped_at=NULL WHERE id=?", (rec_id,)
+            )
+            count, top, end_t = con.execute(
+                "SELECT r.strikes, (SELECT coalesce(max(n) + 1, 0) FROM strikes "
+                "WHERE recording_id=r.id), coalesce(r.end_t, r.t0) FROM recordings r WHERE id=?",
+                (rec_id,),
+            ).fetchone()
+            live[rec_id] = _Live(strikes=int(count), n=int(top), end_t=float(end_t))
             return True
         if kind == "delete":
             live.pop(rec_id, None)

@@ -18,6 +18,7 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
+import httpx
 import redis
 
 from server.app.cluster.keys import RoomKeys
@@ -220,17 +221,21 @@ def test_fenced_publish_adds_nothing_without_the_lease(tmp_path: Path, redis_url
 
 def test_sigkill_of_the_owning_process(tmp_path: Path, redis_url: str) -> None:
     """Two real ``carillon serve --redis``: the owner is killed mid-performance, the other
-    owns the room within a few leases, its engine plays on, numbered on from the stream."""
+    owns the room within a few leases, its engine plays on, numbered on from the stream; the
+    recording the owner was making goes on there under its id, and has both strikes."""
     flags = ("--no-realtime", "--no-viser", "--redis", redis_url, "--redis-lease-s", "2")
     with ServeProcess(tmp_path / "a", *flags, secret=SECRET) as a:
         with ServeProcess(tmp_path / "b", *flags, secret=SECRET) as b:
+            client = redis.Redis.from_url(redis_url)
             listener = peer(b, "listener")
             player_a = peer(a, "performer")
             try:
                 assert listener.wait_for("welcome")["engine"]["connected"]
+                player_a.send({"type": "recording", "action": "start", "title": "killed"})
+                rec = player_a.wait_for("recording", lambda m: m["state"] == "recording")
+                eventually(lambda: client.exists(RoomKeys("main").recording) == 1)
                 play(player_a, 4)
                 assert listener.wait_for("strike", timeout_s=30.0)["seq"] == 1
-                client = redis.Redis.from_url(redis_url)
                 owner_a = client.get(RoomKeys("main").owner)
                 a.kill()  # SIGKILL: no release, the lease runs out
                 player_b = peer(b, "performer")
@@ -241,11 +246,24 @@ def test_sigkill_of_the_owning_process(tmp_path: Path, redis_url: str) -> None:
                     player_b.wait_for("engine", lambda m: bool(m["connected"]), timeout_s=60.0)
                     play(player_b, 10)
                     struck = listener.wait_for("strike", lambda m: m["bell"] == 10, 30.0)
+                    player_b.send({"type": "recording", "action": "stop"})
+                    stopped = player_b.wait_for("recording", lambda m: m["state"] == "stopped")
+                    assert stopped["id"] == rec["id"]
                 finally:
                     player_b.close()
                 assert struck["seq"] == 2 and struck["source"] == "engine"
                 assert strike_seqs(listener) == [1, 2]
                 assert resync_seqs(listener) == [1, 2]
+                auth = {"Authorization": f"Bearer {b.token('performer')}"}
+                url = f"{b.base_url}/api/recordings/{rec['id']}"
+                eventually(  # (committed by the writer thread within its interval)
+                    lambda: httpx.get(url, headers=auth).json()["status"] == "stopped"
+                )
+                got = httpx.get(f"{url}/strikes", headers=auth).json()
+                assert [(s["seq"], s["bell"]) for s in got] == [
+                    (1, 4),
+                    (2, 10),
+                ]
             finally:
                 listener.close()
                 player_a.close()

@@ -482,3 +482,29 @@ def test_a_strike_recorded_at_its_impact_is_completed_by_its_end(store: Recordin
     store.end_strike(rid, 9, 0.001, False)  # of no strike recorded: nothing changes
     store.flush()
     assert store.strikes(rid) == got
+
+
+def test_resume_records_on_under_the_id_given(store: RecordingStore) -> None:
+    """A recording another process began (``resume``): its row created under its id, the
+    store's own next id after it; one this store had before, opened again, its strikes kept
+    and none added twice; another under that id refused."""
+    store.resume(7, "hall", "canberra", PROFILE, "performer", 10.0, 1000.0, "Handed over")
+    for s in (1, 2):
+        store.add_strike(7, strike(s, t=10.0 + s))
+    store.stop(7)
+    assert store.start("hall", "canberra", PROFILE, "performer", t0=0.0) == 8
+    store.resume(7, "hall", "canberra", PROFILE, "performer", 10.0, 1000.2, "Handed over")
+    for s in (1, 2, 3):
+        store.add_strike(7, strike(s, t=10.0 + s))
+    store.stop(7)
+    store.flush()
+    got = store.get(7)
+    assert (got["status"], got["title"], got["strikes"], got["started_at"]) == (
+        "stopped",
+        "Handed over",
+        3,
+        1000.0,
+    )
+    assert [s.seq for s in store.strikes(7)] == [1, 2, 3]
+    with pytest.raises(ValueError, match="another under that id"):
+        store.resume(8, "hall", "canberra", PROFILE, "performer", 0.0, 5000.0)

@@ -49,6 +49,11 @@ class RoomKeys:
         return self._key("engine")
 
     @property
+    def recording(self) -> str:
+        """A hash: the room's running recording, for a new owner to record on into it."""
+        return self._key("recording")
+
+    @property
     def numbered(self) -> str:
         """The highest strike number added to the stream (the fence of ``share.PUBLISH``)."""
         return self._key("numbered")

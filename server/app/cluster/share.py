@@ -38,6 +38,7 @@ from server.app.auth import Principal
 from server.app.cluster import entries
 from server.app.cluster.keys import RoomKeys
 from server.app.cluster.lease import Lease
+from server.app.cluster.recording import SharedRecording
 from server.app.rooms import Room
 from server.app.rooms.room import PLAYERS
 
@@ -55,6 +56,7 @@ BACKOFF_MAX_S = 5.0
 BATCH = 512  # stream entries added in one round trip at most
 REREAD = 4096  # stream entries read again at most after a retraction
 HEALTH = '{"type":"health",'
+RECORDING_KEPT = 20  # leases a running recording is kept in Redis without an owner renewing it
 
 # the fenced add: nothing if another process holds the lease (-1), or if the batch's first
 # strike has a number given already (-2: another owner numbered past it meanwhile); a lease
@@ -119,6 +121,7 @@ class RoomShare:
         self.period_s = lease_s / 3
         self.lease = Lease(client, self.keys.owner, me, max(1, round(lease_s * 1000)))
         self._publish = client.register_script(PUBLISH)
+        self.recording = SharedRecording(room, self.keys.recording)
         self.owning = False
         self._stopping = False
         # the lease is surely this process's until then (monotonic: the latest renewal's
@@ -152,6 +155,7 @@ class RoomShare:
         await self._seed()
         self.room.elsewhere = self
         self.room.redis_status = self.redis_status
+        self.room.recorder.shared = self.recording
         await self._tick()
         for name, coro in (
             ("lease", self._keep()),
@@ -286,6 +290,7 @@ class RoomShare:
             self._retract(last, "another process numbered strikes meanwhile")
         room.fanout.numbered = max(room.fanout.numbered, room.fanout.seq, last)
         await self.client.delete(self.keys.input)
+        await self.recording.adopt(self.client, self.keys.strikes, last)  # (one running)
         self.owning = True
         room.elsewhere = None
         room.owner = self.me
@@ -301,6 +306,8 @@ class RoomShare:
         await self._put_status()
 
     def _stop_owning(self) -> None:
+        self.room.recorder.let_go()  # (the next owner records on into it)
+        self.recording.ops.clear()
         self.owning = False
         self._valid_until = 0.0
         self.room.fanout.relay = None
@@ -345,7 +352,10 @@ class RoomShare:
     # -- the engine's account, for the other processes ---------------------------------------
     async def _put_status(self) -> None:
         status = self.room.engine_status()
-        await self.client.set(self.keys.engine, json.dumps(status), px=self.lease.ms * 2)
+        async with self.client.pipeline(transaction=False) as pipe:
+            pipe.set(self.keys.engine, json.dumps(status), px=self.lease.ms * 2)
+            pipe.pexpire(self.keys.recording, self.lease.ms * RECORDING_KEPT)
+            await pipe.execute()
 
     async def _get_status(self) -> None:
         raw = await self.client.get(self.keys.engine)
@@ -463,7 +473,12 @@ class RoomShare:
                 )
             if state is not None:
                 pipe.publish(self.keys.state, state)
-            results = await pipe.execute()
+            recording = self.recording.write(pipe, self.lease.ms * RECORDING_KEPT)
+            try:
+                results = await pipe.execute()
+            except BaseException:
+                self.recording.ops[:0] = recording  # (again, with the next flush)
+                raise
         if not batch or gen != self._queue_gen:
             return
         status, top = (int(x) for x in results[0])

@@ -6,7 +6,7 @@ import asyncio
 import math
 import time
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import msgspec
 
@@ -18,6 +18,15 @@ from server.link.protocol import StateFrame
 
 if TYPE_CHECKING:
     from server.app.recordings import RecordingStore
+
+
+class Shared(Protocol):
+    """In a cluster, where the running recording is told to the other processes (a new owner
+    of the room records on into it: ``server.app.cluster.recording``)."""
+
+    def started(self, current: Mapping[str, Any], profile_id: str, doc: Any, t0: float) -> None: ...
+
+    def stopped(self, rec_id: int) -> None: ...
 
 
 class Recorder:
@@ -42,6 +51,7 @@ class Recorder:
         self._broadcast = broadcast
         self._publish = publish
         self._replay: asyncio.Task[None] | None = None
+        self.shared: Shared | None = None  # in a cluster (``server.app.cluster.share``)
 
     def start(self, by: str, title: str | None, instrument: profiles.Instrument) -> M.Error | None:
         if self.store is None:
@@ -50,15 +60,11 @@ class Recorder:
             return M.error(
                 f"recording: number {self.current['id']} is already running", "recording"
             )
-        rec_id = self.store.start(
-            self.room_id,
-            instrument.id,
-            profiles.store.to_document(instrument),
-            by,
-            self.start_t(),
-            title,
-        )
+        doc, t0 = profiles.store.to_document(instrument), self.start_t()
+        rec_id = self.store.start(self.room_id, instrument.id, doc, by, t0, title)
         self.current = {"id": rec_id, "by": by, "title": title, "state": "recording"}
+        if self.shared is not None:
+            self.shared.started(self.current, instrument.id, doc, t0)
         self._broadcast(M.Recording(id=rec_id, by=by, title=title, state="recording"))
         return None
 
@@ -80,12 +86,27 @@ class Recorder:
             return M.error("recording: none is running", "recording")
         rec, self.current = self.current, None
         self.store.stop(rec["id"])
+        if self.shared is not None:
+            self.shared.stopped(rec["id"])
         self._broadcast(
             M.Recording(
                 id=rec["id"], by=rec["by"], title=rec["title"], state="stopped", stopped_by=by
             )
         )
         return None
+
+    def resume(self, current: dict[str, Any]) -> None:
+        """Record on into a recording another process began (``current``: id, by, title;
+        ``store.resume`` done): what this process numbers from now on goes into it."""
+        self.current = {**current, "state": "recording"}
+
+    def let_go(self) -> None:
+        """This process no longer owns the room: the running recording ends in its own store,
+        not in the cluster's (the new owner records on into it), and nobody is told."""
+        rec, self.current = self.current, None
+        self._open.clear()
+        if rec is not None and self.store is not None:
+            self.store.stop(rec["id"])
 
     def shutdown(self) -> None:
         """The room closes: no more replay, and a running recording stopped."""
