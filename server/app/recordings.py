@@ -101,6 +101,15 @@ CREATE INDEX IF NOT EXISTS trace_by_recording ON trace (recording_id, t);
 """
 
 
+# a recording's row as it begins (``start``), or as it is taken up again (``resume``: OR IGNORE)
+# from its payload (room, profile_id, profile_json, title, started_at, started_by, t0), end_t = t0
+_INSERT = (
+    "INSERT {} INTO recordings (id, room, profile_id, profile_json, title, "
+    "started_at, started_by, t0, status, end_t) "
+    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'recording', ?)"
+)
+
+
 class RecordingError(RuntimeError):
     """The writer thread failed to write (disk full, database locked, ...)."""
 
@@ -361,23 +370,13 @@ class RecordingStore:
     def _apply(self, live: dict[int, _Live], kind: str, rec_id: int, payload: Any) -> bool:
         con = self._con
         if kind == "start":
-            room, profile_id, doc, title, started_at, started_by, t0 = payload
-            con.execute(
-                "INSERT INTO recordings (id, room, profile_id, profile_json, title, "
-                "started_at, started_by, t0, status, end_t) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'recording', ?)",
-                (rec_id, room, profile_id, doc, title, started_at, started_by, t0, t0),
-            )
+            t0 = payload[-1]
+            con.execute(_INSERT.format(""), (rec_id, *payload, t0))
             live[rec_id] = _Live(end_t=t0)
             return True
         if kind == "resume":
-            room, profile_id, doc, title, started_at, started_by, t0 = payload
-            con.execute(
-                "INSERT OR IGNORE INTO recordings (id, room, profile_id, profile_json, title, "
-                "started_at, started_by, t0, status, end_t) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'recording', ?)",
-                (rec_id, room, profile_id, doc, title, started_at, started_by, t0, t0),
-            )
+            t0 = payload[-1]
+            con.execute(_INSERT.format("OR IGNORE"), (rec_id, *payload, t0))
             con.execute(
                 "UPDATE recordings SET status='recording', stopped_at=NULL WHERE id=?", (rec_id,)
             )

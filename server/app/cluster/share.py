@@ -209,6 +209,16 @@ class RoomShare:
         )
         self._tell_health()
 
+    async def _failed(self, e: BaseException, backoff: Backoff) -> None:
+        """A loop's Redis call failed: told (``_trouble``), then the loop's next wait."""
+        self._trouble(e)
+        await backoff.wait()
+
+    def _answered(self, backoff: Backoff) -> None:
+        """A loop's Redis call answered: its waits start short again (``_fine``)."""
+        backoff.reset()
+        self._fine()
+
     def _fine(self) -> None:
         """A Redis call answered: an outage, if one was on, is over (logged, told)."""
         if self.redis_connected:
@@ -394,11 +404,9 @@ class RoomShare:
             try:
                 item: Any = await self.client.blpop([self.keys.input], timeout=self.period_s)
             except (RedisError, OSError) as e:
-                self._trouble(e)
-                await backoff.wait()
+                await self._failed(e, backoff)
                 continue
-            backoff.reset()
-            self._fine()
+            self._answered(backoff)
             if item is None:
                 continue
             role, text = entries.read_command(item[1])
@@ -437,12 +445,10 @@ class RoomShare:
             try:
                 await self._flush()
             except (RedisError, OSError) as e:
-                self._trouble(e)
-                await backoff.wait()
+                await self._failed(e, backoff)
                 self._pending.set()  # what is queued is kept: again, later
                 continue
-            backoff.reset()
-            self._fine()
+            self._answered(backoff)
             if self._queue:
                 self._pending.set()
 
@@ -536,11 +542,9 @@ class RoomShare:
                 if self._reread_from is not None:  # (a retraction meanwhile: read again)
                     continue
             except (RedisError, OSError) as e:
-                self._trouble(e)
-                await backoff.wait()
+                await self._failed(e, backoff)
                 continue
-            backoff.reset()
-            self._fine()
+            self._answered(backoff)
             for _stream, items in got or ():
                 for entry_id, fields in items:
                     self._last_id = entry_id
@@ -576,5 +580,4 @@ class RoomShare:
                             text = M.dumps(self.room.with_redis(self._last_health))
                         fanout.send_event(text, roles)
             except (RedisError, OSError) as e:
-                self._trouble(e)
-                await backoff.wait()
+                await self._failed(e, backoff)
